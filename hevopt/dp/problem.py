@@ -1,0 +1,162 @@
+# SPDX-License-Identifier: MIT
+"""How a finite-horizon optimal control problem is posed to hevopt's solvers.
+
+A :class:`Problem` knows nothing of how it is solved. The generic DP engine
+(:mod:`hevopt.dp.engine`) grids it; the NLP (:mod:`hevopt.ocp.generic`) transcribes
+it. For both to work, the model function must be written with arithmetic and the
+functions of :mod:`hevopt.backend` only (no ``numpy`` calls inside), so that it
+evaluates on broadcast numpy arrays and on CasADi symbols alike.
+
+The model function
+------------------
+``model(x, u, w, dt_s) -> StageOutput`` where
+
+* ``x``: dict state name -> array (broadcastable with the controls),
+* ``u``: dict control name -> array,
+* ``w``: dict exogenous name -> the stage's value (a float; the engine passes
+  the k-th entry of each ``Problem.exogenous`` series; ``w["k"]`` is the stage index),
+* ``dt_s``: the stage length in seconds.
+
+It returns the next states, the stage cost and the constraint margins (each
+``>= 0`` where feasible). ``infeasible`` is an optional extra boolean mask for
+conditions that are not margins (numpy side only; the NLP ignores it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StageOutput:
+    """What a model function returns for one stage (arrays broadcast together)."""
+
+    next_state: Mapping[str, Any]
+    cost: Any
+    margins: Mapping[str, Any] = field(default_factory=dict)
+    infeasible: Any = None
+    outputs: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ContinuousState:
+    """A continuous state on a regular grid; the cost-to-go is interpolated in it.
+
+    The grid's end points are the state bounds (a path constraint).
+    """
+
+    name: str
+    grid: np.ndarray
+
+    def __post_init__(self):
+        grid = np.asarray(self.grid, dtype=float)
+        if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0):
+            raise ValueError(f"state {self.name!r}: grid must be 1-D, increasing, >= 2 points")
+        object.__setattr__(self, "grid", grid)
+
+
+@dataclass(frozen=True)
+class DiscreteState:
+    """A state whose next value is always one of ``values`` (never interpolated).
+
+    The model must return exactly one of ``values`` as the next value; the engine
+    maps it to its index and raises if it is not a node.
+    """
+
+    name: str
+    values: np.ndarray
+
+    def __post_init__(self):
+        values = np.asarray(self.values, dtype=float)
+        if values.ndim != 1 or values.size < 1:
+            raise ValueError(f"discrete state {self.name!r}: values must be a non-empty 1-D array")
+        object.__setattr__(self, "values", values)
+
+
+@dataclass(frozen=True)
+class Control:
+    """A control on a grid (DP) whose end points are its bounds (NLP)."""
+
+    name: str
+    grid: np.ndarray
+
+    def __post_init__(self):
+        grid = np.asarray(self.grid, dtype=float)
+        if grid.ndim != 1 or grid.size < 1 or np.any(np.diff(grid) <= 0):
+            raise ValueError(f"control {self.name!r}: grid must be 1-D and increasing")
+        object.__setattr__(self, "grid", grid)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A deterministic finite-horizon optimal control problem.
+
+    Parameters
+    ----------
+    model : callable
+        ``model(x, u, w, dt_s) -> StageOutput``; see the module docstring.
+    states : sequence of ContinuousState or DiscreteState
+    controls : sequence of Control
+    n_stages : int
+        Horizon N (stages k = 0..N-1).
+    initial_state : mapping
+        Value of every state at k = 0.
+    dt_s : float
+        Stage length.
+    exogenous : mapping of name -> array of length N
+        Per-stage signals passed to the model (e.g. the cycle's mean speed).
+    terminal_box : mapping of name -> (low, high), optional
+        Hard terminal set for continuous states.
+    terminal_cost : callable, optional
+        ``terminal_cost(x) -> array``, backend-neutral like the model.
+    name : str
+        For messages and saved results.
+    """
+
+    model: Callable[..., StageOutput]
+    states: Sequence[ContinuousState | DiscreteState]
+    controls: Sequence[Control]
+    n_stages: int
+    initial_state: Mapping[str, float]
+    dt_s: float = 1.0
+    exogenous: Mapping[str, np.ndarray] = field(default_factory=dict)
+    terminal_box: Mapping[str, tuple[float, float]] | None = None
+    terminal_cost: Callable[..., Any] | None = None
+    name: str = "problem"
+
+    def __post_init__(self):
+        if int(self.n_stages) < 1:
+            raise ValueError(f"{self.name}: n_stages must be >= 1, got {self.n_stages}")
+        names = [s.name for s in self.states]
+        if len(set(names)) != len(names):
+            raise ValueError(f"{self.name}: duplicate state names {names}")
+        missing = [n for n in names if n not in self.initial_state]
+        if missing:
+            raise ValueError(f"{self.name}: initial_state lacks {missing}")
+        for key, series in self.exogenous.items():
+            if np.asarray(series).shape[0] != self.n_stages:
+                raise ValueError(
+                    f"{self.name}: exogenous {key!r} has {np.asarray(series).shape[0]} "
+                    f"entries, expected n_stages = {self.n_stages}"
+                )
+        for key in self.terminal_box or {}:
+            if key not in names:
+                raise ValueError(f"{self.name}: terminal_box names unknown state {key!r}")
+
+    @property
+    def continuous_states(self) -> list[ContinuousState]:
+        return [s for s in self.states if isinstance(s, ContinuousState)]
+
+    @property
+    def discrete_states(self) -> list[DiscreteState]:
+        return [s for s in self.states if isinstance(s, DiscreteState)]
+
+    def stage_inputs(self, k: int) -> dict[str, float]:
+        """Exogenous values of stage ``k`` (plus ``"k"`` itself)."""
+        w = {name: float(np.asarray(series)[k]) for name, series in self.exogenous.items()}
+        w["k"] = k
+        return w
