@@ -1,0 +1,58 @@
+# SPDX-License-Identifier: MIT
+"""The quasi-static powertrain model (PROBLEM.md section 2), written once.
+
+``dp`` and ``ocp`` both import this package; it imports neither.
+"""
+
+from hevopt.model.components import (
+    CVT,
+    ENGINE_ON_MARGINS,
+    RPM,
+    Battery,
+    ElectricMachine,
+    Engine,
+    FinalDrive,
+    ParametricEMLoss,
+    ParametricFuelMap,
+    ParametricTorqueCurve,
+    Vehicle,
+    VehicleBody,
+    default_vehicle,
+)
+from hevopt.model.maps import MapError, Table1D, Table2D, tabulate
+from hevopt.model.powertrain import (
+    ShaftDemand,
+    StageResult,
+    energy_terms,
+    input_shaft_demand,
+    powertrain_stage,
+    split_torques,
+    stage,
+)
+
+__all__ = [
+    "CVT",
+    "ENGINE_ON_MARGINS",
+    "RPM",
+    "Battery",
+    "ElectricMachine",
+    "Engine",
+    "FinalDrive",
+    "MapError",
+    "ParametricEMLoss",
+    "ParametricFuelMap",
+    "ParametricTorqueCurve",
+    "ShaftDemand",
+    "StageResult",
+    "Table1D",
+    "Table2D",
+    "Vehicle",
+    "VehicleBody",
+    "default_vehicle",
+    "energy_terms",
+    "input_shaft_demand",
+    "powertrain_stage",
+    "split_torques",
+    "stage",
+    "tabulate",
+]

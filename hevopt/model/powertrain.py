@@ -1,0 +1,310 @@
+# SPDX-License-Identifier: MIT
+"""The stage function: one quasi-static backward step of the powertrain.
+
+Written once, evaluated two ways: on broadcast numpy arrays (DP over millions of
+grid points, replay) and on CasADi symbols (the NLP). The chain is
+
+    cycle (v_k, a_k) -> wheel -> final drive -> CVT (ratio i) -> input shaft
+    input shaft: T_e + T_m - T_fb = T_in  (engine behind the clutch, EM on the shaft)
+    EM electric power + oil pump + auxiliaries -> battery -> next SOC
+
+Friction braking is charged at the CVT input shaft (``friction_brake_torque_Nm``
+``= T_e + T_m - T_in >= 0``) for simplicity: the brakes really act at the wheels,
+but referring them to the input keeps one torque balance; the energy they
+dissipate is the same.
+
+Two entry points share all physics:
+
+* :func:`input_shaft_demand` (cycle data and CVT ratio -> speed and torque the
+  input shaft must deliver) and :func:`powertrain_stage` (given engine and EM
+  torques) are what the NLP uses with its own decision variables;
+* :func:`stage` composes them with the torque split factor (DP, replay).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hevopt import backend as bk
+from hevopt.model.components import ENGINE_ON_MARGINS, Vehicle
+
+ENGINE_ON_TORQUE_NM = 1e-9
+"""Engine torque above which the engine counts as on (numpy evaluation)."""
+
+
+@dataclass
+class ShaftDemand:
+    """What the CVT input shaft must deliver in a stage (per unit of everything)."""
+
+    wheel_speed_radps: Any
+    wheel_torque_Nm: Any
+    output_speed_radps: Any
+    output_torque_Nm: Any
+    input_speed_radps: Any
+    input_torque_Nm: Any
+    cvt_loss_torque_Nm: Any
+    moving: Any
+
+    @property
+    def wheel_power_W(self):
+        return self.wheel_torque_Nm * self.wheel_speed_radps
+
+    @property
+    def final_drive_loss_W(self):
+        return self.output_torque_Nm * self.output_speed_radps - self.wheel_power_W
+
+    @property
+    def cvt_loss_W(self):
+        return self.cvt_loss_torque_Nm * self.input_speed_radps
+
+
+@dataclass
+class StageResult:
+    """Every quantity of one stage, and each constraint as a named margin (>= 0 ok).
+
+    Margins in :data:`hevopt.model.components.ENGINE_ON_MARGINS` bind only where
+    the engine is on; :meth:`feasible` and :meth:`violations` apply that rule.
+    """
+
+    demand: ShaftDemand
+    engine_torque_Nm: Any
+    em_torque_Nm: Any
+    engine_on: Any
+    fuel_rate_gps: Any
+    fuel_power_W: Any
+    em_loss_W: Any
+    em_power_W: Any
+    eop_power_W: Any
+    aux_power_W: Any
+    battery_power_W: Any
+    battery_current_A: Any
+    open_circuit_voltage_V: Any
+    resistance_ohm: Any
+    soc_next: Any
+    friction_brake_torque_Nm: Any
+    margins: dict[str, Any] = field(default_factory=dict)
+
+    # convenience views -----------------------------------------------------------
+    @property
+    def input_speed_radps(self):
+        return self.demand.input_speed_radps
+
+    @property
+    def input_torque_Nm(self):
+        return self.demand.input_torque_Nm
+
+    @property
+    def engine_speed_radps(self):
+        return self.engine_on * self.demand.input_speed_radps
+
+    @property
+    def engine_power_W(self):
+        return self.engine_torque_Nm * self.demand.input_speed_radps
+
+    @property
+    def engine_loss_W(self):
+        return self.fuel_power_W - self.engine_power_W
+
+    @property
+    def battery_internal_power_W(self):
+        """Chemical power ``V_oc I`` (what the SOC integrates)."""
+        return self.open_circuit_voltage_V * self.battery_current_A
+
+    @property
+    def battery_loss_W(self):
+        return self.resistance_ohm * self.battery_current_A * self.battery_current_A
+
+    @property
+    def friction_brake_power_W(self):
+        return self.friction_brake_torque_Nm * self.demand.input_speed_radps
+
+    # numpy-side feasibility --------------------------------------------------------
+    def effective_margins(self) -> dict[str, np.ndarray]:
+        """Margins with the engine-on-only ones set to +inf where the engine is off."""
+        on = np.asarray(self.engine_on) > 0.5
+        out = {}
+        for name, value in self.margins.items():
+            value = np.asarray(value, dtype=float)
+            out[name] = np.where(on, value, np.inf) if name in ENGINE_ON_MARGINS else value
+        return out
+
+    def feasible(self, tolerance: float = 0.0) -> np.ndarray:
+        """Boolean mask: every applicable margin >= -tolerance (and no NaN)."""
+        ok = None
+        for value in self.effective_margins().values():
+            this = value >= -tolerance  # NaN compares False: infeasible
+            ok = this if ok is None else ok & this
+        return ok
+
+    def violations(self, tolerance: float = 0.0) -> dict[str, np.ndarray]:
+        """For each margin, the amount by which it is violated (0 where satisfied)."""
+        return {
+            name: np.where(value >= -tolerance, 0.0, np.where(np.isnan(value), np.inf, -value))
+            for name, value in self.effective_margins().items()
+        }
+
+
+def input_shaft_demand(vehicle: Vehicle, speed_mps, accel_mps2, ratio) -> ShaftDemand:
+    """Speed and torque the CVT input shaft must deliver for the stage.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    speed_mps, accel_mps2 : float or array
+        Stage mean speed and acceleration (exogenous cycle data).
+    ratio : float, array or CasADi symbol
+        CVT ratio ``i`` (``omega_in = i omega_out``).
+    """
+    body, fd, cvt = vehicle.body, vehicle.final_drive, vehicle.cvt
+    force_N = body.tractive_force_N(speed_mps, accel_mps2)
+    wheel_torque = force_N * body.wheel_radius_m
+    wheel_speed = speed_mps / body.wheel_radius_m
+    output_torque = fd.output_torque_Nm(wheel_torque)
+    output_speed = fd.ratio * wheel_speed
+    input_speed = ratio * output_speed
+    ideal_input_torque = output_torque / ratio
+    loss = cvt.loss_torque_Nm(ratio, input_speed, ideal_input_torque)
+    return ShaftDemand(
+        wheel_speed_radps=wheel_speed,
+        wheel_torque_Nm=wheel_torque,
+        output_speed_radps=output_speed,
+        output_torque_Nm=output_torque,
+        input_speed_radps=input_speed,
+        input_torque_Nm=ideal_input_torque + loss,
+        cvt_loss_torque_Nm=loss,
+        moving=bk.where(speed_mps > 0, 1.0, 0.0),
+    )
+
+
+def powertrain_stage(
+    vehicle: Vehicle,
+    demand: ShaftDemand,
+    engine_torque_Nm,
+    em_torque_Nm,
+    soc,
+    dt_s: float,
+    engine_on=None,
+) -> StageResult:
+    """Evaluate the powertrain for given engine and EM torques at the input shaft.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    demand : ShaftDemand
+        From :func:`input_shaft_demand`.
+    engine_torque_Nm, em_torque_Nm : array or CasADi symbol
+    soc : array or CasADi symbol
+        State of charge at the start of the stage.
+    dt_s : float
+    engine_on : array, CasADi symbol or None
+        Engine-on indicator multiplying the fuel rate. ``None`` (numpy only) means
+        ``engine_torque_Nm > ENGINE_ON_TORQUE_NM``; the NLP passes its smoothed
+        indicator or a fixed schedule.
+    """
+    engine, em, battery = vehicle.engine, vehicle.em, vehicle.battery
+    omega = demand.input_speed_radps
+    if engine_on is None:
+        if bk.is_symbolic(engine_torque_Nm):
+            raise ValueError("powertrain_stage: pass engine_on explicitly for CasADi symbols")
+        engine_on = np.where(np.asarray(engine_torque_Nm) > ENGINE_ON_TORQUE_NM, 1.0, 0.0)
+
+    fuel_rate = engine_on * engine.fuel_rate_gps(omega, engine_torque_Nm)
+    em_loss = em.loss_W(omega, em_torque_Nm)
+    em_power = em_torque_Nm * omega + em_loss
+    eop_power = vehicle.cvt.oil_pump_power_W * demand.moving
+    aux_power = vehicle.aux_power_W + 0.0 * demand.moving
+    battery_power = em_power + eop_power + aux_power
+
+    v_oc = battery.open_circuit_voltage_V(soc)
+    resistance = battery.internal_resistance_ohm(soc)
+    discriminant = v_oc * v_oc - 4.0 * resistance * battery_power
+    # clamp only inside the square root; the margin below reports the violation
+    current = (v_oc - bk.sqrt(bk.fmax(discriminant, 0.0))) / (2.0 * resistance)
+    soc_next = soc - current * dt_s / (3600.0 * battery.capacity_Ah)
+
+    margins = {
+        **engine.margins(omega, engine_torque_Nm),
+        **em.margins(omega, em_torque_Nm),
+        "battery_power_discriminant": discriminant / (v_oc * v_oc),
+        "battery_current_max": battery.current_max_A - current,
+        "battery_current_min": current - battery.current_min_A,
+        "soc_next_max": battery.soc_max - soc_next,
+        "soc_next_min": soc_next - battery.soc_min,
+        "friction_brake": engine_torque_Nm + em_torque_Nm - demand.input_torque_Nm,
+    }
+    return StageResult(
+        demand=demand,
+        engine_torque_Nm=engine_torque_Nm,
+        em_torque_Nm=em_torque_Nm,
+        engine_on=engine_on,
+        fuel_rate_gps=fuel_rate,
+        fuel_power_W=fuel_rate * engine.lower_heating_value_J_per_g,
+        em_loss_W=em_loss,
+        em_power_W=em_power,
+        eop_power_W=eop_power,
+        aux_power_W=aux_power,
+        battery_power_W=battery_power,
+        battery_current_A=current,
+        open_circuit_voltage_V=v_oc,
+        resistance_ohm=resistance,
+        soc_next=soc_next,
+        friction_brake_torque_Nm=engine_torque_Nm + em_torque_Nm - demand.input_torque_Nm,
+        margins=margins,
+    )
+
+
+def split_torques(demand: ShaftDemand, split):
+    """Engine and EM torques from the torque split factor ``u``.
+
+    Traction (``T_in >= 0``): ``T_m = u T_in``, ``T_e = (1 - u) T_in``; ``u = 1`` is
+    electric, ``0 < u < 1`` assist, ``u = 0`` engine only, ``u < 0`` the engine
+    charges the battery. Braking (``T_in < 0``): the engine is off and ``u`` is the
+    fraction the EM recovers, ``T_m = u T_in`` (``0 <= u <= 1``; the friction
+    brakes take the rest; ``u > 1`` is infeasible by the friction margin).
+    """
+    t_in = demand.input_torque_Nm
+    traction = t_in >= 0
+    em_torque = split * t_in
+    engine_torque = bk.where(traction, (1.0 - split) * t_in, 0.0 * t_in)
+    return engine_torque, em_torque
+
+
+def stage(vehicle: Vehicle, speed_mps, accel_mps2, dt_s: float, soc, split, ratio) -> StageResult:
+    """One stage from the split factor and CVT ratio (the DP's controls).
+
+    All arguments broadcast together (numpy). Returns a :class:`StageResult`
+    with every operating point, the fuel rate, battery power and current, the
+    next SOC, the engine-on flag, the friction-brake torque and every constraint
+    as a named margin; ``ratio_min``/``ratio_max`` margins are included.
+    """
+    demand = input_shaft_demand(vehicle, speed_mps, accel_mps2, ratio)
+    engine_torque, em_torque = split_torques(demand, split)
+    result = powertrain_stage(vehicle, demand, engine_torque, em_torque, soc, dt_s)
+    result.margins["ratio_min"] = ratio - vehicle.cvt.ratio_min
+    result.margins["ratio_max"] = vehicle.cvt.ratio_max - ratio
+    return result
+
+
+def energy_terms(result: StageResult, dt_s: float) -> dict[str, Any]:
+    """Energies of one stage in J: sources, wheel work and every loss.
+
+    ``fuel + battery_internal == wheel + losses`` holds identically (an energy
+    balance of the model; tested on every bundled cycle).
+    """
+    d = result.demand
+    return {
+        "fuel_J": result.fuel_power_W * dt_s,
+        "battery_internal_J": result.battery_internal_power_W * dt_s,
+        "wheel_J": d.wheel_power_W * dt_s,
+        "engine_loss_J": result.engine_loss_W * dt_s,
+        "em_loss_J": result.em_loss_W * dt_s,
+        "battery_loss_J": result.battery_loss_W * dt_s,
+        "cvt_loss_J": d.cvt_loss_W * dt_s,
+        "final_drive_loss_J": d.final_drive_loss_W * dt_s,
+        "friction_brake_J": result.friction_brake_power_W * dt_s,
+        "oil_pump_J": result.eop_power_W * dt_s,
+        "aux_J": result.aux_power_W * dt_s,
+    }
