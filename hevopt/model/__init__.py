@@ -21,8 +21,10 @@ from hevopt.model.components import (
 )
 from hevopt.model.maps import MapError, Table1D, Table2D, tabulate
 from hevopt.model.powertrain import (
+    BatteryStep,
     ShaftDemand,
     StageResult,
+    battery_step,
     energy_terms,
     input_shaft_demand,
     powertrain_stage,
@@ -31,6 +33,8 @@ from hevopt.model.powertrain import (
 )
 
 __all__ = [
+    "BatteryStep",
+    "battery_step",
     "CVT",
     "ENGINE_ON_MARGINS",
     "RPM",

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from hevopt import backend as bk
-from hevopt.model.components import ENGINE_ON_MARGINS, Vehicle
+from hevopt.model.components import ENGINE_ON_MARGINS, Battery, Vehicle
 
 ENGINE_ON_TORQUE_NM = 1e-9
 """Engine torque above which the engine counts as on (numpy evaluation)."""
@@ -147,6 +147,45 @@ class StageResult:
         }
 
 
+@dataclass
+class BatteryStep:
+    """Battery current and next SOC for a terminal power (static equivalent circuit)."""
+
+    open_circuit_voltage_V: Any
+    resistance_ohm: Any
+    discriminant_V2: Any
+    current_A: Any
+    soc_next: Any
+
+    def margins(self, battery: Battery) -> dict[str, Any]:
+        """Battery margins (>= 0 feasible): power limit, current limits, SOC window."""
+        return {
+            "battery_power_discriminant": self.discriminant_V2
+            / (self.open_circuit_voltage_V * self.open_circuit_voltage_V),
+            "battery_current_max": battery.current_max_A - self.current_A,
+            "battery_current_min": self.current_A - battery.current_min_A,
+            "soc_next_max": battery.soc_max - self.soc_next,
+            "soc_next_min": self.soc_next - battery.soc_min,
+        }
+
+
+def battery_step(battery: Battery, soc, power_W, dt_s: float) -> BatteryStep:
+    """Ampere-hour integration of one stage at terminal power ``power_W``.
+
+    ``I = (V_oc - sqrt(V_oc^2 - 4 R P_b)) / (2 R)``, ``s+ = s - I dt / (3600 Q)``.
+    ``soc`` and ``power_W`` broadcast (the DP passes a column of SOC nodes and a
+    row of candidate powers). Where ``V_oc^2 < 4 R P_b`` the power cannot be
+    delivered: the square root is clamped so no NaN appears, and the
+    ``battery_power_discriminant`` margin reports the violation.
+    """
+    v_oc = battery.open_circuit_voltage_V(soc)
+    resistance = battery.internal_resistance_ohm(soc)
+    discriminant = v_oc * v_oc - 4.0 * resistance * power_W
+    current = (v_oc - bk.sqrt(bk.fmax(discriminant, 0.0))) / (2.0 * resistance)
+    soc_next = soc - current * dt_s / (3600.0 * battery.capacity_Ah)
+    return BatteryStep(v_oc, resistance, discriminant, current, soc_next)
+
+
 def input_shaft_demand(vehicle: Vehicle, speed_mps, accel_mps2, ratio) -> ShaftDemand:
     """Speed and torque the CVT input shaft must deliver for the stage.
 
@@ -218,21 +257,12 @@ def powertrain_stage(
     aux_power = vehicle.aux_power_W + 0.0 * demand.moving
     battery_power = em_power + eop_power + aux_power
 
-    v_oc = battery.open_circuit_voltage_V(soc)
-    resistance = battery.internal_resistance_ohm(soc)
-    discriminant = v_oc * v_oc - 4.0 * resistance * battery_power
-    # clamp only inside the square root; the margin below reports the violation
-    current = (v_oc - bk.sqrt(bk.fmax(discriminant, 0.0))) / (2.0 * resistance)
-    soc_next = soc - current * dt_s / (3600.0 * battery.capacity_Ah)
+    cell = battery_step(battery, soc, battery_power, dt_s)
 
     margins = {
         **engine.margins(omega, engine_torque_Nm),
         **em.margins(omega, em_torque_Nm),
-        "battery_power_discriminant": discriminant / (v_oc * v_oc),
-        "battery_current_max": battery.current_max_A - current,
-        "battery_current_min": current - battery.current_min_A,
-        "soc_next_max": battery.soc_max - soc_next,
-        "soc_next_min": soc_next - battery.soc_min,
+        **cell.margins(battery),
         "friction_brake": engine_torque_Nm + em_torque_Nm - demand.input_torque_Nm,
     }
     return StageResult(
@@ -247,10 +277,10 @@ def powertrain_stage(
         eop_power_W=eop_power,
         aux_power_W=aux_power,
         battery_power_W=battery_power,
-        battery_current_A=current,
-        open_circuit_voltage_V=v_oc,
-        resistance_ohm=resistance,
-        soc_next=soc_next,
+        battery_current_A=cell.current_A,
+        open_circuit_voltage_V=cell.open_circuit_voltage_V,
+        resistance_ohm=cell.resistance_ohm,
+        soc_next=cell.soc_next,
         friction_brake_torque_Nm=engine_torque_Nm + em_torque_Nm - demand.input_torque_Nm,
         margins=margins,
     )
