@@ -31,6 +31,15 @@ import numpy as np
 from hevopt import backend as bk
 from hevopt.model.components import ENGINE_ON_MARGINS, Battery, Vehicle
 
+BATTERY_MARGINS = (
+    "battery_power_discriminant",
+    "battery_current_max",
+    "battery_current_min",
+    "soc_next_max",
+    "soc_next_min",
+)
+"""Margins that depend on the SOC (the DP evaluates them per SOC node)."""
+
 ENGINE_ON_TORQUE_NM = 1e-9
 """Engine torque above which the engine counts as on (numpy evaluation)."""
 

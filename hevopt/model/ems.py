@@ -1,0 +1,100 @@
+# SPDX-License-Identifier: MIT
+"""The energy-management problem (PROBLEM.md section 3), independent of any solver.
+
+An :class:`EMSProblem` is a cycle, a vehicle and the drivability weights; ``dp``
+and ``ocp`` both read it and :func:`hevopt.model.evaluate.evaluate` judges any
+answer to it through the exact numpy model::
+
+    J = sum_k [ mdot_f,k dt + alpha |e_k - e_k-1| + beta ((i_k - i_k-1) / dt)^2 ]
+
+subject to the model, s_0 given and the hard terminal constraint
+``|s_N - s_final| <= soc_tolerance``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from hevopt.cycles import Cycle
+from hevopt.model.components import Vehicle, default_vehicle
+
+GASOLINE_DENSITY_G_PER_L = 745.0
+"""Density used for l/100 km (EN 228 gasoline, 720-775 g/l at 15 C)."""
+
+DEFAULT_ALPHA_G = 1.0
+"""Default engine-event weight (g per on or off event); see ``benchmarks/tradeoff.py``."""
+
+DEFAULT_BETA_G_S2 = 2.0
+"""Default ratio-rate weight (g s^2); see ``benchmarks/tradeoff.py``."""
+
+
+@dataclass(frozen=True)
+class EMSProblem:
+    """A cycle, a vehicle, the drivability weights and the boundary conditions.
+
+    Parameters
+    ----------
+    cycle : Cycle
+    vehicle : Vehicle
+    alpha_g : float
+        Weight of one engine on or off event, grams of fuel.
+    beta_g_s2 : float
+        Weight of the squared ratio rate, g s^2 (the term is ``beta (di/dt)^2``
+        per stage).
+    soc_initial : float
+    soc_final : float or None
+        Target terminal SOC; ``None`` means ``soc_initial`` (charge sustaining).
+    soc_tolerance : float
+        Half-width of the hard terminal set ``|s_N - soc_final| <= soc_tolerance``.
+    engine_on_initial : int
+        ``e_-1`` (0: engine off at key-on).
+    ratio_initial : float or None
+        ``i_-1``; ``None`` means the launch ratio ``ratio_max``.
+    """
+
+    cycle: Cycle
+    vehicle: Vehicle = field(default_factory=default_vehicle)
+    alpha_g: float = 0.0
+    beta_g_s2: float = 0.0
+    soc_initial: float = 0.6
+    soc_final: float | None = None
+    soc_tolerance: float = 1e-4
+    engine_on_initial: int = 0
+    ratio_initial: float | None = None
+
+    def __post_init__(self):
+        b = self.vehicle.battery
+        if not b.soc_min <= self.soc_initial <= b.soc_max:
+            raise ValueError(
+                f"soc_initial {self.soc_initial} outside the window [{b.soc_min}, {b.soc_max}]"
+            )
+        if self.alpha_g < 0 or self.beta_g_s2 < 0:
+            raise ValueError("alpha_g and beta_g_s2 must be >= 0")
+        if self.soc_tolerance < 0:
+            raise ValueError("soc_tolerance must be >= 0")
+        if self.engine_on_initial not in (0, 1):
+            raise ValueError("engine_on_initial must be 0 or 1")
+
+    @property
+    def soc_target(self) -> float:
+        return self.soc_initial if self.soc_final is None else self.soc_final
+
+    @property
+    def ratio_previous(self) -> float:
+        return self.vehicle.cvt.ratio_max if self.ratio_initial is None else self.ratio_initial
+
+    def with_weights(self, alpha_g: float, beta_g_s2: float) -> EMSProblem:
+        return replace(self, alpha_g=alpha_g, beta_g_s2=beta_g_s2)
+
+    def describe(self) -> dict:
+        return {
+            "cycle": self.cycle.name,
+            "vehicle": self.vehicle.name,
+            "alpha_g": self.alpha_g,
+            "beta_g_s2": self.beta_g_s2,
+            "soc_initial": self.soc_initial,
+            "soc_target": self.soc_target,
+            "soc_tolerance": self.soc_tolerance,
+            "engine_on_initial": self.engine_on_initial,
+            "ratio_initial": self.ratio_previous,
+        }

@@ -1,0 +1,248 @@
+# SPDX-License-Identifier: MIT
+"""Replay: run any control trajectory through the exact numpy model.
+
+Every answer (DP, NLP, a user's CSV) is judged here and only here: true fuel,
+engine events, ratio-rate criterion, the multi-criteria cost J of PROBLEM.md
+section 3, every constraint violation (which stage, which limit, by how much)
+and the terminal SOC.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from hevopt.model.ems import GASOLINE_DENSITY_G_PER_L, EMSProblem
+from hevopt.model.powertrain import (
+    ENGINE_ON_TORQUE_NM,
+    battery_step,
+    input_shaft_demand,
+    powertrain_stage,
+    split_torques,
+)
+from hevopt.solution import Solution
+
+EQUIVALENT_FUEL_EFFICIENCY = 0.25
+"""Fuel-to-battery efficiency used for the equivalent-fuel correction.
+
+A terminal SOC error dE (J at open-circuit voltage) is charged as dE / (LHV eta)
+grams of fuel: about 0.33 engine efficiency times 0.75 for EM, CVT-free
+charging path and battery round trip. It is a reporting convention only.
+"""
+
+VIOLATION_TOLERANCE = 1e-6
+"""Margins above -1e-6 (in their own units) count as satisfied in a replay."""
+
+
+def drivability_metrics(problem: EMSProblem, engine_on: np.ndarray, ratio: np.ndarray) -> dict:
+    """Engine events and ratio-rate figures from the engine-on and ratio series."""
+    dt = problem.cycle.dt_s
+    e = np.concatenate([[problem.engine_on_initial], np.asarray(engine_on, float)])
+    i = np.concatenate([[problem.ratio_previous], np.asarray(ratio, float)])
+    events = np.abs(np.diff(e))
+    rate = np.diff(i) / dt
+    return {
+        "engine_events": int(round(float(events.sum()))),
+        "ratio_rate_ms": float(np.mean(rate * rate)),
+        "ratio_rate_max": float(np.max(np.abs(rate))),
+        "events_per_stage": events,
+        "ratio_rate_per_stage": rate,
+    }
+
+
+def cost_parts(problem: EMSProblem, fuel_g_per_stage, events_per_stage, rate_per_stage) -> dict:
+    """The three parts of J (g): fuel, event penalty, ratio-rate penalty."""
+    return {
+        "fuel_g": float(np.sum(fuel_g_per_stage)),
+        "events_g": float(problem.alpha_g * np.sum(events_per_stage)),
+        "ratio_rate_g": float(problem.beta_g_s2 * np.sum(np.square(rate_per_stage))),
+    }
+
+
+def evaluate(
+    problem: EMSProblem,
+    ratio,
+    split=None,
+    engine_torque_Nm=None,
+    em_torque_Nm=None,
+    *,
+    solver: str = "replay",
+    label: str = "",
+) -> Solution:
+    """Replay a control trajectory from ``soc_initial`` through the exact model.
+
+    Give the CVT ratio and either the split factor ``split`` or the engine and
+    EM torques (friction braking then takes ``T_e + T_m - T_in``). Each series has
+    one value per stage (N).
+
+    Returns
+    -------
+    Solution
+        ``solver="replay"`` unless set; ``success`` is True when every margin holds
+        (within :data:`VIOLATION_TOLERANCE`) and the terminal SOC is within the
+        problem's tolerance. ``metrics`` holds the figures every solution reports
+        (``fuel_g``, ``fuel_l_per_100km``, ``fuel_corrected_g``, ``engine_events``,
+        ``ratio_rate_ms``, ``ratio_rate_max``, ``soc_final``, ``soc_error``,
+        ``cost``, ``violations``).
+    """
+    start = time.perf_counter()
+    cycle, vehicle = problem.cycle, problem.vehicle
+    n = cycle.n_stages
+    ratio = _series("ratio", ratio, n)
+    if split is not None:
+        split = _series("split", split, n)
+    elif engine_torque_Nm is not None and em_torque_Nm is not None:
+        engine_torque_Nm = _series("engine_torque_Nm", engine_torque_Nm, n)
+        em_torque_Nm = _series("em_torque_Nm", em_torque_Nm, n)
+    else:
+        raise ValueError("evaluate: give split, or engine_torque_Nm and em_torque_Nm")
+
+    v, a, dt = cycle.stage_mean_speed_mps, cycle.stage_acceleration_mps2, cycle.dt_s
+    demand = input_shaft_demand(vehicle, v, a, ratio)
+    if split is not None:
+        engine_torque_Nm, em_torque_Nm = split_torques(demand, split)
+    engine_on = np.where(engine_torque_Nm > ENGINE_ON_TORQUE_NM, 1.0, 0.0)
+
+    # battery power does not depend on SOC: evaluate it once, run the (sequential)
+    # SOC recursion through the model's battery step, then evaluate the whole
+    # trajectory vectorised at the SOC it actually had
+    probe = powertrain_stage(
+        vehicle, demand, engine_torque_Nm, em_torque_Nm, problem.soc_initial, dt, engine_on
+    )
+    power = np.broadcast_to(probe.battery_power_W, (n,))
+    soc = np.empty(n + 1)
+    soc[0] = problem.soc_initial
+    for k in range(n):
+        soc[k + 1] = float(battery_step(vehicle.battery, soc[k], power[k], dt).soc_next)
+    result = powertrain_stage(
+        vehicle, demand, engine_torque_Nm, em_torque_Nm, soc[:-1], dt, engine_on
+    )
+    result.margins["ratio_min"] = ratio - vehicle.cvt.ratio_min
+    result.margins["ratio_max"] = vehicle.cvt.ratio_max - ratio
+
+    def series(attr):
+        return np.broadcast_to(np.asarray(getattr(result, attr), dtype=float), (n,)).copy()
+
+    fuel_rate = series("fuel_rate_gps")
+    drv = drivability_metrics(problem, engine_on, ratio)
+    parts = cost_parts(
+        problem, fuel_rate * dt, drv["events_per_stage"], drv["ratio_rate_per_stage"]
+    )
+    cost = sum(parts.values())
+
+    violations = {}
+    for name, amount in result.violations(VIOLATION_TOLERANCE).items():
+        amount = np.broadcast_to(amount, (n,))
+        bad = np.flatnonzero(amount > 0)
+        if bad.size:
+            violations[name] = {
+                "stages": int(bad.size),
+                "first_stage": int(bad[0]),
+                "worst_stage": int(bad[np.argmax(amount[bad])]),
+                "max_violation": float(amount.max()),
+            }
+
+    soc_error = float(soc[-1] - problem.soc_target)
+    terminal_ok = abs(soc_error) <= problem.soc_tolerance * (1 + 1e-9)
+    battery = vehicle.battery
+    delta_energy_J = (
+        soc_error
+        * battery.capacity_Ah
+        * 3600.0
+        * float(battery.open_circuit_voltage_V(problem.soc_target))
+    )
+    lhv = vehicle.engine.lower_heating_value_J_per_g
+    fuel_g = parts["fuel_g"]
+    fuel_corrected = fuel_g - delta_energy_J / (lhv * EQUIVALENT_FUEL_EFFICIENCY)
+    distance = cycle.distance_km
+
+    def per_100km(grams):
+        return grams / GASOLINE_DENSITY_G_PER_L / distance * 100.0 if distance > 0 else math.nan
+
+    metrics = {
+        "fuel_g": fuel_g,
+        "fuel_l_per_100km": per_100km(fuel_g),
+        "fuel_corrected_g": fuel_corrected,
+        "fuel_corrected_l_per_100km": per_100km(fuel_corrected),
+        "fuel_correction_note": (
+            f"equivalent-fuel correction of the terminal SOC error at "
+            f"eta = {EQUIVALENT_FUEL_EFFICIENCY}"
+        ),
+        "engine_events": drv["engine_events"],
+        "ratio_rate_ms": drv["ratio_rate_ms"],
+        "ratio_rate_max": drv["ratio_rate_max"],
+        "soc_final": float(soc[-1]),
+        "soc_error": soc_error,
+        "soc_min": float(soc.min()),
+        "soc_max": float(soc.max()),
+        "cost": cost,
+        "violations": violations,
+        "feasible": not violations,
+        "terminal_ok": bool(terminal_ok),
+    }
+    message = (
+        "all constraints met"
+        if not violations
+        else (
+            "violated: "
+            + ", ".join(
+                f"{k} at {v['stages']} stage(s) "
+                f"(first {v['first_stage']}, max {v['max_violation']:.3g})"
+                for k, v in violations.items()
+            )
+        )
+    )
+    if not terminal_ok:
+        message += f"; terminal SOC error {soc_error:+.2e} exceeds {problem.soc_tolerance:g}"
+    stages = {
+        "split": np.where(
+            np.abs(demand.input_torque_Nm) > 1e-12,
+            em_torque_Nm
+            / np.where(np.abs(demand.input_torque_Nm) > 1e-12, demand.input_torque_Nm, 1),
+            np.where(engine_on > 0, 0.0, 1.0),
+        ),
+        "ratio": ratio,
+        "engine_on": engine_on,
+        "engine_torque_Nm": engine_torque_Nm,
+        "em_torque_Nm": em_torque_Nm,
+        "input_speed_radps": demand.input_speed_radps,
+        "input_torque_Nm": demand.input_torque_Nm,
+        "fuel_rate_gps": fuel_rate,
+        "battery_power_W": series("battery_power_W"),
+        "battery_current_A": series("battery_current_A"),
+        "friction_brake_torque_Nm": series("friction_brake_torque_Nm"),
+        "ratio_rate_per_s": drv["ratio_rate_per_stage"],
+        "speed_mps": v,
+    }
+    return Solution(
+        solver=solver,
+        success=bool(terminal_ok and not violations),
+        status="feasible" if (terminal_ok and not violations) else "infeasible",
+        message=(label + ": " if label else "") + message,
+        cost=cost,
+        cost_parts=parts,
+        time_s=cycle.time_s.copy(),
+        nodes={"soc": soc, "fuel_g": np.concatenate([[0.0], np.cumsum(fuel_rate * dt)])},
+        stages=stages,
+        metrics=metrics,
+        timings_s={"replay": time.perf_counter() - start},
+        settings={"problem": problem.describe()},
+    )
+
+
+def _series(name: str, values, n: int) -> np.ndarray:
+    arr = np.asarray(values, dtype=float).ravel()
+    if arr.size != n:
+        raise ValueError(f"evaluate: {name} has {arr.size} values, the cycle has {n} stages")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ValueError(f"evaluate: {name} is not finite at stage {int(bad[0])}")
+    return arr
+
+
+def _split_factor(input_torque_Nm, em_torque_Nm) -> np.ndarray:
+    """``T_m / T_in``; 1 (electric) where the input shaft carries no torque."""
+    has_torque = np.abs(input_torque_Nm) > 1e-12
+    return np.where(has_torque, em_torque_Nm / np.where(has_torque, input_torque_Nm, 1.0), 1.0)
