@@ -217,6 +217,10 @@ class _Recursion:
             alpha * np.abs(e[None, :] - e[:, None])
             + beta * ((i[None, :] - i[:, None]) / self.dt) ** 2
         )
+        # the same penalty in separated form: event_penalty[e_p, e], ratio_penalty[r_p, r]
+        self.event_penalty = alpha * np.abs(np.arange(2)[None, :] - np.arange(2)[:, None])
+        r = self.ratios
+        self.ratio_penalty = beta * ((r[None, :] - r[:, None]) / self.dt) ** 2
 
     # -- landing cost ---------------------------------------------------------------
     def landing(self, k_next: int, soc_next, slot):
@@ -232,18 +236,21 @@ class _Recursion:
         soc_next = np.asarray(soc_next, dtype=float)
         slot = np.asarray(slot, dtype=np.intp)
         pos = (soc_next - self.soc[0]) * (1.0 / self.grid.soc_step)
-        j = np.clip(pos.astype(np.intp), 0, n - 2)
+        j = pos.astype(np.intp)
+        np.clip(j, 0, n - 2, out=j)
         t = pos - j
+        base = j + slot * n if table.shape[0] > 1 else j
         flat = table.ravel()
-        base = slot * n + j
-        va = flat[base]
-        vb = flat[base + 1]
+        va = flat.take(base)
+        vb = flat.take(base + 1)
         with np.errstate(invalid="ignore"):
             out = va + t * (vb - va)
+        # nodes strictly inside the boundary lines: first_in <= j and j + 1 <= last_in
+        first_in = int(np.searchsorted(self.soc, b.lower, side="left"))
+        last_in = int(np.searchsorted(self.soc, b.upper, side="right")) - 1
         inside = (soc_next >= b.lower - _LANDING_TOL) & (soc_next <= b.upper + _LANDING_TOL)
-        near_edge = (self.soc[j] < b.lower) | (self.soc[j + 1] > b.upper)
-        slow = inside & (~np.isfinite(out) | near_edge)
-        out = np.where(inside & ~slow, out, np.inf)
+        slow = inside & ((j < first_in) | (j >= last_in) | ~np.isfinite(out))
+        out[~inside | slow] = np.inf
         if slow.any():
             ys, qs = soc_next[slow], np.broadcast_to(slot, soc_next.shape)[slow]
             q_count = table.shape[0]
@@ -261,10 +268,9 @@ class _Recursion:
         return out
 
     def battery_ok(self, step) -> np.ndarray:
+        """Power and current limits; the SOC window is enforced by the boundary lines."""
         ok = None
-        for name, margin in step.margins(self.battery).items():
-            if name.startswith("soc_next"):
-                continue  # the boundary lines already lie inside the window
+        for margin in step.current_margins(self.battery).values():
             this = margin >= 0
             ok = this if ok is None else ok & this
         return ok
@@ -311,7 +317,7 @@ class _Recursion:
             self.battery, soc_nodes[:, None], self.t.power_W[k, cand][None, :], self.dt
         )
         ok = self.battery_ok(step)
-        slot = self.control_slot[cand] if self.n_slots > 1 else np.zeros(cand.size, np.intp)
+        slot = self.control_slot[k, cand] if self.n_slots > 1 else np.zeros(cand.size, np.intp)
         land = self.landing(k + 1, step.soc_next, slot[None, :])
         cost = np.where(ok, self.t.fuel_g[k, cand][None, :] + land, np.inf)
         if self.formulation == "single":
@@ -334,35 +340,42 @@ class _Recursion:
 
     def _backward_stage(self, k: int) -> None:
         cand = self._candidates(k)
-        s = self.soc
-        if self.formulation == "basic":
-            best, arg = self._basic_stage(k, cand)
-            value = best[None, :]
-            policy = arg[None, :]
-        elif self.formulation == "single":
-            cost, _ = self._stage_costs(k, cand, s)
-            arg = np.argmin(cost, axis=1)
-            value = cost[np.arange(s.size), arg][None, :]
-            policy = cand[arg][None, :]
-        else:
-            value, policy = self._exact_stage(k, cand)
+        lines = self._boundary_lines(k, cand)
+        # only nodes between the boundary lines can have a finite cost-to-go
+        lower, upper = lines["lower"][0], lines["upper"][0]
+        inside = np.flatnonzero(
+            (self.soc >= lower - _LANDING_TOL) & (self.soc <= upper + _LANDING_TOL)
+        )
+        s = self.soc[inside]
+        value = np.full((self.n_slots, self.soc.size), np.inf)
+        policy = np.zeros((self.n_slots, self.soc.size), dtype=np.intp)
+        if s.size:
+            if self.formulation == "basic":
+                best, arg = self._basic_stage(k, cand, s)
+                value[0, inside], policy[0, inside] = best, arg
+            elif self.formulation == "single":
+                cost, _ = self._stage_costs(k, cand, s)
+                arg = np.argmin(cost, axis=1)
+                value[0, inside] = cost[np.arange(s.size), arg]
+                policy[0, inside] = cand[arg]
+            else:
+                value[:, inside], policy[:, inside] = self._exact_stage(k, cand, s)
         self.value[k] = value
         self.policy[k] = policy
         if self.formulation == "single":
             self._store_maps(k, policy[0], np.isfinite(value[0]))
-        self.bounds[k] = self._boundary(k, cand)
+        self.bounds[k] = self._boundary_values(k, cand, lines)
         finite = np.isfinite(value).any(axis=0)
         self.feasible_summary.append(
             (
                 k,
                 float(finite.mean()),
-                float(s[finite].min()) if finite.any() else math.nan,
-                float(s[finite].max()) if finite.any() else math.nan,
+                float(self.soc[finite].min()) if finite.any() else math.nan,
+                float(self.soc[finite].max()) if finite.any() else math.nan,
             )
         )
 
-    def _basic_stage(self, k: int, cand: np.ndarray):
-        s = self.soc
+    def _basic_stage(self, k: int, cand: np.ndarray, s: np.ndarray):
         if not self._nonincreasing(k + 1):
             cost, _ = self._stage_costs(k, cand, s)
             arg = np.argmin(cost, axis=1)
@@ -437,10 +450,9 @@ class _Recursion:
             return False
         return bool(np.all(np.diff(seq) <= 1e-12 * (1.0 + np.abs(seq[:-1]))))
 
-    def _exact_stage(self, k: int, cand: np.ndarray):
-        s = self.soc
+    def _exact_stage(self, k: int, cand: np.ndarray, s: np.ndarray):
         cost, _ = self._stage_costs(k, cand, s)  # (nodes, candidates)
-        slot = self.control_slot[cand]
+        slot = self.control_slot[k, cand]
         # pass 1: best control of every (e, r) group at every node
         order = np.argsort(slot, kind="stable")
         slot_sorted = slot[order]
@@ -454,12 +466,29 @@ class _Recursion:
         first = np.where(is_best, pos, cand.size)
         group_arg = np.minimum.reduceat(first, starts, axis=1)
         group_ctrl = cand[order][np.minimum(group_arg, cand.size - 1)]
-        # pass 2: add the penalty of every previous slot and minimise over groups
-        total = group_best[None, :, :] + self.penalty[:, None, groups]  # (slots, nodes, groups)
-        arg = np.argmin(total, axis=2)
-        value = np.take_along_axis(total, arg[..., None], axis=2)[..., 0]
-        policy = group_ctrl[np.arange(s.size)[None, :], arg]
-        return value, policy
+        # pass 2: J(s, e_p, r_p) = min_e [alpha |e - e_p| + min_r (G(s, e, r) + ratio pen.)];
+        # the penalty separates in e and r, so minimise over r first for each e
+        nr = self.n_ratio
+        dense = np.full((s.size, 2 * nr), np.inf)
+        dense[:, groups] = group_best
+        ctrl = np.zeros((s.size, 2 * nr), dtype=np.intp)
+        ctrl[:, groups] = group_ctrl
+        dense = dense.reshape(s.size, 2, nr)
+        # inner[s, e, r_p, r] = G(s, e, r) + beta ((i_r - i_rp) / dt)^2
+        inner = dense[:, :, None, :] + self.ratio_penalty[None, None, :, :]
+        r_best = np.argmin(inner, axis=3)  # (s, e, r_p)
+        h = np.take_along_axis(inner, r_best[..., None], axis=3)[..., 0]
+        # outer over e for each e_p: (s, e_p, e, r_p)
+        outer = h[:, None, :, :] + self.event_penalty[None, :, :, None]
+        e_best = np.argmin(outer, axis=2)  # (s, e_p, r_p)
+        value = np.take_along_axis(outer, e_best[:, :, None, :], axis=2)[:, :, 0, :]
+        r_choice = np.take_along_axis(
+            r_best[:, None, :, :].repeat(2, axis=1), e_best[:, :, None, :], axis=2
+        )[:, :, 0, :]
+        q_choice = e_best * nr + r_choice  # (s, e_p, r_p)
+        policy = np.take_along_axis(ctrl, q_choice.reshape(s.size, -1), axis=1)
+        # slot layout q_prev = e_p * n_ratio + r_p
+        return value.reshape(s.size, -1).T.copy(), policy.T.copy()
 
     def _store_maps(self, k: int, policy: np.ndarray, finite: np.ndarray) -> None:
         e = self.t.engine_on[k, policy].astype(float)
@@ -470,49 +499,59 @@ class _Recursion:
             e, i = e[nearest], i[nearest]
         self.map_engine[k], self.map_ratio[k] = e, i
 
-    def _boundary(self, k: int, cand: np.ndarray) -> _Boundary:
-        """Lowest/highest SOC from which the next stage's boundary lines are reachable."""
+    def _boundary_lines(self, k: int, cand: np.ndarray) -> dict:
+        """Lowest/highest SOC from which the next stage's boundary lines are reachable.
+
+        For every candidate control the battery step is inverted by fixed-point
+        iteration (``s = target + I(s, P) dt / 3600 Q``; ``dI/ds`` is tiny, so four
+        iterations reach round-off); the extreme over the feasible candidates is
+        the line, the candidates reaching it (``ties``) define its cost.
+        """
         nxt = self.bounds[k + 1]
         power = self.t.power_W[k, cand]
         cap = self.dt / (3600.0 * self.battery.capacity_Ah)
         out = {}
         for side, target in (("lower", nxt.lower), ("upper", nxt.upper)):
             start = np.full(cand.size, target)
-            for _ in range(4):  # s = target + I(s, P) dt / 3600 Q; contraction ~ 1e-5
+            for _ in range(4):
                 start = target + battery_step(self.battery, start, power, self.dt).current_A * cap
             step = battery_step(self.battery, start, power, self.dt)
             ok = self.battery_ok(step)
             if not ok.any():
-                out[side] = None
-                continue
+                raise DPInfeasibleError(
+                    f"stage {k} (t = {self.problem.cycle.time_s[k]:g} s): the terminal set "
+                    "cannot be reached from any SOC"
+                )
             j = np.flatnonzero(ok)
             pick = j[np.argmin(start[j])] if side == "lower" else j[np.argmax(start[j])]
-            extreme = start[pick]
+            extreme = float(start[pick])
             ties = j[np.abs(start[j] - extreme) <= 1e-12]
-            out[side] = (extreme, ties)
-        if out["lower"] is None or out["upper"] is None:
-            raise DPInfeasibleError(f"stage {k}: the terminal set cannot be reached from any SOC")
+            edge = self.soc[0] if side == "lower" else self.soc[-1]
+            beyond = extreme <= edge if side == "lower" else extreme >= edge
+            out[side] = (edge if beyond else extreme, ties, beyond)
+        if out["lower"][0] > out["upper"][0]:
+            raise DPInfeasibleError(f"stage {k}: the feasible SOC interval is empty")
+        return out
+
+    def _boundary_values(self, k: int, cand: np.ndarray, lines: dict) -> _Boundary:
+        """Cost-to-go on the boundary lines (per slot)."""
+        nxt = self.bounds[k + 1]
         values = self.value[k]
         result = {}
-        for side, (extreme, ties) in out.items():
-            grid_edge = self.soc[0] if side == "lower" else self.soc[-1]
-            edge_index = 0 if side == "lower" else -1
-            beyond = extreme <= grid_edge if side == "lower" else extreme >= grid_edge
-            if beyond:  # the line leaves the grid: the edge node is interior
-                result[side] = (grid_edge, values[:, edge_index].copy())
+        for side, (_position, ties, beyond) in lines.items():
+            if beyond:  # the line leaves the grid: the edge node is an ordinary node
+                result[side] = values[:, 0 if side == "lower" else -1].copy()
                 continue
             next_value = nxt.value_lower if side == "lower" else nxt.value_upper
             ctrl = cand[ties]
             fuel = self.t.fuel_g[k, ctrl]
             if self.n_slots > 1:
-                q = self.control_slot[ctrl]
+                q = self.control_slot[k, ctrl]
                 total = fuel[None, :] + self.penalty[:, q] + next_value[q][None, :]
             else:
                 total = (fuel + next_value[0])[None, :]
-            result[side] = (extreme, total.min(axis=1))
-        return _Boundary(
-            result["lower"][0], result["upper"][0], result["lower"][1], result["upper"][1]
-        )
+            result[side] = total.min(axis=1)
+        return _Boundary(lines["lower"][0], lines["upper"][0], result["lower"], result["upper"])
 
     # -- forward -------------------------------------------------------------------
     def forward(self, mode: str) -> tuple[np.ndarray, np.ndarray]:
@@ -539,7 +578,7 @@ class _Recursion:
                 cost, _ = self._stage_costs(k, cand, np.array([soc]))
                 cost = cost[0]
                 if self.formulation == "exact":
-                    cost = cost + self.penalty[q_prev, self.control_slot[cand]]
+                    cost = cost + self.penalty[q_prev, self.control_slot[k, cand]]
                 elif self.formulation == "single":
                     cost = (
                         cost
@@ -554,7 +593,7 @@ class _Recursion:
                     )
                 u_k, i_k = self.t.split[cand[j]], self.t.ratio[cand[j]]
                 if q_prev is not None:
-                    q_prev = int(self.control_slot[cand[j]])
+                    q_prev = int(self.control_slot[k, cand[j]])
                 e_prev = int(self.t.engine_on[k, cand[j]])
                 i_prev = i_k
             split[k], ratio[k] = u_k, i_k

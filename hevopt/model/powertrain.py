@@ -166,13 +166,19 @@ class BatteryStep:
     current_A: Any
     soc_next: Any
 
-    def margins(self, battery: Battery) -> dict[str, Any]:
-        """Battery margins (>= 0 feasible): power limit, current limits, SOC window."""
+    def current_margins(self, battery: Battery) -> dict[str, Any]:
+        """Power and current margins (>= 0 feasible), without the SOC window."""
         return {
             "battery_power_discriminant": self.discriminant_V2
             / (self.open_circuit_voltage_V * self.open_circuit_voltage_V),
             "battery_current_max": battery.current_max_A - self.current_A,
             "battery_current_min": self.current_A - battery.current_min_A,
+        }
+
+    def margins(self, battery: Battery) -> dict[str, Any]:
+        """Battery margins (>= 0 feasible): power limit, current limits, SOC window."""
+        return {
+            **self.current_margins(battery),
             "soc_next_max": battery.soc_max - self.soc_next,
             "soc_next_min": self.soc_next - battery.soc_min,
         }
