@@ -74,7 +74,7 @@ class DPInfeasibleError(RuntimeError):
     """The problem has no feasible solution on the chosen grid (names the stage)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class HEVGrid:
     """DP grids. Defaults: the reference grid of the DP issue.
 
@@ -90,7 +90,9 @@ class HEVGrid:
 
     def __post_init__(self):
         if not (self.soc_step > 0 and self.n_split >= 2 and self.n_ratio >= 2):
-            raise ValueError(f"invalid DP grid {self}")
+            raise ValueError(f"invalid DP grid {self}: need soc_step > 0, >= 2 splits and ratios")
+        if not self.split_min < self.split_max:
+            raise ValueError(f"invalid DP grid {self}: split_min must be < split_max")
 
     def soc_nodes(self, problem: EMSProblem) -> np.ndarray:
         b = problem.vehicle.battery
@@ -199,8 +201,16 @@ class _Boundary:
 class _Recursion:
     """Backward recursion and forward pass shared by the three formulations."""
 
-    def __init__(self, problem: EMSProblem, grid: HEVGrid, formulation: str, tables: StageTables):
+    def __init__(
+        self,
+        problem: EMSProblem,
+        grid: HEVGrid,
+        formulation: str,
+        tables: StageTables,
+        pareto_pruning: bool = True,
+    ):
         self.problem, self.grid, self.formulation, self.t = problem, grid, formulation, tables
+        self.pareto_pruning = pareto_pruning
         self.battery = problem.vehicle.battery
         self.dt = problem.cycle.dt_s
         self.soc = grid.soc_nodes(problem)
@@ -376,7 +386,7 @@ class _Recursion:
         )
 
     def _basic_stage(self, k: int, cand: np.ndarray, s: np.ndarray):
-        if not self._nonincreasing(k + 1):
+        if not (self.pareto_pruning and self._nonincreasing(k + 1)):
             cost, _ = self._stage_costs(k, cand, s)
             arg = np.argmin(cost, axis=1)
             return cost[np.arange(s.size), arg], cand[arg]
@@ -631,6 +641,7 @@ def solve(
     forward: str = "value",
     progress: bool = True,
     store_cost_to_go: bool = False,
+    pareto_pruning: bool = True,
 ) -> Solution:
     """Solve the HEV problem by DP.
 
@@ -649,6 +660,9 @@ def solve(
         Show a progress bar on stderr.
     store_cost_to_go : bool
         Keep the cost-to-go tables in ``solution.diagnostics["cost_to_go"]``.
+    pareto_pruning : bool
+        Use the exact Pareto pruning of ``basic`` (see the module docstring);
+        False searches every control at every node (for checking the pruning).
 
     Returns
     -------
@@ -673,6 +687,7 @@ def solve(
         "forward": forward,
         "grid": asdict(grid),
         "boundary": "line",
+        "pareto_pruning": pareto_pruning,
         "problem": problem.describe(),
         "approximation": (
             "single-state drivability: penalties against the next stage's stored control "
@@ -684,7 +699,7 @@ def solve(
     try:
         tables = stage_tables(problem, grid)
         timings["precompute"] = time.perf_counter() - t0
-        rec = _Recursion(problem, grid, formulation, tables)
+        rec = _Recursion(problem, grid, formulation, tables, pareto_pruning)
         t1 = time.perf_counter()
         rec.backward(progress)
         timings["backward"] = time.perf_counter() - t1

@@ -21,10 +21,10 @@ from hevopt.model.components import Vehicle, default_vehicle
 GASOLINE_DENSITY_G_PER_L = 745.0
 """Density used for l/100 km (EN 228 gasoline, 720-775 g/l at 15 C)."""
 
-DEFAULT_ALPHA_G = 1.0
+DEFAULT_ALPHA_G = 0.5
 """Default engine-event weight (g per on or off event); see ``benchmarks/tradeoff.py``."""
 
-DEFAULT_BETA_G_S2 = 2.0
+DEFAULT_BETA_G_S2 = 0.2
 """Default ratio-rate weight (g s^2); see ``benchmarks/tradeoff.py``."""
 
 

@@ -1,0 +1,134 @@
+# SPDX-License-Identifier: MIT
+"""The HEV DP formulations against independent references.
+
+References: the same recursion without pruning (exactness of the Pareto
+pruning), the basic formulation (exact with alpha = beta = 0), the replayed
+rollout (cost-to-go at the initial state), a refined grid (convergence), and the
+single-state approximation (the exact formulation can never be worse).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hevopt import cycles
+from hevopt.dp.hev import HEVGrid, solve
+from hevopt.model.ems import EMSProblem
+
+COARSE = HEVGrid(soc_step=0.004, n_split=21, n_ratio=21)
+SHORT = cycles.load("udds").head(250)
+
+
+def _problem(cycle=SHORT, alpha=0.5, beta=0.2, **kw):
+    return EMSProblem(cycle, alpha_g=alpha, beta_g_s2=beta, **kw)
+
+
+def test_pareto_pruning_is_exact():
+    """Pruned and exhaustive searches give the same cost-to-go (to round-off)."""
+    p = _problem()
+    pruned = solve(p, "basic", COARSE, progress=False, store_cost_to_go=True)
+    full = solve(p, "basic", COARSE, progress=False, store_cost_to_go=True, pareto_pruning=False)
+    assert pruned.diagnostics["pruned_stages"] > 0.8 * SHORT.n_stages
+    a, b = pruned.diagnostics["cost_to_go"], full.diagnostics["cost_to_go"]
+    assert np.array_equal(np.isinf(a), np.isinf(b))
+    finite = np.isfinite(a)
+    np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=1e-12)
+    assert pruned.cost == pytest.approx(full.cost, rel=1e-12)
+
+
+def test_exact_without_penalties_reproduces_basic():
+    """Tolerance 1e-9: the same Bellman values; only ties could differ."""
+    p = _problem(alpha=0.0, beta=0.0)
+    basic = solve(p, "basic", COARSE, progress=False)
+    exact = solve(p, "exact", COARSE, progress=False)
+    assert exact.metrics["cost_to_go_initial"] == pytest.approx(
+        basic.metrics["cost_to_go_initial"], rel=1e-9
+    )
+    assert exact.cost == pytest.approx(basic.cost, rel=1e-6)
+
+
+def test_rollout_equals_cost_to_go():
+    """Replayed cost vs interpolated cost-to-go at s0.
+
+    The gap is the interpolation error of the cost-to-go between SOC nodes
+    (landings are off-grid) plus the forward pass re-optimising off-grid states:
+    0.35 % measured on a 0.004 SOC grid, 0.07 % on 0.001 (a 250 s cycle). The
+    tolerances, 0.5 % and 0.2 %, are the DP accuracy the issue asks for and a
+    finer-grid bound; the gap is not monotone in the step (the control grid is
+    fixed), so no order is asserted.
+    """
+    p = _problem(alpha=0.0, beta=0.0)
+    gaps = []
+    for step in (0.004, 0.001):
+        sol = solve(p, "basic", HEVGrid(soc_step=step, n_split=21, n_ratio=21), progress=False)
+        gaps.append(abs(sol.cost - sol.metrics["cost_to_go_initial"]) / sol.cost)
+    assert gaps[0] < 5e-3
+    assert gaps[1] < 2e-3
+
+
+@pytest.mark.parametrize("alpha,beta", [(0.5, 0.2), (2.0, 1.0)])
+def test_exact_never_worse_than_single(alpha, beta):
+    p = _problem(alpha=alpha, beta=beta)
+    single = solve(p, "single", COARSE, progress=False)
+    exact = solve(p, "exact", COARSE, progress=False)
+    assert single.success and exact.success
+    assert "approximation" in single.settings["approximation"]
+    # true (replayed) multi-criteria cost; 1e-3 relative allows the off-grid
+    # interpolation error both carry
+    assert exact.cost <= single.cost * (1 + 1e-3)
+
+
+def test_grid_convergence_of_basic():
+    """Refining SOC and control grids changes the optimum less each time."""
+    p = _problem(alpha=0.0, beta=0.0)
+    grids = [
+        HEVGrid(soc_step=0.004, n_split=11, n_ratio=11),
+        HEVGrid(soc_step=0.002, n_split=21, n_ratio=21),
+        HEVGrid(soc_step=0.001, n_split=41, n_ratio=41),
+    ]
+    costs = [solve(p, "basic", g, progress=False).cost for g in grids]
+    assert abs(costs[2] - costs[1]) < abs(costs[1] - costs[0])
+    assert costs[2] <= costs[0]  # finer control grids can only help (within SOC error)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["udds", "hwfet", "nedc", "wltc"])
+def test_terminal_soc_on_every_cycle(name):
+    """All formulations meet |s_N - s0| <= 1e-3 and stay in the SOC window.
+
+    Basic at the default (reference) grid; the drivability formulations at a
+    coarser grid to keep the suite fast (the full-grid figures are in
+    ``benchmarks/bench_dp.py``).
+    """
+    cycle = cycles.load(name)
+    runs = [("basic", HEVGrid())]
+    runs += [(f, HEVGrid(soc_step=0.004, n_split=21, n_ratio=21)) for f in ("single", "exact")]
+    for formulation, grid in runs:
+        sol = solve(_problem(cycle), formulation, grid, progress=False)
+        assert sol.success, sol.message
+        assert abs(sol.metrics["soc_error"]) <= 1e-3
+        soc = sol.nodes["soc"]
+        assert soc.min() >= 0.4 - 1e-12 and soc.max() <= 0.8 + 1e-12
+
+
+def test_policy_forward_mode_reports_final_error():
+    p = _problem()
+    sol = solve(p, "exact", COARSE, forward="policy", progress=False)
+    assert sol.settings["forward"] == "policy"
+    assert np.isfinite(sol.metrics["soc_error"])
+    assert abs(sol.metrics["soc_error"]) < 0.02
+
+
+def test_unreachable_terminal_set_names_the_stage():
+    p = _problem(cycles.load("udds").head(40), soc_final=0.79)
+    sol = solve(p, "basic", COARSE, progress=False)
+    assert not sol.success and sol.status == "infeasible"
+    assert "stage" in sol.message and "0.6" in sol.message
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="formulation"):
+        solve(_problem(), "fancy", COARSE)
+    with pytest.raises(ValueError, match="forward"):
+        solve(_problem(), "basic", COARSE, forward="backward")
