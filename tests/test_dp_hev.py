@@ -132,3 +132,20 @@ def test_bad_arguments():
         solve(_problem(), "fancy", COARSE)
     with pytest.raises(ValueError, match="forward"):
         solve(_problem(), "basic", COARSE, forward="backward")
+
+
+def test_specialised_solver_matches_generic_engine():
+    """Independent implementations (the generic engine fed the plain model, and the
+    specialised HEV recursion with precomputation and pruning) find the same
+    optimum: cost-to-go and replayed cost agree to round-off (1e-9)."""
+    from hevopt.dp import engine
+    from hevopt.dp.hev_generic import generic_basic_problem
+
+    p = _problem(cycles.load("udds").head(200), alpha=0.0, beta=0.0)
+    fast = solve(p, "basic", COARSE, progress=False)
+    generic = engine.solve(generic_basic_problem(p, COARSE), progress=False)
+    assert generic.success, generic.message
+    assert generic.metrics["cost_to_go_initial"] == pytest.approx(
+        fast.metrics["cost_to_go_initial"], rel=1e-9
+    )
+    assert generic.cost == pytest.approx(fast.cost, rel=1e-9)

@@ -1,0 +1,131 @@
+# SPDX-License-Identifier: MIT
+"""DP speed and memory at the reference grid, against a straightforward baseline.
+
+Reference grid (the DP issue): SOC 0.4-0.8 in steps of 0.001 (401 nodes), split
+factor 41 points on [-1, 1], ratio 41 points. Measured in the same run:
+
+* ``basic`` and ``exact`` (and optionally ``single``) of :mod:`hevopt.dp.hev`;
+* the straightforward implementation: the generic engine fed the plain model
+  (:mod:`hevopt.dp.hev_generic`), which evaluates the full state x control grid
+  through the model at every stage, no precomputation, no pruning.
+
+Each solve runs in a fresh subprocess so that its peak resident memory is its
+own; figures are medians over ``--repeat`` runs. Targets: basic < 5 s, exact
+< 60 s, peak memory < 2 GB on the 2-core machine. Also prints the terminal-SOC
+error of each formulation on each requested cycle. Run::
+
+    python benchmarks/bench_dp.py [--cycles udds] [--repeat 3] [--baseline-duration S]
+
+``--baseline-duration`` runs the baseline on the first S seconds only and
+scales its time by the stage count (stated in the output) when the full run is
+too long for the session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+
+CHILD = r"""
+import json, resource, sys, time
+from hevopt import cycles
+from hevopt.dp import engine
+from hevopt.dp.hev import HEVGrid, solve
+from hevopt.dp.hev_generic import generic_basic_problem
+from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
+kind, cycle_name, duration = sys.argv[1], sys.argv[2], float(sys.argv[3])
+cycle = cycles.load(cycle_name)
+if duration > 0:
+    cycle = cycle.head(duration)
+problem = EMSProblem(cycle, alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2)
+grid = HEVGrid()
+t = time.perf_counter()
+if kind == "baseline":
+    sol = engine.solve(generic_basic_problem(problem, grid), progress=False)
+else:
+    sol = solve(problem, kind, grid, progress=False)
+elapsed = time.perf_counter() - t
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"time_s": elapsed, "peak_bytes": peak, "success": sol.success,
+                  "cost": sol.cost, "soc_error": sol.metrics.get("soc_error"),
+                  "n_stages": cycle.n_stages}))
+"""
+
+
+def run(kind: str, cycle: str, duration: float) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, kind, cycle, str(duration)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description="DP benchmark at the reference grid")
+    parser.add_argument("--cycles", default="udds")
+    parser.add_argument("--formulations", default="basic,exact")
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--baseline-duration", type=float, default=0.0)
+    parser.add_argument("--no-baseline", action="store_true")
+    parser.add_argument("--json", help="write the figures here")
+    args = parser.parse_args()
+    report = {}
+    for cycle in args.cycles.split(","):
+        rows = {}
+        for kind in args.formulations.split(","):
+            runs = [run(kind, cycle, 0.0) for _ in range(args.repeat)]
+            rows[kind] = {
+                "time_s": statistics.median(r["time_s"] for r in runs),
+                "peak_MB": max(r["peak_bytes"] for r in runs) / 1e6,
+                "soc_error": runs[0]["soc_error"],
+                "cost": runs[0]["cost"],
+                "success": all(r["success"] for r in runs),
+                "n_stages": runs[0]["n_stages"],
+            }
+        if not args.no_baseline and cycle == args.cycles.split(",")[0]:
+            runs = [run("baseline", cycle, args.baseline_duration) for _ in range(1)]
+            scale = rows["basic"]["n_stages"] / runs[0]["n_stages"] if "basic" in rows else 1.0
+            rows["baseline"] = {
+                "time_s": runs[0]["time_s"] * scale,
+                "measured_time_s": runs[0]["time_s"],
+                "measured_stages": runs[0]["n_stages"],
+                "scaled_by_stages": scale != 1.0,
+                "peak_MB": runs[0]["peak_bytes"] / 1e6,
+                "cost": runs[0]["cost"],
+                "success": runs[0]["success"],
+            }
+        report[cycle] = rows
+        print(f"\n{cycle} (reference grid 401 x 41 x 41, median of {args.repeat})")
+        print(f"{'solver':>10} {'time s':>9} {'peak MB':>9} {'SOC err':>10} {'cost g':>10} ok")
+        for kind, r in rows.items():
+            note = ""
+            if kind == "baseline":
+                note = (
+                    f"  (measured {r['measured_time_s']:.1f} s on {r['measured_stages']} stages,"
+                    " scaled)"
+                    if r["scaled_by_stages"]
+                    else ""
+                )
+            err = r.get("soc_error")
+            err_text = f"{err:+.2e}" if isinstance(err, float) else "-"
+            print(
+                f"{kind:>10} {r['time_s']:9.2f} {r['peak_MB']:9.0f} {err_text:>10} "
+                f"{r['cost']:10.3f} {r['success']}{note}"
+            )
+        if "baseline" in rows:
+            for kind in rows:
+                if kind != "baseline":
+                    ratio = rows["baseline"]["time_s"] / rows[kind]["time_s"]
+                    print(f"  baseline / {kind}: {ratio:.1f}x")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

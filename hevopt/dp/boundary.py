@@ -1,0 +1,546 @@
+# SPDX-License-Identifier: MIT
+"""Cost-to-go representations and the final-state-constraint methods of the DP.
+
+A :class:`CostToGo` is the cost-to-go of one stage as seen by the landings of
+the stage before: :meth:`CostToGo.landing` returns the cost of landing at given
+(off-grid) states, ``+inf`` where the landing is infeasible. Three kinds, one per
+``boundary`` option of :func:`hevopt.dp.engine.solve`:
+
+``none`` (:class:`NaiveCostToGo`)
+    Plain infinities with the strict interpolation rule of
+    :func:`hevopt.dp.interp.multilinear`. Kept for teaching: on a coarse grid the
+    feasible set near a terminal box can only grow by whole grid cells, which
+    biases the optimum or leaves no feasible path at all.
+
+``line`` (:class:`LineCostToGo`), one continuous state
+    DPM's boundary-line method (Sundström, Ambühl and Guzzella 2010, "On
+    implementation of dynamic programming for optimal control problems with
+    final state constraints", Oil Gas Sci. Technol. 65(1)). At every stage and
+    for every discrete slot the exact lowest and highest state from which the
+    terminal box is reachable (the boundary lines) are stored with the
+    cost-to-go and the optimal control on them. Landings outside the lines are
+    infeasible; between a line and the first grid node inside it the cost-to-go
+    is interpolated between the two (:func:`hevopt.dp.interp.boundary_line_1d`).
+    The lines are found by :func:`line_candidates` (where does the landing of
+    each control cross the next stage's lines, from the model evaluated on the
+    grid) and :func:`illinois` (refine the crossing on the model itself); the
+    line's cost-to-go is the Bellman minimum evaluated at the line point (see
+    :func:`hevopt.dp.engine.line_stage`). Details of the rule used here:
+
+    * the partner of a line point is the first grid node strictly inside the
+      lines, with its own value: if that node is infinite (a hole next to the
+      line), the segment is infeasible except at the line point itself, rather
+      than bridged to a farther node;
+    * landings up to ``boundary_tol`` grid steps (default 1e-6) outside a line
+      count as on it (round-off of the root finding);
+    * only crossings of the next stage's lines are located inside a cell; an
+      edge of the feasible set caused by a model margin (e.g. a current limit
+      that depends on the state) is resolved at grid resolution, as in DPM;
+    * a terminal box narrower than what one control step moves the state is
+      ill-posed with gridded controls (the feasible set is then a scatter of
+      points): give the box at least that width.
+
+``levelset`` (:class:`LevelSetCostToGo`), any number of continuous states
+    The level-set method (Elbert, Ebbesen and Guzzella 2013, "Implementation of
+    dynamic programming for n-dimensional optimal control problems with final
+    state constraints", IEEE TCST 21(3)). A second value function ``I`` carries
+    the smallest achievable terminal-set violation, signed (negative inside
+    the box) and measured in grid steps, so that its linear interpolation
+    locates the edge of the feasible set inside a grid cell. Exact rule used
+    here:
+
+    * ``I_N(x) = max_i max((lo_i - x_i) / h_i, (x_i - hi_i) / h_i)`` over the
+      boxed states (``h_i`` the smallest grid step), ``J_N(x)`` = terminal cost
+      at every node (no infinity for the box).
+    * A landing ``y`` is feasible when ``I_{k+1}(y) <= tol`` (``tol`` in grid
+      steps, default 1e-6), with ``I`` interpolated by the strict rule.
+    * At a node, ``J_k`` is the minimum over the feasible controls; where no
+      control is feasible, ``J_k`` and the policy are those of the control that
+      minimises ``I_{k+1}`` (ties broken by cost), as in Elbert et al., so ``J``
+      stays finite and smooth across the edge of the feasible set.
+      ``I_k = min_u I_{k+1}(f(x, u))``.
+    * Only path infeasibility (model margins, grid bounds) makes ``J`` and
+      ``I`` infinite; there the strict rule applies, as in the naive method.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from hevopt.dp import interp
+
+
+class CostToGo:
+    """Cost-to-go of one stage (base class; see the module docstring).
+
+    Attributes
+    ----------
+    values : numpy.ndarray
+        ``values[slot, i_1, ..., i_m]`` at the grid nodes (``+inf`` infeasible).
+    grids : list of numpy.ndarray
+        The continuous grids.
+    policy : numpy.ndarray of int or None
+        Flat index of the optimal control at each node (-1 where none).
+    """
+
+    method = "base"
+
+    def __init__(self, values: np.ndarray, grids: Sequence[np.ndarray], policy=None):
+        self.values = values
+        self.grids = list(grids)
+        self.policy = policy
+
+    def landing(self, points: Sequence[np.ndarray], slot) -> np.ndarray:
+        """Cost-to-go at the landing states ``points`` (one array per continuous state).
+
+        Points must lie inside the grid; ``slot`` is the discrete slot of each point.
+        Returns ``+inf`` where the landing is infeasible.
+        """
+        raise NotImplementedError
+
+    def nbytes(self) -> int:
+        """Memory held by the stored maps, in bytes."""
+        total = 0
+        for value in vars(self).values():
+            if isinstance(value, np.ndarray):
+                total += value.nbytes
+        return total
+
+    def feasible_nodes(self) -> np.ndarray:
+        """Boolean table of the nodes from which the terminal set is reachable."""
+        return np.isfinite(self.values)
+
+    def _policy_tables(self, control_values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if self.policy is None:
+            raise ValueError("this cost-to-go was stored without its policy map")
+        has = self.policy >= 0
+        index = np.where(has, self.policy, 0)
+        return {
+            name: np.where(has, np.asarray(grid)[index], np.nan)
+            for name, grid in control_values.items()
+        }
+
+    def control(
+        self,
+        points: Sequence[np.ndarray],
+        slot,
+        control_values: Mapping[str, np.ndarray],
+        nearest: frozenset[str] = frozenset(),
+    ) -> dict[str, np.ndarray]:
+        """Optimal control at off-grid states, interpolated from the policy map.
+
+        Parameters
+        ----------
+        points : sequence of numpy.ndarray
+            Continuous state coordinates.
+        slot : array_like of int
+            Discrete slot (the discrete states are never interpolated).
+        control_values : mapping of name -> numpy.ndarray
+            Value of each control at every flat control index.
+        nearest : frozenset of str
+            Controls taken from the nearest usable node instead of interpolated.
+
+        Returns
+        -------
+        dict of name -> numpy.ndarray
+            Control values, ``nan`` where no usable node is near.
+        """
+        tables = self._policy_tables(control_values)
+        valid_sets = self._control_valid_sets()
+        result = {}
+        for name, table in tables.items():
+            value = np.full(np.broadcast(*points, np.asarray(slot)).shape, np.nan)
+            for valid in valid_sets:
+                if name in nearest:
+                    candidate = interp.nearest_corner(table, self.grids, points, slot, valid)
+                else:
+                    candidate = interp.multilinear_finite(table, self.grids, points, slot, valid)
+                candidate = np.where(np.isfinite(candidate), candidate, np.nan)
+                value = np.where(np.isnan(value), candidate, value)
+            result[name] = value
+        return result
+
+    def _control_valid_sets(self) -> list[np.ndarray]:
+        return [np.isfinite(self.values) & (self.policy >= 0)]
+
+
+class NaiveCostToGo(CostToGo):
+    """Plain infinities, strict multilinear interpolation (``boundary="none"``)."""
+
+    method = "none"
+
+    def landing(self, points, slot):
+        return interp.multilinear(self.values, self.grids, points, slot)
+
+
+class LevelSetCostToGo(CostToGo):
+    """Cost-to-go with a level-set feasibility function (``boundary="levelset"``).
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        Cost-to-go at the nodes, finite wherever the node is path-feasible.
+    level : numpy.ndarray
+        Level-set function (grid steps, <= 0 feasible), same shape.
+    grids : sequence of numpy.ndarray
+        Continuous grids.
+    tol : float
+        Feasibility tolerance on the interpolated level-set value, in grid steps.
+    policy : numpy.ndarray of int, optional
+        Policy map.
+    """
+
+    method = "levelset"
+
+    def __init__(self, values, level, grids, tol: float, policy=None):
+        super().__init__(values, grids, policy)
+        self.level = level
+        self.tol = float(tol)
+
+    def level_at(self, points, slot) -> np.ndarray:
+        """Interpolated level-set value (strict rule: ``+inf`` next to path-infeasible nodes)."""
+        return interp.multilinear(self.level, self.grids, points, slot)
+
+    def raw_cost(self, points, slot) -> np.ndarray:
+        """Interpolated cost-to-go ignoring the terminal set (strict rule)."""
+        return interp.multilinear(self.values, self.grids, points, slot)
+
+    def landing(self, points, slot):
+        level = self.level_at(points, slot)
+        cost = self.raw_cost(points, slot)
+        return np.where(level <= self.tol, cost, np.inf)
+
+    def feasible_nodes(self):
+        return np.isfinite(self.values) & (self.level <= self.tol)
+
+
+class TerminalLevelSet(LevelSetCostToGo):
+    """Stage N of the level-set method, evaluated exactly at the landings.
+
+    The terminal level set (box violation) and the terminal cost are known in
+    closed form, so the landings of stage N - 1 use them directly rather than
+    their grid interpolation: a terminal box thinner than a grid cell is then
+    still found (a piecewise-linear interpolant of the tent-shaped violation
+    would be positive across the whole cell).
+
+    Parameters
+    ----------
+    values, level, grids, tol
+        As in :class:`LevelSetCostToGo` (the tables at the nodes, for reporting).
+    exact_level : callable
+        ``exact_level(points, slot) -> level`` in grid steps.
+    exact_cost : callable
+        ``exact_cost(points, slot) -> terminal cost`` (``+inf`` for excluded slots).
+    """
+
+    def __init__(self, values, level, grids, tol, exact_level, exact_cost):
+        super().__init__(values, level, grids, tol)
+        self._exact_level = exact_level
+        self._exact_cost = exact_cost
+
+    def level_at(self, points, slot):
+        return self._exact_level(points, slot)
+
+    def raw_cost(self, points, slot):
+        return self._exact_cost(points, slot)
+
+    def _control_valid_sets(self):
+        has = self.policy >= 0
+        return [has & (self.level <= self.tol), has]
+
+
+class LineCostToGo(CostToGo):
+    """Cost-to-go between DPM's boundary lines (``boundary="line"``, one continuous state).
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        ``values[slot, i]`` at the grid nodes.
+    grid : numpy.ndarray
+        The continuous grid.
+    lower, upper : numpy.ndarray
+        Boundary lines per slot (``nan`` where the slot's feasible set is empty).
+    value_lower, value_upper : numpy.ndarray
+        Cost-to-go on the lines.
+    tol : float
+        Absolute landing tolerance (state units).
+    policy, policy_lower, policy_upper : numpy.ndarray of int, optional
+        Policy map at the nodes and on the lines.
+    """
+
+    method = "line"
+
+    def __init__(
+        self,
+        values,
+        grid,
+        lower,
+        upper,
+        value_lower,
+        value_upper,
+        tol: float,
+        policy=None,
+        policy_lower=None,
+        policy_upper=None,
+    ):
+        super().__init__(values, [grid], policy)
+        self.lower = lower
+        self.upper = upper
+        self.value_lower = value_lower
+        self.value_upper = value_upper
+        self.tol = float(tol)
+        self.policy_lower = policy_lower
+        self.policy_upper = policy_upper
+
+    def landing(self, points, slot):
+        return interp.boundary_line_1d(
+            self.values,
+            self.grids[0],
+            points[0],
+            slot,
+            self.lower,
+            self.upper,
+            self.value_lower,
+            self.value_upper,
+            self.tol,
+        )
+
+    def control(self, points, slot, control_values, nearest=frozenset()):
+        tables = self._policy_tables(control_values)
+        valid = np.isfinite(self.values) & (self.policy >= 0)
+        slot = np.asarray(slot, dtype=np.intp)
+        partners = interp.boundary_line_weights_1d(
+            valid, self.grids[0], points[0], slot, self.lower, self.upper
+        )
+        result = {}
+        for name, table in tables.items():
+            grid_values = np.asarray(control_values[name])
+            on_line = {
+                1: _policy_value(grid_values, self.policy_lower),
+                2: _policy_value(grid_values, self.policy_upper),
+            }
+            parts = []
+            for kind, index, weight in partners:
+                value = table[slot, index]
+                value = np.where(kind == 1, on_line[1][slot], value)
+                value = np.where(kind == 2, on_line[2][slot], value)
+                parts.append((np.where(weight > 0.0, value, 0.0), weight))
+            (va, wa), (vb, wb) = parts
+            if name in nearest:
+                value = np.where(wa >= wb, va, vb)
+            else:
+                value = wa * va + wb * vb
+            result[name] = np.where(wa + wb > 0.0, value, np.nan)
+        return result
+
+
+def _policy_value(grid_values: np.ndarray, policy) -> np.ndarray:
+    policy = np.asarray(policy)
+    return np.where(policy >= 0, grid_values[np.where(policy >= 0, policy, 0)], np.nan)
+
+
+# --- terminal stage -------------------------------------------------------------------
+
+
+def box_on_grid(grid: np.ndarray, box: tuple[float, float] | None) -> tuple[float, float]:
+    """The terminal box of one state clipped to its grid (``(nan, nan)`` if disjoint)."""
+    if box is None:
+        return float(grid[0]), float(grid[-1])
+    low = max(float(box[0]), float(grid[0]))
+    high = min(float(box[1]), float(grid[-1]))
+    if low > high:
+        return np.nan, np.nan
+    return low, high
+
+
+def terminal_level_set(
+    grids: Sequence[np.ndarray], boxes: Sequence[tuple[float, float] | None], n_slots: int
+) -> np.ndarray:
+    """Signed terminal level-set function ``I_N`` in grid steps (negative inside the box).
+
+    Parameters
+    ----------
+    grids : sequence of numpy.ndarray
+        Continuous grids.
+    boxes : sequence of (low, high) or None
+        Terminal box per continuous state (None: unconstrained).
+    n_slots : int
+        Number of discrete slots (the function does not depend on them).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``I_N[slot, i_1, ..., i_m]``.
+    """
+    mesh = np.meshgrid(*grids, indexing="ij")
+    level = np.full(mesh[0].shape if mesh else (), -1.0)
+    for x, grid, box in zip(mesh, grids, boxes, strict=True):
+        if box is None:
+            continue
+        step = float(np.min(np.diff(grid)))
+        level = np.maximum(level, np.maximum((box[0] - x) / step, (x - box[1]) / step))
+    return np.broadcast_to(level, (n_slots, *level.shape)).copy()
+
+
+# --- boundary-line search -------------------------------------------------------------
+
+
+def line_candidates(
+    grid: np.ndarray,
+    y: np.ndarray,
+    usable: np.ndarray,
+    feasible: np.ndarray,
+    band_low: np.ndarray,
+    band_high: np.ndarray,
+    tol: float,
+) -> dict[str, np.ndarray]:
+    """Lowest and highest state of each (slot, control) that lands on the next feasible set.
+
+    Step 1 of the boundary-line search, from the model evaluated on the grid.
+    Along the state axis, a node is *usable* when its landing has a finite
+    cost-to-go. Between two path-feasible nodes whose landings are on different
+    sides of the next stage's lines (below, inside, above), the landing crosses
+    a line inside the cell; its position is estimated by linear interpolation
+    of the landing state and later refined on the model by :func:`illinois`.
+
+    Parameters
+    ----------
+    grid : numpy.ndarray
+        The continuous grid (``n`` nodes).
+    y : numpy.ndarray
+        Landing state, shape ``(s, n, n_controls)`` for ``s`` slots.
+    usable : numpy.ndarray of bool
+        Landing feasible with a finite cost-to-go, same shape.
+    feasible : numpy.ndarray of bool
+        Path-feasible (margins, grid bounds, valid discrete landing), same shape.
+    band_low, band_high : numpy.ndarray
+        Boundary lines of the landing slot at the next stage, same shape
+        (``nan`` where that slot is empty).
+    tol : float
+        Absolute landing tolerance on the lines.
+
+    Returns
+    -------
+    dict of name -> numpy.ndarray of shape ``(s, n_controls)``
+        ``low``/``high``: the candidate points (``+inf``/``-inf`` when none);
+        ``low_cell``/``high_cell``: the cell of a crossing (-1 when the
+        candidate is a node); ``low_target``/``high_target``: the line value
+        the landing must reach there; ``low_ya``, ``low_yb`` (and ``high_``):
+        the landings at the cell's two nodes.
+    """
+    with np.errstate(invalid="ignore"):
+        below = feasible & (y < band_low - tol)
+        above = feasible & (y > band_high + tol)
+    status = np.full(y.shape, -1, dtype=np.int8)  # -1 unusable
+    status[below] = 0
+    status[usable] = 1
+    status[above] = 2
+    nodes = grid[None, :, None]
+    node_low = np.where(status == 1, nodes, np.inf).min(axis=1)
+    node_high = np.where(status == 1, nodes, -np.inf).max(axis=1)
+    out = {}
+    if grid.size < 2:
+        return out
+    sa, sb = status[:, :-1], status[:, 1:]
+    ya, yb = y[:, :-1], y[:, 1:]
+    xa, xb = grid[None, :-1, None], grid[None, 1:, None]
+    same_band = (band_low[:, :-1] == band_low[:, 1:]) & (band_high[:, :-1] == band_high[:, 1:])
+    both = (sa >= 0) & (sb >= 0) & same_band
+    for side in ("low", "high"):
+        if side == "low":
+            to_low = both & (sa == 0) & (sb >= 1)  # rising through the lower line
+            to_high = both & (sa == 2) & (sb <= 1)  # falling through the upper line
+        else:
+            to_low = both & (sb == 0) & (sa >= 1)  # falling through the lower line
+            to_high = both & (sb == 2) & (sa <= 1)  # rising through the upper line
+        target = np.where(to_low, band_low[:, :-1], band_high[:, :-1])
+        crossing = to_low | to_high
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fraction = np.clip((target - ya) / (yb - ya), 0.0, 1.0)
+        estimate = xa + (xb - xa) * np.where(crossing, fraction, 0.0)
+        if side == "low":
+            cell_value = np.where(crossing, estimate, np.inf)
+            cell = np.argmin(cell_value, axis=1)
+            best = np.take_along_axis(cell_value, cell[:, None, :], axis=1)[:, 0, :]
+            is_cell = best < node_low
+            point = np.where(is_cell, best, node_low)
+        else:
+            cell_value = np.where(crossing, estimate, -np.inf)
+            cell = np.argmax(cell_value, axis=1)
+            best = np.take_along_axis(cell_value, cell[:, None, :], axis=1)[:, 0, :]
+            is_cell = best > node_high
+            point = np.where(is_cell, best, node_high)
+
+        def pick(array, cell=cell):
+            return np.take_along_axis(array, cell[:, None, :], axis=1)[:, 0, :]
+
+        out[side] = point
+        out[f"{side}_cell"] = np.where(is_cell, cell, -1)
+        out[f"{side}_target"] = pick(target)
+        out[f"{side}_ya"] = pick(ya)
+        out[f"{side}_yb"] = pick(yb)
+    return out
+
+
+def illinois(
+    residual: Callable[[np.ndarray], np.ndarray],
+    a: np.ndarray,
+    b: np.ndarray,
+    fa: np.ndarray,
+    fb: np.ndarray,
+    xtol: float,
+    ftol: float,
+    max_iter: int = 60,
+) -> tuple[np.ndarray, int]:
+    """Vectorised Illinois (modified regula falsi) root finding on brackets.
+
+    Parameters
+    ----------
+    residual : callable
+        ``residual(x) -> r`` elementwise for the whole vector ``x`` (``nan``
+        where it cannot be evaluated; those entries keep their last estimate).
+    a, b : numpy.ndarray
+        Bracket ends with ``fa * fb <= 0``.
+    fa, fb : numpy.ndarray
+        Residuals at the bracket ends.
+    xtol, ftol : float
+        Stop when the bracket is shorter than ``xtol`` or ``|r| <= ftol``.
+    max_iter : int
+        Iteration cap (each iteration is one vectorised call of ``residual``).
+
+    Returns
+    -------
+    root : numpy.ndarray
+        Estimates of the roots.
+    evaluations : int
+        Number of calls of ``residual``.
+    """
+    a, b = a.astype(float).copy(), b.astype(float).copy()
+    fa, fb = fa.astype(float).copy(), fb.astype(float).copy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        root = np.where(fb != fa, (a * fb - b * fa) / (fb - fa), 0.5 * (a + b))
+    active = (fa * fb < 0.0) & (np.abs(b - a) > xtol)
+    evaluations = 0
+    for _ in range(max_iter):
+        if not np.any(active):
+            break
+        fr = residual(root)
+        evaluations += 1
+        bad = ~np.isfinite(fr)
+        active &= ~bad
+        done = active & (np.abs(fr) <= ftol)
+        active &= ~done
+        # Illinois update: the retained end's residual is halved when the same end is kept twice
+        flip = active & (fr * fb < 0.0)
+        keep = active & ~flip
+        a = np.where(flip, b, a)
+        fa = np.where(flip, fb, np.where(keep, 0.5 * fa, fa))
+        b = np.where(active, root, b)
+        fb = np.where(active, fr, fb)
+        active &= np.abs(b - a) > xtol
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = np.where(fb != fa, (a * fb - b * fa) / (fb - fa), 0.5 * (a + b))
+        root = np.where(active, step, root)
+    return root, evaluations

@@ -1,0 +1,59 @@
+# SPDX-License-Identifier: MIT
+"""The basic HEV problem posed to the generic DP engine, as any user would.
+
+This is the straightforward implementation: the full (SOC x split x ratio) grid
+is evaluated through :func:`hevopt.model.stage` at every stage, with no
+precomputation and no pruning. It serves two purposes: an independent check of
+the specialised solver in :mod:`hevopt.dp.hev` (same problem, different code:
+both must find the same optimum), and the speed baseline of
+``benchmarks/bench_dp.py``.
+
+The engine-on-only margins are written with ``backend.where`` on the numpy
+engine-on flag, so this model is for DP (numpy) only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hevopt import backend as bk
+from hevopt.dp.hev import HEVGrid
+from hevopt.dp.problem import ContinuousState, Control, Problem, StageOutput
+from hevopt.model.components import ENGINE_ON_MARGINS
+from hevopt.model.ems import EMSProblem
+from hevopt.model.powertrain import stage
+
+
+def generic_basic_problem(problem: EMSProblem, grid: HEVGrid | None = None) -> Problem:
+    """The fuel-only HEV problem as a :class:`hevopt.dp.problem.Problem`."""
+    grid = grid or HEVGrid()
+    vehicle, cycle = problem.vehicle, problem.cycle
+
+    def model(x, u, w, dt_s):
+        r = stage(vehicle, w["speed_mps"], w["accel_mps2"], dt_s, x["soc"], u["split"], u["ratio"])
+        margins = {
+            name: bk.where(r.engine_on > 0, m, 1.0) if name in ENGINE_ON_MARGINS else m
+            for name, m in r.margins.items()
+        }
+        return StageOutput(
+            next_state={"soc": r.soc_next},
+            cost=r.fuel_rate_gps * dt_s,
+            margins=margins,
+            outputs={"engine_on": r.engine_on},
+        )
+
+    tol = problem.soc_tolerance
+    return Problem(
+        model=model,
+        states=[ContinuousState("soc", grid.soc_nodes(problem))],
+        controls=[Control("split", grid.splits()), Control("ratio", grid.ratios(problem))],
+        n_stages=cycle.n_stages,
+        initial_state={"soc": problem.soc_initial},
+        dt_s=cycle.dt_s,
+        exogenous={
+            "speed_mps": np.asarray(cycle.stage_mean_speed_mps),
+            "accel_mps2": np.asarray(cycle.stage_acceleration_mps2),
+        },
+        terminal_box={"soc": (problem.soc_target - tol, problem.soc_target + tol)},
+        name=f"HEV basic on {cycle.name}",
+    )
