@@ -141,9 +141,13 @@ def test_specialised_solver_matches_generic_engine():
     from hevopt.dp import engine
     from hevopt.dp.hev_generic import generic_basic_problem
 
-    p = _problem(cycles.load("udds").head(200), alpha=0.0, beta=0.0)
-    fast = solve(p, "basic", COARSE, progress=False)
-    generic = engine.solve(generic_basic_problem(p, COARSE), progress=False)
+    p = _problem(cycles.load("udds").head(300), alpha=0.0, beta=0.0)
+    grid = HEVGrid(soc_step=0.002, n_split=21, n_ratio=21)
+    fast = solve(p, "basic", grid, progress=False)
+    # no hole filling or backtracking needed here, so both apply the same rule
+    assert fast.diagnostics["bridged_nodes"] == 0
+    assert fast.diagnostics["forward_backtracks"] == 0
+    generic = engine.solve(generic_basic_problem(p, grid), progress=False)
     assert generic.success, generic.message
     assert generic.metrics["cost_to_go_initial"] == pytest.approx(
         fast.metrics["cost_to_go_initial"], rel=1e-9

@@ -68,6 +68,7 @@ from hevopt.solution import Solution
 
 FORMULATIONS = ("basic", "single", "exact")
 _LANDING_TOL = 1e-12  # SOC units: round-off allowance at the boundary lines
+MAX_BACKTRACKS = 2000  # forward-pass steps back before declaring a stage infeasible
 
 
 class DPInfeasibleError(RuntimeError):
@@ -306,6 +307,7 @@ class _Recursion:
         self.bounds[n] = _Boundary(lo, hi, zero, zero)
         self.pruned_stages = 0
         self.redo_nodes = 0
+        self.bridged_nodes = 0
         self.feasible_summary = []
         with Progress(n, f"DP {self.formulation} backward", enabled=progress) as bar:
             for k in range(n - 1, -1, -1):
@@ -370,11 +372,12 @@ class _Recursion:
                 policy[0, inside] = cand[arg]
             else:
                 value[:, inside], policy[:, inside] = self._exact_stage(k, cand, s)
-        self.value[k] = value
         self.policy[k] = policy
         if self.formulation == "single":
             self._store_maps(k, policy[0], np.isfinite(value[0]))
+        self.value[k] = value
         self.bounds[k] = self._boundary_values(k, cand, lines)
+        self.value[k] = self._bridge_holes(value, self.bounds[k])
         finite = np.isfinite(value).any(axis=0)
         self.feasible_summary.append(
             (
@@ -384,6 +387,35 @@ class _Recursion:
                 float(self.soc[finite].max()) if finite.any() else math.nan,
             )
         )
+
+    def _bridge_holes(self, value: np.ndarray, bounds: _Boundary) -> np.ndarray:
+        """Fill infinite nodes strictly between the boundary lines.
+
+        The exact feasible set of one continuous state is an interval (the lines);
+        an infinite node inside it is a hole left by the control grid (no gridded
+        control lands inside a next-stage interval narrower than a grid step). It
+        is filled by linear interpolation between the nearest finite points,
+        boundary points included, instead of cutting the interval in two (which
+        collapses the feasible set on coarse grids). The forward pass evaluates
+        every landing with the model, so a filled node is never taken on trust.
+        """
+        inside = (self.soc > bounds.lower) & (self.soc < bounds.upper)
+        holes = inside[None, :] & ~np.isfinite(value)
+        if not holes.any():
+            return value
+        value = value.copy()
+        for q in np.flatnonzero(holes.any(axis=1)):
+            finite = np.isfinite(value[q]) & inside
+            xs = np.concatenate([[bounds.lower], self.soc[finite], [bounds.upper]])
+            ys = np.concatenate(
+                [[bounds.value_lower[q]], value[q, finite], [bounds.value_upper[q]]]
+            )
+            ok = np.isfinite(ys)
+            if ok.sum() < 1:
+                continue
+            value[q, holes[q]] = np.interp(self.soc[holes[q]], xs[ok], ys[ok])
+        self.bridged_nodes += int(holes.sum())
+        return value
 
     def _basic_stage(self, k: int, cand: np.ndarray, s: np.ndarray):
         if not (self.pareto_pruning and self._nonincreasing(k + 1)):
@@ -580,34 +612,57 @@ class _Recursion:
             q_prev = e_prev * self.n_ratio + r_prev
         split = np.empty(n)
         ratio = np.empty(n)
-        for k in range(n):
-            if mode == "policy":
+        if mode == "policy":
+            for k in range(n):
                 u_k, i_k = self._interpolate_policy(k, soc, q_prev)
-            else:
-                cand = self._candidates(k)
-                cost, _ = self._stage_costs(k, cand, np.array([soc]))
-                cost = cost[0]
-                if self.formulation == "exact":
-                    cost = cost + self.penalty[q_prev, self.control_slot[k, cand]]
-                elif self.formulation == "single":
-                    cost = (
-                        cost
-                        + self.problem.alpha_g * np.abs(self.t.engine_on[k, cand] - e_prev)
-                        + self.problem.beta_g_s2 * ((self.t.ratio[cand] - i_prev) / self.dt) ** 2
-                    )
-                j = int(np.argmin(cost))
-                if not np.isfinite(cost[j]):
+                split[k], ratio[k] = u_k, i_k
+                soc = self._advance(k, soc, u_k, i_k)
+            return split, ratio
+        # value mode: re-optimise at the actual SOC. A landing interpolated between
+        # two feasible nodes can still fall where no gridded control of the next
+        # stage is feasible (typically the last stage and a terminal box narrower
+        # than the landing spacing of the control grid): then step back one stage
+        # and take the next-best control there, up to MAX_BACKTRACKS times.
+        state = [None] * (n + 1)
+        state[0] = (soc, e_prev, i_prev, q_prev)
+        excluded: list[list[int]] = [[] for _ in range(n)]
+        chosen = np.zeros(n, dtype=np.intp)
+        self.backtracks = 0
+        k = 0
+        while k < n:
+            soc, e_prev, i_prev, q_prev = state[k]
+            cand = self._candidates(k)
+            cost, soc_next = self._stage_costs(k, cand, np.array([soc]))
+            cost, soc_next = cost[0], soc_next[0]
+            if self.formulation == "exact":
+                cost = cost + self.penalty[q_prev, self.control_slot[k, cand]]
+            elif self.formulation == "single":
+                cost = (
+                    cost
+                    + self.problem.alpha_g * np.abs(self.t.engine_on[k, cand] - e_prev)
+                    + self.problem.beta_g_s2 * ((self.t.ratio[cand] - i_prev) / self.dt) ** 2
+                )
+            if excluded[k]:
+                cost[excluded[k]] = np.inf
+            j = int(np.argmin(cost))
+            if not np.isfinite(cost[j]):
+                if k == 0 or self.backtracks >= MAX_BACKTRACKS:
                     raise DPInfeasibleError(
                         f"forward pass: no feasible control at stage {k} "
-                        f"(t = {self.problem.cycle.time_s[k]:g} s, SOC {soc:.5f})"
+                        f"(t = {self.problem.cycle.time_s[k]:g} s, SOC {soc:.5f}) after "
+                        f"{self.backtracks} backtracking steps"
                     )
-                u_k, i_k = self.t.split[cand[j]], self.t.ratio[cand[j]]
-                if q_prev is not None:
-                    q_prev = int(self.control_slot[k, cand[j]])
-                e_prev = int(self.t.engine_on[k, cand[j]])
-                i_prev = i_k
-            split[k], ratio[k] = u_k, i_k
-            soc = self._advance(k, soc, u_k, i_k)
+                excluded[k] = []
+                k -= 1
+                excluded[k].append(int(chosen[k]))
+                self.backtracks += 1
+                continue
+            chosen[k] = j
+            c = cand[j]
+            split[k], ratio[k] = self.t.split[c], self.t.ratio[c]
+            q_next = int(self.control_slot[k, c]) if q_prev is not None else None
+            state[k + 1] = (float(soc_next[j]), int(self.t.engine_on[k, c]), ratio[k], q_next)
+            k += 1
         return split, ratio
 
     def _interpolate_policy(self, k: int, soc: float, q_prev):
@@ -740,6 +795,8 @@ def solve(
     replay.diagnostics = {
         "pruned_stages": rec.pruned_stages,
         "full_search_nodes": rec.redo_nodes,
+        "bridged_nodes": rec.bridged_nodes,
+        "forward_backtracks": getattr(rec, "backtracks", 0),
         "table_memory_bytes": int(memory),
         "feasible_set": [
             {"stage": k, "fraction": f, "soc_low": lo, "soc_high": hi}
