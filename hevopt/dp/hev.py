@@ -46,7 +46,9 @@ all controls are searched.
 from __future__ import annotations
 
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -68,6 +70,7 @@ from hevopt.solution import Solution
 
 FORMULATIONS = ("basic", "single", "exact")
 _LANDING_TOL = 1e-12  # SOC units: round-off allowance at the boundary lines
+PARALLEL_MIN_ELEMENTS = 100_000  # (node, control) pairs above which a stage is threaded
 MAX_BACKTRACKS = 2000  # forward-pass steps back before declaring a stage infeasible
 
 
@@ -209,9 +212,12 @@ class _Recursion:
         formulation: str,
         tables: StageTables,
         pareto_pruning: bool = True,
+        threads: int = 1,
     ):
         self.problem, self.grid, self.formulation, self.t = problem, grid, formulation, tables
         self.pareto_pruning = pareto_pruning
+        self.threads = max(int(threads), 1)
+        self.pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.battery = problem.vehicle.battery
         self.dt = problem.cycle.dt_s
         self.soc = grid.soc_nodes(problem)
@@ -324,7 +330,23 @@ class _Recursion:
         return cand
 
     def _stage_costs(self, k: int, cand: np.ndarray, soc_nodes: np.ndarray):
-        """Cost of every (node, candidate) pair, before penalties, and the landings."""
+        """Cost of every (node, candidate) pair, before penalties, and the landings.
+
+        Large blocks are split over the SOC nodes and run on a thread pool: the
+        work is numpy ufuncs on large arrays, which release the GIL, so the two
+        halves use two cores.
+        """
+        if self.pool is not None and soc_nodes.size * cand.size >= PARALLEL_MIN_ELEMENTS:
+            halves = np.array_split(np.arange(soc_nodes.size), self.threads)
+            parts = list(
+                self.pool.map(
+                    lambda rows: self._stage_costs_block(k, cand, soc_nodes[rows]), halves
+                )
+            )
+            return np.vstack([c for c, _ in parts]), np.vstack([n for _, n in parts])
+        return self._stage_costs_block(k, cand, soc_nodes)
+
+    def _stage_costs_block(self, k: int, cand: np.ndarray, soc_nodes: np.ndarray):
         step = battery_step(
             self.battery, soc_nodes[:, None], self.t.power_W[k, cand][None, :], self.dt
         )
@@ -360,7 +382,7 @@ class _Recursion:
         )
         s = self.soc[inside]
         value = np.full((self.n_slots, self.soc.size), np.inf)
-        policy = np.zeros((self.n_slots, self.soc.size), dtype=np.intp)
+        policy = np.zeros((self.n_slots, self.soc.size), dtype=np.int32)
         if s.size:
             if self.formulation == "basic":
                 best, arg = self._basic_stage(k, cand, s)
@@ -697,6 +719,7 @@ def solve(
     progress: bool = True,
     store_cost_to_go: bool = False,
     pareto_pruning: bool = True,
+    threads: int | None = None,
 ) -> Solution:
     """Solve the HEV problem by DP.
 
@@ -718,6 +741,9 @@ def solve(
     pareto_pruning : bool
         Use the exact Pareto pruning of ``basic`` (see the module docstring);
         False searches every control at every node (for checking the pruning).
+    threads : int, optional
+        Threads for the large per-stage blocks (default: the number of CPUs, at
+        most 2; results do not depend on it).
 
     Returns
     -------
@@ -754,7 +780,9 @@ def solve(
     try:
         tables = stage_tables(problem, grid)
         timings["precompute"] = time.perf_counter() - t0
-        rec = _Recursion(problem, grid, formulation, tables, pareto_pruning)
+        if threads is None:
+            threads = min(os.cpu_count() or 1, 2)
+        rec = _Recursion(problem, grid, formulation, tables, pareto_pruning, threads)
         t1 = time.perf_counter()
         rec.backward(progress)
         timings["backward"] = time.perf_counter() - t1
