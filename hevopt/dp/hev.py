@@ -667,6 +667,16 @@ class _Recursion:
             if excluded[k]:
                 cost[excluded[k]] = np.inf
             j = int(np.argmin(cost))
+            if np.isfinite(cost[j]):
+                # exact ties (e.g. every ratio at standstill) have no cost effect:
+                # keep the previous engine state and ratio rather than the first node
+                ties = np.flatnonzero(cost <= cost[j] + 1e-12 * (1.0 + abs(cost[j])))
+                if ties.size > 1:
+                    c = cand[ties]
+                    change = np.abs(self.t.engine_on[k, c] - e_prev) + np.abs(
+                        self.t.ratio[c] - i_prev
+                    )
+                    j = int(ties[np.argmin(change)])
             if not np.isfinite(cost[j]):
                 if k == 0 or self.backtracks >= MAX_BACKTRACKS:
                     raise DPInfeasibleError(
