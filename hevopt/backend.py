@@ -94,9 +94,18 @@ class Interpolant1D:
 
     def __call__(self, x):
         if is_symbolic(x):
+            # casadi's B-spline is 0 outside its grid: evaluate it on the clamped
+            # argument and extrapolate linearly from the end segments, as numpy does
+            slope_lo = (self.y[1] - self.y[0]) / (self.x[1] - self.x[0])
+            slope_hi = (self.y[-1] - self.y[-2]) / (self.x[-1] - self.x[-2])
+            inside = ca.fmin(ca.fmax(x, self.x[0]), self.x[-1])
             if x.numel() == 1:
-                return self._spline(x)
-            return self._spline.map(x.numel())(ca.reshape(x, 1, x.numel())).T
+                spline = self._spline(inside)
+            else:
+                spline = self._spline.map(x.numel())(ca.reshape(inside, 1, x.numel())).T
+            below = self.y[0] + slope_lo * (x - self.x[0])
+            above = self.y[-1] + slope_hi * (x - self.x[-1])
+            return ca.if_else(x < self.x[0], below, ca.if_else(x > self.x[-1], above, spline))
         x = np.asarray(x, dtype=float)
         slope_lo = (self.y[1] - self.y[0]) / (self.x[1] - self.x[0])
         slope_hi = (self.y[-1] - self.y[-2]) / (self.x[-1] - self.x[-2])
@@ -136,6 +145,9 @@ class Interpolant2D:
 
     def __call__(self, x, y):
         if is_symbolic(x, y):
+            # casadi's B-spline is 0 outside its grid: clamp, as the numpy side does
+            x = ca.fmin(ca.fmax(x, self.x[0]), self.x[-1])
+            y = ca.fmin(ca.fmax(y, self.y[0]), self.y[-1])
             n = max(x.numel() if is_symbolic(x) else 1, y.numel() if is_symbolic(y) else 1)
             if n == 1:
                 return self._spline(ca.vertcat(x, y))

@@ -23,6 +23,10 @@ import numpy as np
 #: Ipopt return statuses that CasADi counts as success.
 SUCCESS_STATUSES = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 
+_NOT_STARTED = frozenset(
+    {"Invalid_Option", "Invalid_Problem_Definition", "Not_Enough_Degrees_Of_Freedom"}
+)
+
 #: Scalar entries of ``solver.stats()`` kept in :attr:`IpoptOutcome.stats`
 #: (the per-iteration history is left out: it is large and rarely needed).
 _KEPT_STATS = (
@@ -237,7 +241,8 @@ def run_ipopt(solver: ca.Function, **args) -> IpoptOutcome:
         objective=float(objective[0]) if objective.size else math.nan,
         status=status,
         success=bool(stats.get("success", status in SUCCESS_STATUSES)) and bool(result),
-        iterations=int(stats.get("iter_count", 0)),
+        # Ipopt leaves iter_count uninitialised when it never started iterating
+        iterations=0 if status in _NOT_STARTED else int(stats.get("iter_count", 0)),
         wall_time_s=wall,
         stats=kept,
     )

@@ -1,0 +1,44 @@
+# SPDX-License-Identifier: MIT
+"""The README's Python code blocks run as written, and its commands exist."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from hevopt.cli import build_parser
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+TEXT = README.read_text()
+PYTHON_BLOCKS = re.findall(r"```python\n(.*?)```", TEXT, flags=re.S)
+
+
+@pytest.mark.parametrize("index", range(len(PYTHON_BLOCKS)))
+def test_python_blocks_run(index, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    exec(compile(PYTHON_BLOCKS[index], f"README.md block {index}", "exec"), {})
+
+
+def test_readme_has_setup_main_job_and_test_commands():
+    bash = "\n".join(re.findall(r"```bash\n(.*?)```", TEXT, flags=re.S))
+    assert "pip install -e '.[test]'" in bash
+    assert ".venv/bin/hevopt compare" in bash
+    assert ".venv/bin/python -m pytest" in bash
+    ci = (README.parent / ".ci" / "run").read_text()
+    assert "python -m pytest" in ci
+
+
+def test_commands_in_the_reference_parse():
+    """Every ``hevopt ...`` command of the README's table is accepted by the parser."""
+    parser = build_parser()
+    rows = re.findall(r"^\| `hevopt ([^`]*)`", TEXT, flags=re.M)
+    assert len(rows) >= 6
+    for row in rows:
+        row = re.sub(r"\[[^\]]*\]", "", row.replace("\\|", "|"))  # drop optional groups
+        words = [w.split("|")[0] for w in shlex.split(row)]  # first of a|b choices
+        placeholders = {"CONTROLS.csv": "x.csv", "DIR": "out", "out.json": "out.json"}
+        words = [placeholders.get(w, w) for w in words]
+        parser.parse_args(words)
