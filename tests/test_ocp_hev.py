@@ -287,3 +287,15 @@ def test_cli_failure_exit_code(tmp_path):
         ]
     )
     assert code == 1
+
+
+@pytest.mark.parametrize("relaxation", ["smooth", "smooth+polish"])
+def test_smoothed_relaxations_without_event_weight(relaxation):
+    """alpha = 0 leaves the indicator jumps symbolic but unpenalised: must still solve."""
+    from hevopt import cycles as _cycles
+    from hevopt.model.ems import EMSProblem as _Problem
+
+    p = _Problem(_cycles.load("udds").head(150), alpha_g=0.0, beta_g_s2=0.2)
+    sol = hev.solve(p, relaxation=relaxation, warm_start="heuristic")
+    assert sol.success, sol.message
+    assert sol.cost == pytest.approx(sol.metrics["objective_nlp"], rel=1e-6)

@@ -631,7 +631,9 @@ def transcribe(
         rest = np.setdiff1d(all_stages, slack_stages).tolist()
         constant_jumps = float(ca.evalf(ca.sum1(ca.fabs(jump[rest])))) if rest else 0.0
         events_g = problem.alpha_g * (ca.sum1(slack) + constant_jumps)
-    else:  # fixed schedule, no engine freedom or alpha = 0: the jumps are constants
+    elif problem.alpha_g == 0.0:  # no event penalty (the jumps may still be symbolic)
+        events_g = ca.SX(0.0)
+    else:  # fixed schedule or no engine freedom: the jumps are constants
         events_g = ca.SX(problem.alpha_g * float(ca.evalf(ca.sum1(ca.fabs(jump)))))
 
     # ---- keep the rows that depend on a variable; check the constant ones

@@ -1,0 +1,361 @@
+# SPDX-License-Identifier: MIT
+"""Cross-validation checks (PROBLEM.md section 6), each a plain record.
+
+Every check is a :class:`Check` ``{name, value, tolerance, passed, note}``: the
+figure measured, the bound it is held to, the verdict and one line saying what
+was compared. All inputs are *replayed* solutions (see
+:func:`hevopt.comparisons.replay.replay`), so the figures are the exact model's,
+whatever the solver believed.
+
+Checks
+------
+``terminal_soc[<solver>]``
+    ``|s_N - s_0| <= 1e-3`` after replay (:data:`TERMINAL_SOC_TOLERANCE`; the
+    solvers themselves aim at the problem's tighter box, 1e-4 by default).
+``feasible[<solver>]``
+    No model margin violated in the replay (value: largest violation).
+``dp_nlp_gap``
+    ``gap_rel = (J_nlp - J_dp) / J_dp`` of the replayed costs, ``|gap_rel| <=``
+    :data:`GAP_TOLERANCE_REL`; the note says which is lower.
+``nlp_no_worse_than_dp``
+    ``J_nlp - J_dp <= grid_error``: a local NLP started from the DP optimum should
+    not end worse than the DP by more than the DP's own discretisation error,
+    estimated by :func:`grid_study`.
+``dp_grid_convergence``
+    The estimated relative discretisation error of the DP optimum is at most
+    :data:`GRID_TOLERANCE_REL`.
+
+Grid error and Richardson extrapolation
+---------------------------------------
+The DP optimum ``J(h)`` on a grid of spacing ``h`` (SOC step and control
+spacings scaled together, :meth:`HEVGrid.refined <hevopt.dp.hev.HEVGrid.refined>`)
+is modelled as ``J(h) = J* + C h^p``. Two grids ``h`` and ``h/2`` give the
+extrapolated ``J* ~ J(h/2) + (J(h/2) - J(h)) / (2^p - 1)``. The order is
+*assumed* ``p = 1`` (:data:`ASSUMED_ORDER`) unless three grids ``h, h/2, h/4``
+are available, where ``p = log2((J(h) - J(h/2)) / (J(h/2) - J(h/4)))`` is
+estimated (and used when it lies in ``[0.25, 4]``; otherwise the assumption
+stands and the note says so). First order is the conservative choice: control
+quantisation and linear interpolation of the cost-to-go accumulate over the
+stages; UDDS runs show observed orders between about 0.4 and 1.4.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from hevopt.solution import Solution
+
+TERMINAL_SOC_TOLERANCE = 1e-3
+"""``|s_N - s_0|`` allowed after replay (PROBLEM.md section 6 cross-check)."""
+
+GAP_TOLERANCE_REL = 0.05
+"""Largest relative disagreement ``|J_nlp - J_dp| / J_dp`` between the two optima."""
+
+GRID_TOLERANCE_REL = 0.03
+"""Largest estimated relative discretisation error of the DP optimum."""
+
+ASSUMED_ORDER = 1.0
+"""Grid-convergence order assumed when it cannot be estimated from three grids."""
+
+_ORDER_RANGE = (0.25, 4.0)
+
+
+@dataclass(frozen=True)
+class Check:
+    """One cross-validation check.
+
+    Attributes
+    ----------
+    name : str
+    value : float
+        What was measured (units in ``note``).
+    tolerance : float
+        The bound ``value`` is held to (``nan`` when the check could not run).
+    passed : bool
+    note : str
+        What was compared, and the verdict in words.
+    """
+
+    name: str
+    value: float
+    tolerance: float
+    passed: bool
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        """The record as a JSON-ready dict (non-finite numbers become ``None``)."""
+        out = asdict(self)
+        for key in ("value", "tolerance"):
+            v = out[key]
+            out[key] = float(v) if v is not None and math.isfinite(v) else None
+        out["passed"] = bool(self.passed)
+        return out
+
+
+# ------------------------------------------------------------------ per solution
+
+
+def terminal_soc(
+    solution: Solution, label: str | None = None, tolerance: float = TERMINAL_SOC_TOLERANCE
+) -> Check:
+    """``|s_N - s_0| <= tolerance`` on the replayed trajectory."""
+    label = label or solution.solver
+    name = f"terminal_soc[{label}]"
+    error = solution.metrics.get("soc_error")
+    if error is None or not math.isfinite(error):
+        return Check(name, math.nan, tolerance, False, f"{label}: no replayed trajectory")
+    passed = abs(error) <= tolerance
+    return Check(
+        name,
+        abs(float(error)),
+        tolerance,
+        passed,
+        f"{label}: |SOC_N - SOC_0| = {abs(error):.2e} "
+        f"{'<=' if passed else 'exceeds'} {tolerance:g} after replay",
+    )
+
+
+def feasible(solution: Solution, label: str | None = None) -> Check:
+    """No model margin is violated in the replay (the solver's own success aside)."""
+    label = label or solution.solver
+    name = f"feasible[{label}]"
+    violations = solution.metrics.get("violations")
+    if violations is None:
+        return Check(name, math.nan, 0.0, False, f"{label}: no replayed trajectory")
+    worst = max((v["max_violation"] for v in violations.values()), default=0.0)
+    if not violations:
+        note = f"{label}: every model margin holds after replay"
+    else:
+        note = f"{label}: violated " + ", ".join(
+            f"{k} at {v['stages']} stage(s) (first {v['first_stage']}, max "
+            f"{v['max_violation']:.3g})"
+            for k, v in violations.items()
+        )
+    return Check(name, float(worst), 0.0, not violations, note)
+
+
+def solver_success(solution: Solution, label: str | None = None) -> Check:
+    """The solver reported success (Ipopt converged, DP found a feasible path)."""
+    label = label or solution.solver
+    ok = bool(solution.metrics.get("solver_success", solution.success))
+    status = solution.metrics.get("solver_status", solution.status)
+    return Check(
+        f"solved[{label}]",
+        1.0 if ok else 0.0,
+        1.0,
+        ok,
+        f"{label}: solver status {status!r}" + ("" if ok else f": {solution.message}"),
+    )
+
+
+# ------------------------------------------------------------------ DP vs NLP
+
+
+def relative_gap(dp: Solution, nlp: Solution) -> float:
+    """``(J_nlp - J_dp) / J_dp`` of the replayed costs (``nan`` if either is missing)."""
+    j_dp, j_nlp = float(dp.cost), float(nlp.cost)
+    if not (math.isfinite(j_dp) and math.isfinite(j_nlp)) or j_dp == 0:
+        return math.nan
+    return (j_nlp - j_dp) / abs(j_dp)
+
+
+def lower_of(dp: Solution, nlp: Solution, rel_tie: float = 1e-9) -> str:
+    """``"dp"``, ``"nlp"`` or ``"tie"`` (within ``rel_tie``); ``"n/a"`` without both costs."""
+    gap = relative_gap(dp, nlp)
+    if not math.isfinite(gap):
+        return "n/a"
+    if abs(gap) <= rel_tie:
+        return "tie"
+    return "nlp" if gap < 0 else "dp"
+
+
+def cost_gap(dp: Solution, nlp: Solution, tolerance_rel: float = GAP_TOLERANCE_REL) -> Check:
+    """The two replayed optima agree: ``|gap_rel| <= tolerance_rel``."""
+    gap = relative_gap(dp, nlp)
+    if not math.isfinite(gap):
+        return Check("dp_nlp_gap", math.nan, tolerance_rel, False, "a replayed cost is missing")
+    lower = lower_of(dp, nlp)
+    words = {
+        "tie": "equal costs",
+        "nlp": f"NLP lower by {-gap:.3%}",
+        "dp": f"DP lower by {gap:.3%}",
+    }[lower]
+    return Check(
+        "dp_nlp_gap",
+        gap,
+        tolerance_rel,
+        abs(gap) <= tolerance_rel,
+        f"(J_nlp - J_dp) / J_dp with J_dp = {dp.cost:.4f} g, J_nlp = {nlp.cost:.4f} g: {words}",
+    )
+
+
+def nlp_no_worse(dp: Solution, nlp: Solution, grid_error_g: float, source: str = "") -> Check:
+    """``J_nlp <= J_dp + grid_error``: the NLP does not lose to the DP beyond its grid error."""
+    excess = float(nlp.cost) - float(dp.cost)
+    if not math.isfinite(excess) or not math.isfinite(grid_error_g):
+        return Check(
+            "nlp_no_worse_than_dp",
+            excess,
+            grid_error_g,
+            False,
+            "a replayed cost or the DP grid error is missing",
+        )
+    passed = excess <= grid_error_g
+    note = f"J_nlp - J_dp = {excess:+.4f} g {'<=' if passed else '>'} DP grid error "
+    note += f"{grid_error_g:.4f} g" + (f" ({source})" if source else "")
+    if excess < -grid_error_g:
+        note += (
+            "; the NLP is below the DP's extrapolated optimum: the DP grid error is larger "
+            "than estimated, or the NLP uses controls the DP grid cannot represent"
+        )
+    return Check("nlp_no_worse_than_dp", excess, grid_error_g, passed, note)
+
+
+# ------------------------------------------------------------------ grid convergence
+
+
+@dataclass
+class GridLevel:
+    """The DP optimum on one grid: the spacing factor ``h`` (1 = the compared grid)."""
+
+    spacing: float
+    grid: dict
+    cost: float
+    success: bool
+    solve_time_s: float
+    fuel_g: float = math.nan
+    engine_events: int | None = None
+    ratio_rate_ms: float = math.nan
+
+
+@dataclass
+class GridStudy:
+    """DP grid convergence: the optima on two or three nested grids, and what they imply.
+
+    Attributes
+    ----------
+    levels : list of GridLevel
+        Coarsest first; spacing factors 2, 1 (the compared grid) and/or 0.5.
+    order : float
+        Convergence order used in the extrapolation.
+    order_source : str
+        ``"assumed"`` or ``"estimated from three grids"``.
+    order_observed : float
+        The estimate from three grids (``nan`` with two grids or when it cannot be
+        formed, e.g. non-monotone differences).
+    change_g : float
+        ``J(finest) - J(next coarser)`` (g).
+    extrapolated_g : float
+        Richardson-extrapolated optimum (g).
+    error_g : float
+        Estimated discretisation error of the compared grid's optimum,
+        ``|J(h=1) - extrapolated|`` (g).
+    note : str
+    """
+
+    levels: list[GridLevel] = field(default_factory=list)
+    order: float = ASSUMED_ORDER
+    order_source: str = "assumed"
+    order_observed: float = math.nan
+    change_g: float = math.nan
+    extrapolated_g: float = math.nan
+    error_g: float = math.nan
+    note: str = ""
+
+    @property
+    def reference(self) -> GridLevel | None:
+        """The level of the compared grid (spacing 1)."""
+        return next((lv for lv in self.levels if lv.spacing == 1.0), None)
+
+    @property
+    def error_rel(self) -> float:
+        ref = self.reference
+        if ref is None or not math.isfinite(self.error_g) or ref.cost == 0:
+            return math.nan
+        return self.error_g / abs(ref.cost)
+
+    def to_dict(self) -> dict:
+        from hevopt.solution import _jsonable
+
+        out = asdict(self)
+        out["error_rel"] = self.error_rel
+        return _jsonable(out)
+
+
+def richardson(coarse: float, fine: float, order: float, factor: float = 2.0) -> float:
+    """Richardson extrapolation of ``J(h)`` and ``J(h / factor)`` at order ``order``."""
+    return fine + (fine - coarse) / (factor**order - 1.0)
+
+
+def observed_order(j1: float, j2: float, j3: float, factor: float = 2.0) -> float:
+    """Order from three grids ``h, h/f, h/f^2``; ``nan`` when differences change sign."""
+    d1, d2 = j1 - j2, j2 - j3
+    if d2 == 0 or d1 == 0 or (d1 > 0) != (d2 > 0):
+        return math.nan
+    return math.log(d1 / d2) / math.log(factor)
+
+
+def grid_study(levels: list[GridLevel], assumed_order: float = ASSUMED_ORDER) -> GridStudy:
+    """Estimate the compared grid's discretisation error from nested grids.
+
+    Parameters
+    ----------
+    levels : list of GridLevel
+        Two or three levels with spacing factors among 2, 1 and 0.5; one of them
+        must be 1 (the compared grid).
+    assumed_order : float
+        Order used unless three grids give a usable estimate.
+
+    Returns
+    -------
+    GridStudy
+    """
+    levels = sorted(levels, key=lambda lv: -lv.spacing)
+    study = GridStudy(levels=levels, order=assumed_order)
+    if any(not lv.success or not math.isfinite(lv.cost) for lv in levels):
+        bad = [f"h={lv.spacing:g}" for lv in levels if not lv.success]
+        study.note = f"DP failed on grid(s) {', '.join(bad)}: no convergence estimate"
+        return study
+    if len(levels) < 2 or study.reference is None:
+        study.note = "fewer than two grids: no convergence estimate"
+        return study
+    costs = [lv.cost for lv in levels]
+    if len(levels) >= 3:
+        p = observed_order(*costs[-3:])
+        study.order_observed = p
+        if math.isfinite(p) and _ORDER_RANGE[0] <= p <= _ORDER_RANGE[1]:
+            study.order, study.order_source = p, "estimated from three grids"
+        else:
+            study.order_source = (
+                f"assumed (three-grid estimate {p:.3g} unusable)"
+                if math.isfinite(p)
+                else "assumed (differences change sign across three grids)"
+            )
+    j_coarse, j_fine = costs[-2], costs[-1]
+    study.change_g = j_fine - j_coarse
+    study.extrapolated_g = richardson(j_coarse, j_fine, study.order)
+    study.error_g = abs(study.reference.cost - study.extrapolated_g)
+    finest = levels[-1].spacing
+    study.note = (
+        f"J = {', '.join(f'{c:.4f}' for c in costs)} g at spacing "
+        f"{', '.join(f'{lv.spacing:g}' for lv in levels)} (1 = compared grid); "
+        f"order {study.order:.3g} ({study.order_source}); "
+        f"extrapolated {study.extrapolated_g:.4f} g; "
+        f"error of the compared grid {study.error_g:.4f} g ({study.error_rel:.2%})"
+        + ("" if finest < 1.0 else "; estimated from a coarser grid (no refined run)")
+    )
+    return study
+
+
+def grid_convergence(study: GridStudy, tolerance_rel: float = GRID_TOLERANCE_REL) -> Check:
+    """The DP optimum's estimated relative discretisation error is within ``tolerance_rel``."""
+    err = study.error_rel
+    if not math.isfinite(err):
+        return Check("dp_grid_convergence", math.nan, tolerance_rel, False, study.note)
+    return Check("dp_grid_convergence", err, tolerance_rel, err <= tolerance_rel, study.note)
+
+
+def all_passed(checks: list[Check]) -> bool:
+    """True when every check passed (and there is at least one)."""
+    return bool(checks) and all(c.passed for c in checks)

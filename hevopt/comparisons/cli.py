@@ -1,0 +1,316 @@
+# SPDX-License-Identifier: MIT
+"""``hevopt compare``, ``hevopt sweep``, ``hevopt reproduce`` and ``hevopt replay``.
+
+Exit codes: 0 when every cross-validation check passed, 1 when one failed (the
+outputs are written all the same), 2 for usage errors (bad arguments, unreadable
+files, a missing optional dependency).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from hevopt.clitools import add_problem_arguments, problem_from_args
+from hevopt.comparisons import checks as ck
+from hevopt.comparisons.compare import GRIDS, QUICK_DURATION_S, compare, default_jobs
+
+
+def register(subparsers) -> None:
+    """Add the comparison subcommands to the ``hevopt`` parser."""
+    _register_compare(subparsers)
+    _register_sweep(subparsers)
+    _register_reproduce(subparsers)
+    _register_replay(subparsers)
+
+
+def _float_list(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        message = f"expected comma-separated numbers, got {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
+
+
+def _name_list(text: str) -> list[str]:
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected at least one cycle")
+    return names
+
+
+def _progress(args) -> bool:
+    return not args.no_progress
+
+
+# ------------------------------------------------------------------ compare
+
+
+def _register_compare(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "compare",
+        help="solve by DP and NLP, replay both, cross-check, write table and figures",
+        description="DP (exact drivability formulation; basic when both weights are 0), then "
+        "the NLP warm-started from it; both replayed through the exact model and "
+        "cross-checked (terminal SOC, DP-NLP gap, NLP no worse than DP beyond its grid "
+        "error, DP grid convergence). Writes OUT/summary.json, OUT/timeseries.csv, each "
+        "solution and PNG figures. Exit code 1 when a check fails.",
+    )
+    add_problem_arguments(parser)
+    parser.add_argument("--out", required=True, type=Path, help="output directory")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"first {QUICK_DURATION_S:g} s of the cycle on the coarse grid (a first run "
+        "in seconds)",
+    )
+    parser.add_argument(
+        "--refine",
+        action="store_true",
+        help="also solve the DP on the grid refined by two for the convergence check "
+        "(expensive: about ten times the DP)",
+    )
+    parser.add_argument(
+        "--grid",
+        choices=tuple(GRIDS),
+        default=None,
+        help="DP grid (default: default; coarse with --quick)",
+    )
+    parser.add_argument(
+        "--relaxation", choices=("smooth+polish", "smooth", "fixed"), default="smooth+polish"
+    )
+    parser.add_argument("--no-nlp", action="store_true", help="DP only")
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help=f"processes (default {default_jobs()}): the grid-study DPs run in parallel",
+    )
+    parser.add_argument(
+        "--terminal-tolerance", type=float, default=ck.TERMINAL_SOC_TOLERANCE, metavar="TOL"
+    )
+    parser.add_argument("--gap-tolerance", type=float, default=ck.GAP_TOLERANCE_REL, metavar="REL")
+    parser.add_argument(
+        "--grid-tolerance", type=float, default=ck.GRID_TOLERANCE_REL, metavar="REL"
+    )
+    parser.set_defaults(handler=run_compare)
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    """Handler of ``hevopt compare``."""
+    if args.quick and args.duration is None:
+        args.duration = QUICK_DURATION_S
+    grid_name = args.grid or ("coarse" if args.quick else "default")
+    problem = problem_from_args(args)
+    result = compare(
+        problem,
+        grid=GRIDS[grid_name],
+        refine=args.refine,
+        nlp=not args.no_nlp,
+        relaxation=args.relaxation,
+        terminal_tolerance=args.terminal_tolerance,
+        gap_tolerance_rel=args.gap_tolerance,
+        grid_tolerance_rel=args.grid_tolerance,
+        jobs=args.jobs,
+        progress=_progress(args),
+    )
+    files = result.write(args.out, figures=not args.no_figures)
+    print(
+        f"compare on {problem.cycle.name}: alpha = {problem.alpha_g:g} g, "
+        f"beta = {problem.beta_g_s2:g} g s^2, DP {result.settings['formulation']} on the "
+        f"{grid_name} grid"
+    )
+    print(result.table())
+    skipped = result.settings.get("nlp_skipped")
+    if skipped and not args.no_nlp:
+        print(f"warning: NLP skipped: {skipped}", file=sys.stderr)
+    print(f"wrote {files['summary']} ({len(files)} files in {args.out})")
+    if not result.passed:
+        failed = ", ".join(c.name for c in result.checks if not c.passed)
+        print(f"FAILED checks: {failed}")
+        return 1
+    return 0
+
+
+# ------------------------------------------------------------------ sweep
+
+
+def _register_sweep(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "sweep",
+        help="fuel-versus-drivability trade-off over the weights (resumable)",
+        description="Exact DP for every (cycle, alpha, beta), plus each cycle's fuel-only "
+        "basic DP as reference. Each finished case is written to OUT/cases/<key>.json and "
+        "never recomputed: rerun the same command to resume. Writes OUT/tradeoff.csv, "
+        "OUT/tradeoff.json and OUT/tradeoff.png (fuel increase against engine events and "
+        "against the ratio-rate criterion).",
+    )
+    parser.add_argument("--cycles", type=_name_list, default=["udds"], help="e.g. udds,nedc")
+    parser.add_argument(
+        "--alpha", type=_float_list, default=[0.0, 0.5, 1.0, 2.0], help="g per event, e.g. 0,1,2"
+    )
+    parser.add_argument(
+        "--beta", type=_float_list, default=[0.0, 1.0, 2.0], help="g s^2, e.g. 0,1,2"
+    )
+    parser.add_argument("--out", required=True, type=Path, help="sweep directory")
+    parser.add_argument("--jobs", type=int, default=1, help="local worker processes")
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="Dask distributed scheduler address (e.g. tcp://10.0.0.1:8786); needs dask",
+    )
+    parser.add_argument("--grid", choices=tuple(GRIDS), default="default")
+    parser.add_argument(
+        "--duration", type=float, default=None, help="use only the first DURATION seconds"
+    )
+    parser.add_argument("--nlp", action="store_true", help="add the NLP cross-check per case")
+    parser.add_argument(
+        "--relaxation", choices=("smooth+polish", "smooth", "fixed"), default="smooth+polish"
+    )
+    parser.add_argument("--vehicle", help="vehicle TOML file (default: the built-in vehicle)")
+    parser.add_argument(
+        "--max-cases", type=int, default=None, help="solve at most N new cases, then stop"
+    )
+    parser.add_argument("--no-figure", action="store_true", help="skip tradeoff.png")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.set_defaults(handler=run_sweep_command)
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """Handler of ``hevopt sweep``."""
+    from hevopt.comparisons.sweep import SweepConfig, format_rows, make_cases, run_sweep
+
+    config = SweepConfig(
+        grid=args.grid,
+        duration_s=args.duration,
+        nlp=args.nlp,
+        relaxation=args.relaxation,
+        vehicle=args.vehicle,
+    )
+    cases = make_cases(args.cycles, args.alpha, args.beta)
+    try:
+        result = run_sweep(
+            cases,
+            config,
+            args.out,
+            jobs=args.jobs,
+            scheduler=args.scheduler,
+            max_cases=args.max_cases,
+            progress=_progress(args),
+            figure=not args.no_figure,
+        )
+    except ImportError as error:
+        print(f"hevopt sweep: error: {error}", file=sys.stderr)
+        return 2
+    print(format_rows(result.rows))
+    print(
+        f"{len(result.computed)} case(s) solved, {len(result.reused)} reused from "
+        f"{args.out / 'cases'}; table {result.files['csv']}"
+    )
+    for key, message in result.failed.items():
+        print(f"case {key} failed: {message}", file=sys.stderr)
+    if result.missing:
+        print(f"{len(result.missing)} case(s) not finished: rerun the command to resume")
+        return 1
+    return 0 if all(r["checks_passed"] for r in result.rows) else 1
+
+
+# ------------------------------------------------------------------ reproduce
+
+
+def _register_reproduce(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "reproduce",
+        help="the paper's study: basic DP vs the drivability-weighted optimum, as a report",
+        description="On UDDS, NEDC, HWFET and WLTC: basic DP, exact DP with the default "
+        "weights and the NLP cross-check; writes OUT/report.md (tables, figures, DP-NLP "
+        "gaps, and whether the paper's UDDS claim holds) and OUT/report.json.",
+    )
+    parser.add_argument("--out", required=True, type=Path, help="output directory")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"first {QUICK_DURATION_S:g} s of each cycle on the coarse grid (a preview)",
+    )
+    parser.add_argument(
+        "--cycles", type=_name_list, default=None, help="default: udds,nedc,hwfet,wltc"
+    )
+    parser.add_argument("--no-nlp", action="store_true", help="DP only")
+    parser.add_argument("--jobs", type=int, default=None, help="processes per comparison")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.set_defaults(handler=run_reproduce)
+
+
+def run_reproduce(args: argparse.Namespace) -> int:
+    """Handler of ``hevopt reproduce``."""
+    from hevopt.comparisons.report import REPORT_CYCLES, reproduce
+
+    path, passed = reproduce(
+        args.out,
+        quick=args.quick,
+        cycle_names=tuple(args.cycles or REPORT_CYCLES),
+        nlp=not args.no_nlp,
+        jobs=args.jobs,
+        progress=_progress(args),
+    )
+    print(f"wrote {path}")
+    if not passed:
+        print("some cross-validation checks FAILED: see the report's Checks section")
+        return 1
+    return 0
+
+
+# ------------------------------------------------------------------ replay
+
+
+def _register_replay(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "replay",
+        help="replay a CSV of controls through the exact model",
+        description="Replay a CSV of per-stage controls (columns split,ratio or "
+        "engine_torque_Nm,em_torque_Nm,ratio; one row per stage) and report true fuel "
+        "(raw and SOC-corrected), drivability figures, violations and the terminal SOC. "
+        "Exit code 1 when the terminal SOC check or a model margin fails.",
+    )
+    parser.add_argument("controls", type=Path, help="CSV file of controls")
+    add_problem_arguments(parser)
+    parser.add_argument(
+        "--terminal-tolerance", type=float, default=ck.TERMINAL_SOC_TOLERANCE, metavar="TOL"
+    )
+    parser.add_argument("--json", type=Path, help="write the summary here (series beside it)")
+    parser.set_defaults(handler=run_replay)
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    """Handler of ``hevopt replay``."""
+    from hevopt.comparisons.compare import solution_record
+    from hevopt.comparisons.replay import replay_csv, replay_text
+    from hevopt.comparisons.sweep import write_json_atomic
+
+    problem = problem_from_args(args)
+    solution = replay_csv(problem, args.controls)
+    checks = [
+        ck.terminal_soc(solution, "replay", args.terminal_tolerance),
+        ck.feasible(solution, "replay"),
+    ]
+    print(replay_text(solution))
+    for c in checks:
+        print(f"[{'PASS' if c.passed else 'FAIL'}] {c.name}: {c.note}")
+    if args.json:
+        stem = args.json.with_suffix("")
+        files = solution.save(stem.with_name(stem.name + "_solution"))
+        write_json_atomic(
+            args.json,
+            {
+                **solution_record(solution),
+                "checks": [c.to_dict() for c in checks],
+                "files": {k: p.name for k, p in files.items()},
+            },
+        )
+        print(f"wrote {args.json}")
+    return 0 if ck.all_passed(checks) else 1

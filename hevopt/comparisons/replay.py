@@ -1,0 +1,275 @@
+# SPDX-License-Identifier: MIT
+"""Replay any answer through the exact numpy model (PROBLEM.md section 6).
+
+Whatever produced a control trajectory (the DP, the NLP, a user's spreadsheet),
+its true cost J, drivability figures, constraint violations and terminal SOC
+come from one place: :func:`hevopt.model.evaluate.evaluate`. This module only
+feeds it: from a :class:`~hevopt.solution.Solution` (:func:`replay`) or from a
+CSV file of controls (:func:`replay_csv`), and formats what it says
+(:func:`replay_text`).
+
+CSV format for :func:`replay_csv`
+---------------------------------
+One header line, then one row per stage (N rows for a cycle of N + 1 samples).
+Lines starting with ``#`` and blank lines are skipped. Column names are matched
+case-insensitively; other columns (e.g. ``time_s``) are ignored. Either
+
+- ``split,ratio``: torque split factor ``u = T_m / T_in`` and CVT ratio, or
+- ``engine_torque_Nm,em_torque_Nm,ratio``: torques at the CVT input shaft (N m).
+
+When a file has both (as the ``*_stages.csv`` written by
+:meth:`Solution.save <hevopt.solution.Solution.save>` does), the torques are used:
+they are what the solver decided, the split factor is derived from them.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hevopt.model.ems import EMSProblem
+from hevopt.model.evaluate import evaluate
+from hevopt.solution import Solution
+
+SPLIT_COLUMNS = ("split", "ratio")
+TORQUE_COLUMNS = ("engine_torque_Nm", "em_torque_Nm", "ratio")
+
+
+class ControlsFileError(ValueError):
+    """A controls CSV that cannot be replayed; the message names file, line and column."""
+
+
+def replay(problem: EMSProblem, solution: Solution, *, label: str | None = None) -> Solution:
+    """Replay a solver's answer through the exact model.
+
+    Parameters
+    ----------
+    problem : EMSProblem
+        The problem to judge the answer against (its weights define J).
+    solution : Solution
+        Any solution with per-stage ``ratio`` and either ``engine_torque_Nm`` and
+        ``em_torque_Nm`` (preferred: they are the solver's decision) or ``split``.
+    label : str, optional
+        Prefix of the replay's message; defaults to the solution's solver name.
+
+    Returns
+    -------
+    Solution
+        The replay (``solver`` kept from ``solution``). ``success`` is the solver's
+        own success *and* the replay's verdict (every margin met, terminal SOC in
+        the problem's box). ``metrics`` are the replay's figures plus
+        ``solver_success``, ``solver_status``, ``replay_feasible``,
+        ``solve_time_s`` and any solver-specific scalar the solution carried
+        (e.g. ``objective_nlp``, ``cost_to_go_initial``); ``settings``,
+        ``timings_s``, ``iterations`` and ``diagnostics`` are the solver's.
+
+    Raises
+    ------
+    ValueError
+        When the solution has no usable controls or a different number of stages.
+    """
+    n = problem.cycle.n_stages
+    stages = solution.stages
+    if "ratio" not in stages or not (
+        "split" in stages or ("engine_torque_Nm" in stages and "em_torque_Nm" in stages)
+    ):
+        raise ValueError(
+            f"replay: the {solution.solver} solution has no controls to replay "
+            f"(status {solution.status!r}: {solution.message})"
+        )
+    if np.asarray(stages["ratio"]).size != n:
+        raise ValueError(
+            f"replay: the {solution.solver} solution has {np.asarray(stages['ratio']).size} "
+            f"stages, the cycle {problem.cycle.name!r} has {n}"
+        )
+    label = solution.solver if label is None else label
+    if "engine_torque_Nm" in stages and "em_torque_Nm" in stages:
+        result = evaluate(
+            problem,
+            stages["ratio"],
+            engine_torque_Nm=stages["engine_torque_Nm"],
+            em_torque_Nm=stages["em_torque_Nm"],
+            solver=solution.solver,
+            label=label,
+        )
+    else:
+        result = evaluate(
+            problem, stages["ratio"], split=stages["split"], solver=solution.solver, label=label
+        )
+    feasible = result.success
+    extra = {
+        k: v
+        for k, v in solution.metrics.items()
+        if k not in result.metrics and isinstance(v, int | float | str | bool)
+    }
+    result.metrics.update(extra)
+    result.metrics["solver_success"] = bool(solution.success)
+    result.metrics["solver_status"] = solution.status
+    result.metrics["replay_feasible"] = bool(feasible)
+    result.metrics["solve_time_s"] = _solve_time(solution)
+    result.success = bool(solution.success and feasible)
+    result.status = solution.status if feasible else result.status
+    if not solution.success:
+        result.message = (
+            f"{label}: solver reported {solution.status!r} ({solution.message}); "
+            + (result.message.split(": ", 1)[-1])
+        )
+    replay_time = result.timings_s.get("replay", 0.0)
+    result.timings_s = {**solution.timings_s, "replay": replay_time}
+    result.iterations = solution.iterations
+    result.settings = solution.settings or result.settings
+    result.diagnostics = solution.diagnostics
+    return result
+
+
+def _solve_time(solution: Solution) -> float:
+    """Wall time of the solve: ``metrics["solve_time_s"]``, else ``timings_s["total"]``."""
+    value = solution.metrics.get("solve_time_s", solution.timings_s.get("total"))
+    if value is None:
+        value = sum(v for k, v in solution.timings_s.items() if k != "replay")
+    return float(value)
+
+
+def read_controls_csv(path: str | Path, n_stages: int | None = None) -> dict[str, np.ndarray]:
+    """Read a controls CSV (format in the module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+    n_stages : int, optional
+        Expected number of data rows (the cycle's stages).
+
+    Returns
+    -------
+    dict
+        ``{"ratio", "engine_torque_Nm", "em_torque_Nm"}`` or ``{"ratio", "split"}``
+        as float arrays.
+
+    Raises
+    ------
+    FileNotFoundError
+        When the file does not exist.
+    ControlsFileError
+        Missing columns, a non-numeric or non-finite cell (line and column named),
+        or a row count different from ``n_stages``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"controls file not found: {path}")
+    with path.open(newline="", encoding="utf-8-sig") as f:
+        rows = [
+            (number, row)
+            for number, row in enumerate(csv.reader(f), start=1)
+            if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
+        ]
+    if not rows:
+        raise ControlsFileError(
+            f"{path}: empty file (expected a header line and one row per stage)"
+        )
+    header_line, header = rows[0]
+    names = [c.strip() for c in header]
+    lower = {n.lower(): j for j, n in enumerate(names)}
+    if all(c.lower() in lower for c in TORQUE_COLUMNS):
+        wanted = TORQUE_COLUMNS
+    elif all(c.lower() in lower for c in SPLIT_COLUMNS):
+        wanted = SPLIT_COLUMNS
+    else:
+        missing_split = [c for c in SPLIT_COLUMNS if c.lower() not in lower]
+        missing_torque = [c for c in TORQUE_COLUMNS if c.lower() not in lower]
+        raise ControlsFileError(
+            f"{path}: line {header_line} (header): need the columns "
+            f"{','.join(SPLIT_COLUMNS)} or {','.join(TORQUE_COLUMNS)}; found "
+            f"{','.join(names) or 'none'} (missing {','.join(missing_split)} for the first, "
+            f"{','.join(missing_torque)} for the second)"
+        )
+    body = rows[1:]
+    if n_stages is not None and len(body) != n_stages:
+        raise ControlsFileError(
+            f"{path}: {len(body)} data rows, but the cycle has {n_stages} stages "
+            "(one row per stage: number of samples - 1)"
+        )
+    if not body:
+        raise ControlsFileError(f"{path}: no data rows after the header")
+    out = {}
+    for column in wanted:
+        j = lower[column.lower()]
+        values = np.empty(len(body))
+        for i, (line, row) in enumerate(body):
+            cell = row[j].strip() if j < len(row) else ""
+            try:
+                value = float(cell)
+            except ValueError:
+                shown = repr(cell) if cell else "an empty cell"
+                raise ControlsFileError(
+                    f"{path}: line {line} (data row {i + 1}), column {names[j]!r}: "
+                    f"{shown} is not a number"
+                ) from None
+            if not math.isfinite(value):
+                raise ControlsFileError(
+                    f"{path}: line {line} (data row {i + 1}), column {names[j]!r}: "
+                    f"{cell!r} is not finite"
+                )
+            values[i] = value
+        out[column] = values
+    return out
+
+
+def replay_csv(problem: EMSProblem, path: str | Path, *, solver: str = "replay") -> Solution:
+    """Replay a user's controls from a CSV file (format in the module docstring).
+
+    Parameters
+    ----------
+    problem : EMSProblem
+    path : str or Path
+    solver : str
+        Name given to the result (default ``"replay"``).
+
+    Returns
+    -------
+    Solution
+        The replay; ``message`` starts with the file name, ``settings["controls_file"]``
+        holds the path and ``settings["controls_columns"]`` the columns used.
+    """
+    path = Path(path)
+    controls = read_controls_csv(path, problem.cycle.n_stages)
+    if "split" in controls:
+        result = evaluate(
+            problem, controls["ratio"], split=controls["split"], solver=solver, label=path.name
+        )
+    else:
+        result = evaluate(
+            problem,
+            controls["ratio"],
+            engine_torque_Nm=controls["engine_torque_Nm"],
+            em_torque_Nm=controls["em_torque_Nm"],
+            solver=solver,
+            label=path.name,
+        )
+    result.settings["controls_file"] = str(path)
+    result.settings["controls_columns"] = list(controls)
+    return result
+
+
+def replay_text(solution: Solution) -> str:
+    """A short human-readable account of a replay: fuel raw and corrected, drivability, SOC."""
+    m = solution.metrics
+    verdict = "feasible" if m.get("replay_feasible", solution.success) else "NOT feasible"
+    lines = [
+        f"{solution.solver}: {verdict} ({solution.message})",
+        f"  fuel (raw, as burnt)        {m['fuel_g']:10.2f} g  "
+        f"{m['fuel_l_per_100km']:7.3f} l/100 km",
+        f"  fuel (SOC-corrected)        {m['fuel_corrected_g']:10.2f} g  "
+        f"{m['fuel_corrected_l_per_100km']:7.3f} l/100 km  [{m['fuel_correction_note']}]",
+        f"  engine on/off events        {m['engine_events']:10d}",
+        f"  ratio-rate criterion        {m['ratio_rate_ms']:10.4g} 1/s^2 (mean square of di/dt),"
+        f" max |di/dt| {m['ratio_rate_max']:.3g} 1/s",
+        f"  terminal SOC                {m['soc_final']:10.5f} (error {m['soc_error']:+.2e})",
+        f"  cost J                      {solution.cost:10.3f} g "
+        + "("
+        + ", ".join(f"{k} {v:.3f}" for k, v in solution.cost_parts.items())
+        + ")",
+    ]
+    return "\n".join(lines)
