@@ -184,7 +184,7 @@ assert from_basic.metrics["engine_events"] < basic.metrics["engine_events"]
 # refine the DP grid (SOC step and controls halved) and it moves towards the NLP.
 
 # %%
-gap = checks.cost_gap(dp, polished)
+gap = checks.cost_gap(dp, polished, checks.COARSE_GAP_TOLERANCE_REL)  # coarse DP grid
 print("   ", gap.note)
 assert gap.passed and checks.lower_of(dp, polished) == "nlp"
 fine = dp_hev.solve(problem, "exact", grid.refined(2), progress=False)

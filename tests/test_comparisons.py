@@ -169,9 +169,10 @@ def test_gap_and_no_worse_checks():
     assert ck.relative_gap(dp, nlp) == pytest.approx(0.03)
     assert ck.lower_of(dp, nlp) == "dp" and ck.lower_of(nlp, dp) == "nlp"
     assert ck.lower_of(dp, _fake(100.0)) == "tie"
-    gap = ck.cost_gap(dp, nlp)
+    gap = ck.cost_gap(dp, nlp, tolerance_rel=0.05)
     assert gap.passed and gap.value == pytest.approx(0.03) and "DP lower" in gap.note
-    assert not ck.cost_gap(dp, nlp, tolerance_rel=0.01).passed
+    assert not ck.cost_gap(dp, nlp).passed  # default tolerance: 1 %
+    assert ck.cost_gap(dp, _fake(100.5)).passed
     assert not ck.cost_gap(dp, _fake(math.nan)).passed
     # NLP worse than DP by 3 g: fails against a 0.5 g grid error, passes against 5 g
     assert not ck.nlp_no_worse(dp, nlp, 0.5).passed

@@ -49,8 +49,15 @@ from hevopt.solution import Solution
 TERMINAL_SOC_TOLERANCE = 1e-3
 """``|s_N - s_0|`` allowed after replay (PROBLEM.md section 6 cross-check)."""
 
-GAP_TOLERANCE_REL = 0.05
-"""Largest relative disagreement ``|J_nlp - J_dp| / J_dp`` between the two optima."""
+GAP_TOLERANCE_REL = 0.01
+"""Largest relative disagreement ``|J_nlp - J_dp| / J_dp`` between the two optima.
+
+1 %: well-posed DP and direct methods are reported about 1 % apart in the
+literature; at the default grid the gap is 0.4-0.7 % on the four cycles.
+"""
+
+COARSE_GAP_TOLERANCE_REL = 0.05
+"""The same on the coarse grid of ``--quick`` runs (DP grid error of a few %)."""
 
 GRID_TOLERANCE_REL = 0.03
 """Largest estimated relative discretisation error of the DP optimum."""

@@ -94,7 +94,14 @@ def _register_compare(subparsers) -> None:
     parser.add_argument(
         "--terminal-tolerance", type=float, default=ck.TERMINAL_SOC_TOLERANCE, metavar="TOL"
     )
-    parser.add_argument("--gap-tolerance", type=float, default=ck.GAP_TOLERANCE_REL, metavar="REL")
+    parser.add_argument(
+        "--gap-tolerance",
+        type=float,
+        default=None,
+        metavar="REL",
+        help=f"DP-NLP relative gap allowed (default {ck.GAP_TOLERANCE_REL:g}; "
+        f"{ck.COARSE_GAP_TOLERANCE_REL:g} on the coarse grid)",
+    )
     parser.add_argument(
         "--grid-tolerance", type=float, default=ck.GRID_TOLERANCE_REL, metavar="REL"
     )
@@ -114,7 +121,13 @@ def run_compare(args: argparse.Namespace) -> int:
         nlp=not args.no_nlp,
         relaxation=args.relaxation,
         terminal_tolerance=args.terminal_tolerance,
-        gap_tolerance_rel=args.gap_tolerance,
+        gap_tolerance_rel=(
+            args.gap_tolerance
+            if args.gap_tolerance is not None
+            else ck.COARSE_GAP_TOLERANCE_REL
+            if grid_name == "coarse"
+            else ck.GAP_TOLERANCE_REL
+        ),
         grid_tolerance_rel=args.grid_tolerance,
         jobs=args.jobs,
         progress=_progress(args),
