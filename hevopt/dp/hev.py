@@ -35,12 +35,16 @@ landings outside are infeasible (+inf, never a finite big-M).
 
 Speed: everything that does not depend on the SOC (operating points, fuel,
 battery power, non-battery feasibility) is evaluated once for all stages and
-controls before the recursion. In ``basic`` only the Pareto front of (battery
-power, fuel) is searched at SOC nodes where that is provably exact: when the
-next cost-to-go is non-increasing in SOC over its feasible interval and the
-front's most-charging control is feasible at the node (then every dominated
-control has a feasible dominator that lands higher at no more fuel). Elsewhere
-all controls are searched.
+controls before the recursion, and only nodes between the boundary lines are
+evaluated. In ``basic`` the search at a node is restricted to a Pareto front of
+(battery power, fuel) where that is provably exact: when the next cost-to-go is
+non-increasing in SOC over its feasible interval, a control that drains more and
+burns more can only help if the ones that dominate it are infeasible at the
+node. The constraints that bound the battery power from below (charge current,
+landing under the upper boundary line) are monotone in the power, so they cut
+the power-sorted candidates at an index m(s); the optimum is on the front of the
+suffix from m(s), which is what is searched. Elsewhere all controls are
+searched (``pareto_pruning=False`` forces that; a test checks both agree).
 """
 
 from __future__ import annotations
@@ -170,12 +174,6 @@ def stage_tables(problem: EMSProblem, grid: HEVGrid, chunk: int = 128) -> StageT
         k = int(np.argwhere(feasible & ~(np.isfinite(fuel) & np.isfinite(power)))[0, 0])
         raise DPInfeasibleError(f"the model returned NaN or inf at stage {k}")
     return StageTables(split, ratio, ratio_index, fuel, power, on, feasible)
-
-
-def _pareto_front(power: np.ndarray, fuel: np.ndarray) -> np.ndarray:
-    """Indices of the controls not dominated in (battery power, fuel), both lower-better."""
-    order = np.lexsort((fuel, power))
-    return order[_suffix_fronts(fuel[order], np.array([0]))]
 
 
 def _suffix_fronts(fuel_sorted: np.ndarray, cutoffs: np.ndarray) -> np.ndarray:
