@@ -11,9 +11,10 @@ lower ratio-rate criterion. Run::
     python benchmarks/tradeoff.py --cycle udds [--soc-step 0.002]
 
 Measured on UDDS at soc_step 0.002 (41 x 41 controls), 2026-12-13: basic
-339.8 g / 158 events / 0.125 s^-2; alpha = 0.5, beta = 0.2: +2.9 % fuel,
-36 events, 0.0086 s^-2 (alpha = 0.25 keeps 46 events at +1.9 %; alpha = 0.5,
-beta = 0.5 is +3.4 %).
+339.8 g / 158 events / 0.0473 s^-2. Within 3 %: alpha = 0.25 keeps 46-48 events
+(+1.6 to +2.3 %); alpha = 0.5, beta = 0.05 gives 38 events (+2.3 %); alpha = 0.5,
+beta = 0.2 gives 36 events, 0.0086 s^-2 at +2.9 % (the pick); beta = 0.5 and
+alpha = 1 cross 3 % (+3.4 % and +5.7 % at beta = 0.05).
 """
 
 from __future__ import annotations
