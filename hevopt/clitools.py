@@ -12,19 +12,18 @@ from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
 from hevopt.model.vehicle_io import load_vehicle
 from hevopt.solution import Solution
 
-SUMMARY_FIELDS = (
+SUMMARY_METRICS = (
     "fuel_g",
     "fuel_l_per_100km",
     "fuel_corrected_g",
+    "fuel_corrected_l_per_100km",
     "engine_events",
     "ratio_rate_ms",
     "ratio_rate_max",
     "soc_final",
     "soc_error",
-    "cost",
-    "solve_time_s",
-    "success",
 )
+"""Replay metrics every summary reports (plus cost, solve time, success, status)."""
 
 
 def add_problem_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,7 +78,7 @@ def problem_from_args(args: argparse.Namespace, weighted: bool = True) -> EMSPro
 def summary(solution: Solution) -> dict:
     """The standard figures of a solution (the fields of ``hevopt dp --json``)."""
     m = solution.metrics
-    out = {name: m.get(name) for name in SUMMARY_FIELDS if name not in ("cost", "success")}
+    out = {name: m.get(name) for name in SUMMARY_METRICS}
     out["cost"] = solution.cost
     out["cost_parts"] = solution.cost_parts
     out["success"] = bool(solution.success)

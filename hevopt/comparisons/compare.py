@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from hevopt.clitools import summary
 from hevopt.comparisons import checks as ck
 from hevopt.comparisons.replay import replay
 from hevopt.dp import hev as dp_hev
@@ -53,19 +54,6 @@ QUICK_DURATION_S = 300.0
 """``--quick``: the first 300 s of the cycle, on the ``coarse`` grid."""
 
 NLP_MODULE = "hevopt.ocp.hev"
-
-SUMMARY_FIELDS = (
-    "fuel_g",
-    "fuel_l_per_100km",
-    "fuel_corrected_g",
-    "fuel_corrected_l_per_100km",
-    "engine_events",
-    "ratio_rate_ms",
-    "ratio_rate_max",
-    "soc_final",
-    "soc_error",
-)
-"""Replay metrics copied into each solver's record of ``summary.json``."""
 
 
 def formulation_for(problem: EMSProblem) -> str:
@@ -131,15 +119,9 @@ def solution_record(solution: Solution | None) -> dict[str, Any]:
     if solution is None:
         return {}
     m = solution.metrics
-    out: dict[str, Any] = {name: m.get(name) for name in SUMMARY_FIELDS}
-    out["cost"] = solution.cost
-    out["cost_parts"] = solution.cost_parts
-    out["solve_time_s"] = m.get("solve_time_s", solution.timings_s.get("total"))
-    out["success"] = bool(solution.success)
+    out: dict[str, Any] = summary(solution)
     out["solver_success"] = bool(m.get("solver_success", solution.success))
     out["replay_feasible"] = bool(m.get("replay_feasible", m.get("feasible", False)))
-    out["status"] = solution.status
-    out["message"] = solution.message
     out["iterations"] = solution.iterations
     for key in ("objective_nlp", "cost_to_go_initial", "ipopt_status"):
         if key in m:

@@ -62,8 +62,6 @@ from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import evaluate
 from hevopt.model.powertrain import (
     BATTERY_MARGINS,
-    ENGINE_ON_MARGINS,
-    ENGINE_ON_TORQUE_NM,
     battery_step,
     input_shaft_demand,
     powertrain_stage,
@@ -159,16 +157,13 @@ def stage_tables(problem: EMSProblem, grid: HEVGrid, chunk: int = 128) -> StageT
         res.margins["ratio_min"] = ratio[None, :] - vehicle.cvt.ratio_min
         res.margins["ratio_max"] = vehicle.cvt.ratio_max - ratio[None, :]
         ok = np.ones(te.shape, dtype=bool)
-        engine_is_on = te > ENGINE_ON_TORQUE_NM
-        for name, margin in res.margins.items():
-            if name in BATTERY_MARGINS:
-                continue
-            margin = np.broadcast_to(margin, te.shape)
-            holds = margin >= 0
-            ok &= (holds | ~engine_is_on) if name in ENGINE_ON_MARGINS else holds
+        # the model's own engine-on rule; battery margins depend on SOC: per node later
+        for name, margin in res.effective_margins().items():
+            if name not in BATTERY_MARGINS:
+                ok &= margin >= 0
         fuel[rows] = res.fuel_rate_gps * dt
         power[rows] = np.broadcast_to(res.battery_power_W, te.shape)
-        on[rows] = engine_is_on
+        on[rows] = res.engine_on > 0.5
         feasible[rows] = ok
     if not np.all(np.isfinite(fuel[feasible])) or not np.all(np.isfinite(power[feasible])):
         k = int(np.argwhere(feasible & ~(np.isfinite(fuel) & np.isfinite(power)))[0, 0])
