@@ -55,7 +55,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from hevopt.dp import hev_kernels, hev_limits, kernels
+from hevopt.dp import hev_kernels, hev_limits, kernels, tabled_kernels
 from hevopt.dp.hev_grid import HEVGrid, StageTables, _all_hold, stage_tables
 from hevopt.dp.options import DPInfeasibleError
 from hevopt.dp.penalty import SeparablePenalty
@@ -194,7 +194,7 @@ class HEVStages(TabledStages):
         arguments = next_ctg.kernel_arguments()
         if arguments is None:
             return None
-        cost, x_next, slow = kernels.battery_line_costs(
+        cost, x_next, slow = tabled_kernels.battery_line_costs(
             x,
             battery.open_circuit_voltage_V(x),
             battery.internal_resistance_ohm(x),

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hevopt.dp import kernels
+from hevopt.dp import kernels, tabled_kernels
 
 
 class SeparablePenalty:
@@ -76,11 +76,11 @@ class SeparablePenalty:
         column : numpy.ndarray of int
             The candidate column achieving it (0 where none).
 
-        With numba, :func:`hevopt.dp.kernels.group_minimum` does this in one
+        With numba, :func:`hevopt.dp.tabled_kernels.group_minimum` does this in one
         pass (the same result; a test checks both).
         """
         if kernels.AVAILABLE and cost.ndim == 2:
-            return kernels.group_minimum(
+            return tabled_kernels.group_minimum(
                 cost, np.asarray(control_slot, dtype=np.intp), int(self.n_slots)
             )
         n_nodes, n_cand = cost.shape
@@ -149,7 +149,7 @@ class SeparablePenalty:
         if kernels.AVAILABLE and len(self.factors) <= 2 and best.ndim == 2:
             # one compiled pass (the same result as minimise; a test checks both)
             outer, inner = self._factor_pair()
-            return kernels.separable_reduce(best, column, outer, inner)
+            return tabled_kernels.separable_reduce(best, column, outer, inner)
         value, choice = self.minimise(best)
         return value, np.take_along_axis(column, choice, axis=1)
 

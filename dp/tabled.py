@@ -25,7 +25,7 @@ describes that structure through the hooks of :class:`TabledStages`, and
   a checked closed-form guess instead of a bisection);
 * **a fused pass** where the problem offers one (:meth:`TabledStages.fused_costs`:
   transition, feasibility, landing and stage cost of every pair in one compiled
-  loop, the HEV's :func:`hevopt.dp.kernels.battery_line_costs`), and the penalty
+  loop, the HEV's :func:`hevopt.dp.tabled_kernels.battery_line_costs`), and the penalty
   pass on row chunks that stay in cache;
 * large blocks split over a thread pool (numpy and the kernels release the GIL).
 

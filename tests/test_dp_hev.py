@@ -296,7 +296,7 @@ def test_compiled_kernels_and_numpy_path_agree(monkeypatch, formulation):
     cost-to-go agrees to round-off and the policy is the same.
     """
     pytest.importorskip("numba")  # a dependency; the numpy path is the fallback without it
-    from hevopt.dp import kernels
+    from hevopt.dp import kernels, tabled_kernels
 
     p = _problem(cycle=SHORT.head(120))
     calls = (
@@ -305,13 +305,13 @@ def test_compiled_kernels_and_numpy_path_agree(monkeypatch, formulation):
         else {"battery_line_costs": 0}
     )
     for name in calls:
-        original = getattr(kernels, name)
+        original = getattr(tabled_kernels, name)
 
         def counted(*args, _name=name, _original=original):
             calls[_name] += 1
             return _original(*args)
 
-        monkeypatch.setattr(kernels, name, counted)
+        monkeypatch.setattr(tabled_kernels, name, counted)
     from hevopt.dp import hev_kernels
 
     original_steps = hev_kernels.step_currents
