@@ -288,7 +288,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 def _check_drivable(cases, config) -> None:
     """Refuse a sweep whose vehicle cannot drive one of its cycles (first stage named)."""
     from hevopt.comparisons.sweep import problem_for
-    from hevopt.model.validation import ValidationError, first_infeasible_stage
+    from hevopt.model.feasibility import first_infeasible_stage
+    from hevopt.model.validation import ValidationError
 
     seen = set()
     for case in cases:

@@ -42,6 +42,11 @@ from typing import Any
 
 from hevopt import cycles
 from hevopt.comparisons.compare import GRIDS, compare, formulation_for, solution_record
+from hevopt.comparisons.sweep_digest import (  # noqa: F401 - the digests, re-exported
+    case_digest,
+    cycle_digest,
+    vehicle_digest,
+)
 from hevopt.comparisons.sweep_exec import dask_client, run_dask, run_processes  # noqa: F401
 from hevopt.comparisons.sweep_table import (  # noqa: F401 - the table's names, re-exported
     TABLE_COLUMNS,
@@ -221,55 +226,6 @@ def problem_for(case: SweepCase, config: SweepConfig, vehicle=None) -> EMSProble
         jerk_limit_mps3=case.jerk_limit_mps3,
         **kwargs,
     )
-
-
-def _file_bytes_digest(paths: Iterable[Path]) -> str:
-    digest = hashlib.sha256()
-    for path in paths:
-        digest.update(str(path.name).encode() + b"\0")
-        try:
-            digest.update(path.read_bytes())
-        except OSError as error:
-            digest.update(f"<unreadable: {error.__class__.__name__}>".encode())
-        digest.update(b"\0")
-    return digest.hexdigest()
-
-
-def vehicle_digest(vehicle: str | None) -> str:
-    """Digest of a vehicle file and every map file it names (``"built-in"`` for none)."""
-    if not vehicle:
-        return "built-in"
-    from hevopt.model.vehicle_io import map_files
-
-    return _file_bytes_digest(map_files(vehicle))
-
-
-def cycle_digest(cycle: str, config: SweepConfig) -> str:
-    """Digest of the samples of a case's cycle (after ``duration_s``): its content."""
-    loaded = cycles.load(cycle)
-    if config.duration_s is not None:
-        loaded = loaded.head(config.duration_s)
-    digest = hashlib.sha256(loaded.name.encode())
-    digest.update(loaded.time_s.astype(float).tobytes())
-    digest.update(loaded.speed_mps.astype(float).tobytes())
-    return digest.hexdigest()
-
-
-def case_digest(
-    case: SweepCase, config: SweepConfig, *, vehicle: str | None = None, cycle: str | None = None
-) -> str:
-    """Content digest of one case: the case, every setting, the cycle and vehicle contents.
-
-    ``vehicle``/``cycle`` pass precomputed :func:`vehicle_digest`/:func:`cycle_digest`.
-    """
-    data = {
-        "case": asdict(case),
-        "config": config.to_dict(),
-        "vehicle": vehicle if vehicle is not None else vehicle_digest(config.vehicle),
-        "cycle": cycle if cycle is not None else cycle_digest(case.cycle, config),
-    }
-    text = json.dumps(_jsonable(data), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def validate_cases(cases: Sequence[SweepCase], config: SweepConfig) -> dict[str, str]:

@@ -78,7 +78,7 @@ def problem_from_args(
     is refused, fuel per distance being undefined). With ``feasibility`` a cycle
     with a stage no control can drive is refused, naming the first such stage,
     its time, speed and acceleration and the limits missed
-    (:func:`~hevopt.model.validation.first_infeasible_stage`).
+    (:func:`~hevopt.model.feasibility.first_infeasible_stage`).
     """
     check_options(args)
     cycle = cycles.load(args.cycle)
@@ -113,7 +113,7 @@ def problem_from_args(
 
 def feasibility_message(problem: EMSProblem) -> str | None:
     """The first stage no control can drive (time, speed, acceleration, limit), or None."""
-    from hevopt.model.validation import first_infeasible_stage
+    from hevopt.model.feasibility import first_infeasible_stage
 
     found = first_infeasible_stage(problem)
     return None if found is None else f"cycle {problem.cycle.name!r}: {found['message']}"

@@ -81,7 +81,8 @@ def _check_cycle(vehicle, name: str) -> dict:
     """Refuse (``ValidationError``) a cycle with a stage the vehicle cannot drive."""
     from hevopt import cycles
     from hevopt.model.ems import EMSProblem
-    from hevopt.model.validation import ValidationError, first_infeasible_stage
+    from hevopt.model.feasibility import first_infeasible_stage
+    from hevopt.model.validation import ValidationError
 
     cycle = cycles.load(name)
     found = first_infeasible_stage(EMSProblem(cycle, vehicle=vehicle))

@@ -564,7 +564,7 @@ def test_feasibility_precheck_clears_the_bundled_cycles(name):
     """The default vehicle drives every bundled cycle (the DP tests solve them all)."""
     from hevopt import cycles
     from hevopt.model.ems import EMSProblem
-    from hevopt.model.validation import first_infeasible_stage
+    from hevopt.model.feasibility import first_infeasible_stage
 
     assert first_infeasible_stage(EMSProblem(cycles.load(name))) is None
 
@@ -581,7 +581,7 @@ def test_feasibility_precheck_against_hand_arithmetic():
     """
     from hevopt.cycles import from_arrays
     from hevopt.model.ems import EMSProblem
-    from hevopt.model.validation import first_infeasible_stage
+    from hevopt.model.feasibility import first_infeasible_stage
 
     fast = from_arrays(np.arange(3.0), np.array([0.0, 40.0, 40.0]) / 3.6, "fast")
     found = first_infeasible_stage(EMSProblem(fast))
