@@ -25,20 +25,33 @@ error is the DP's own):
     policy forward takes the control from the nearest node (it is the next
     discrete state).
 
+``scalar-line 2001x101`` and ``scalar-levelset 2001x101``
+    ``scalar-line`` on a 2001 x 101 grid, N = 200 stages, with the boundary
+    lines and with the level set: throughput cases (2e5 pairs per stage, so that
+    the per-stage work of the line search, intrinsic to the method and the same
+    at any grid, weighs less; the 201 x 21 case stays the accuracy figure).
+
 Each engine case runs with both cost-to-go interpolations
 (``DPOptions.interpolation``: ``linear``, the default and DPM's rule, and ``cubic``);
 the two-state cases with the tail refinement (``DPOptions.refine_tail``, 48 stages by
 default, ``--refine-tail 0`` for none). Columns: error of the rollout against the
 analytic optimum, error of the cost-to-go at the initial state, median wall time,
-state-control points per second, the share of the time spent in the model, success;
-the same for the straightforward DP and the ratio of the two times; with ``--numpy``
-also the engine's numpy path (``DPOptions.compiled=False``) and the gain of the
-compiled kernel of :mod:`hevopt.dp.kernels`.
+Bellman points per second (``diagnostics["bellman_points"]``: state-control pairs over
+which a Bellman minimum was taken, nodes x controls x stages, the tail refinement's
+included, the line refinement's not), model points per second
+(``diagnostics["model_evaluations"]``: what the model actually evaluated; with the
+reuse of stage evaluations, ``DPOptions.reuse_evaluations``, far fewer), the share of
+the time spent in the model, success; the time and Bellman rate without reuse (what a
+time-varying model gets; ``--reuse-only`` skips them); the same for the
+straightforward DP and the ratio of the two times; with ``--numpy`` also the engine's
+numpy path (``DPOptions.compiled=False``) and the gain of the compiled kernels.
 
 Run::
 
     python benchmarks/bench_dp_engine.py [--repeat 3] [--interpolation cubic,linear]
-        [--threads 1] [--refine-tail 48] [--numpy] [--cases scalar-line,two-state-box]
+        [--threads 1] [--kernel-threads 0] [--refine-tail 48] [--numpy] [--reuse-only]
+        [--cases scalar-line,two-state-box,discrete-rate,scalar-line-large,
+        scalar-levelset-large]
 
 Figures are medians over ``--repeat`` runs; the machine may be shared, so
 compare the two implementations of one run rather than runs of different days.
@@ -201,7 +214,8 @@ def measure(problem: Problem, optimum: float, repeat: int, **options) -> dict:
     return {
         "error": abs(sol.cost - optimum) / optimum if sol.success else float("nan"),
         "time_s": wall,
-        "points_per_s": sol.diagnostics["model_evaluations"] / wall,
+        "bellman_per_s": sol.diagnostics["bellman_points"] / wall,
+        "model_per_s": sol.diagnostics["model_evaluations"] / wall,
         "model_share": statistics.median(m / t for t, _, m in runs),
         "success": sol.success,
         "j0_error": (sol.metrics["cost_to_go_initial"] - optimum) / optimum,
@@ -214,60 +228,104 @@ def main() -> None:
     parser.add_argument("--interpolation", default="cubic,linear")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
+        "--kernel-threads", type=int, default=0, help="DPOptions.kernel_threads (0: every core)"
+    )
+    parser.add_argument(
         "--refine-tail", type=int, default=48, help="DPOptions.refine_tail of the two-state cases"
     )
     parser.add_argument(
         "--numpy", action="store_true", help="also time the numpy path (compiled=False)"
     )
-    parser.add_argument("--cases", default="scalar-line,two-state-box,discrete-rate")
+    parser.add_argument(
+        "--reuse-only",
+        action="store_true",
+        help="skip the runs without reuse of stage evaluations (reuse_evaluations=False)",
+    )
+    parser.add_argument(
+        "--cases",
+        default="scalar-line,two-state-box,discrete-rate,scalar-line-large,scalar-levelset-large",
+    )
     args = parser.parse_args()
     wanted = args.cases.split(",")
     tail = {"refine_tail": args.refine_tail}
     cases = [
-        ("scalar-line", *scalar_line(), {"boundary": "line"}),
-        ("two-state-box value", *two_state_box(), {"forward": "value", **tail}),
-        ("two-state-box policy", *two_state_box(), {"forward": "policy", **tail}),
-        ("discrete-rate", *discrete_rate(), {"boundary": "line", "nearest_controls": ("u",)}),
+        ("scalar-line", "scalar-line", *scalar_line(), {"boundary": "line"}),
+        ("two-state-box value", "two-state-box", *two_state_box(), {"forward": "value", **tail}),
+        ("two-state-box policy", "two-state-box", *two_state_box(), {"forward": "policy", **tail}),
+        (
+            "discrete-rate",
+            "discrete-rate",
+            *discrete_rate(),
+            {"boundary": "line", "nearest_controls": ("u",)},
+        ),
+        (
+            "scalar-line 2001x101",
+            "scalar-line-large",
+            *scalar_line(n_stages=200, n_x=2001, n_u=101),
+            {"boundary": "line"},
+        ),
+        (
+            "scalar-levelset 2001x101",
+            "scalar-levelset-large",
+            *scalar_line(n_stages=200, n_x=2001, n_u=101),
+            {"boundary": "levelset"},
+        ),
     ]
-    cases = [c for c in cases if c[1].name in wanted]
+    cases = [c for c in cases if c[1] in wanted]
     # the compiled kernels are built (or loaded from numba's cache) at their first call:
     # pay that here, on tiny problems, and report it, so the timings below are steady
     start = time.perf_counter()
     for problem, options in (
         (scalar_line(n_stages=3, n_x=11)[0], {"boundary": "line"}),
+        (scalar_line(n_stages=3, n_x=11)[0], {"boundary": "levelset"}),
         (two_state_box(n_stages=3, n_x=11, n_u=5)[0], {}),
         (discrete_rate(n_stages=3, n_x=11, n_u=5)[0], {"boundary": "line"}),
     ):
         for rule in ("linear", "cubic"):
-            solve(problem, interpolation=rule, progress=False, **options)
+            for flag in (False, True):
+                solve(
+                    problem, interpolation=rule, reuse_evaluations=flag, progress=False, **options
+                )
     first_s = time.perf_counter() - start
     print(f"first calls (kernels compiled, or loaded from the cache): {first_s:.2f} s")
     print(
-        f"{'problem':22s} {'interp':6s} {'error':>9s} {'J0 err':>9s} {'time s':>8s} "
-        f"{'pts/s':>9s} {'model':>5s} ok | {'naive err':>9s} {'time s':>8s} {'pts/s':>9s} "
-        f"| speed ratio{' | numpy s  kernel gain' if args.numpy else ''}"
+        f"{'problem':24s} {'interp':6s} {'error':>9s} {'J0 err':>9s} {'time s':>7s} "
+        f"{'Bellman/s':>9s} {'model/s':>9s} {'model':>5s} ok | "
+        f"{'no reuse s':>10s} {'Bellman/s':>9s} | {'naive err':>9s} {'time s':>7s} "
+        f"{'pts/s':>9s} | speed ratio{' | numpy s  kernel gain' if args.numpy else ''}"
     )
     naive_runs = {}
-    for label, problem, optimum, options in cases:
+    for label, _, problem, optimum, options in cases:
         for rule in args.interpolation.split(","):
-            common = dict(interpolation=rule, threads=args.threads, **options)
+            common = dict(
+                interpolation=rule,
+                threads=args.threads,
+                kernel_threads=args.kernel_threads,
+                **options,
+            )
             r = measure(problem, optimum, args.repeat, **common)
-            if problem.discrete_states:
-                naive = "        -        -         - |     -"
+            if args.reuse_only:
+                plain = f"{'-':>10s} {'-':>9s}"
             else:
-                if problem.name not in naive_runs:
-                    naive_runs[problem.name] = straightforward(problem)
-                cost, wall, points = naive_runs[problem.name]
+                off = measure(problem, optimum, args.repeat, reuse_evaluations=False, **common)
+                plain = f"{off['time_s']:10.2f} {off['bellman_per_s']:9.2e}"
+            if problem.discrete_states:
+                naive = "        -       -         - |     -"
+            else:
+                if problem.name + str(problem.n_stages) not in naive_runs:
+                    naive_runs[problem.name + str(problem.n_stages)] = straightforward(problem)
+                cost, wall, points = naive_runs[problem.name + str(problem.n_stages)]
                 err = abs(cost - optimum) / optimum
-                naive = f"{err:9.2e} {wall:8.2f} {points / wall:9.2e} | {wall / r['time_s']:5.1f}x"
+                naive = f"{err:9.2e} {wall:7.2f} {points / wall:9.2e} | {wall / r['time_s']:5.1f}x"
             extra = ""
             if args.numpy:
                 slow = measure(problem, optimum, args.repeat, compiled=False, **common)
                 extra = f" | {slow['time_s']:8.2f} {slow['time_s'] / r['time_s']:5.1f}x"
             print(
-                f"{label:22s} {rule:6s} {r['error']:9.2e} {r['j0_error']:+9.1e} "
-                f"{r['time_s']:8.2f} {r['points_per_s']:9.2e} {r['model_share']:5.0%} "
-                f"{'y' if r['success'] else 'n':2s} | {naive}{extra}",
+                f"{label:24s} {rule:6s} {r['error']:9.2e} {r['j0_error']:+9.1e} "
+                f"{r['time_s']:7.2f} {r['bellman_per_s']:9.2e} {r['model_per_s']:9.2e} "
+                f"{r['model_share']:5.0%} {'y' if r['success'] else 'n':2s} | {plain} | "
+                f"{naive}{extra}",
                 flush=True,
             )
 

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hevopt.dp import boundary as bnd
-from hevopt.dp import kernels
+from hevopt.dp import cached_kernels, kernels, line_kernels, reuse
 from hevopt.dp.cubic import _is_regular
-from hevopt.dp.evaluation import StageInfo, evaluate_stage
+from hevopt.dp.evaluation import StageEval, StageInfo, evaluate_stage
 from hevopt.dp.grids import ControlGrid, StateSpace
 from hevopt.dp.interp import _strides
 from hevopt.dp.lines import line_candidates, line_stage
@@ -32,6 +32,7 @@ def bellman_stage(
     options: DPOptions | None = None,
     *,
     label: str = "problem",
+    cache: reuse.StageCache | None = None,
 ) -> tuple[bnd.CostToGo, StageInfo]:
     """One backward Bellman stage: the cost-to-go of stage ``k`` from that of ``k + 1``.
 
@@ -54,6 +55,9 @@ def bellman_stage(
         Block size and tolerances.
     label : str
         Problem name for messages.
+    cache : StageCache, optional
+        Stored evaluations of earlier stages (:mod:`hevopt.dp.reuse`); used
+        and filled when ``model_k`` carries a stage key (``model_k.key``).
 
     Returns
     -------
@@ -64,25 +68,60 @@ def bellman_stage(
     options = options or DPOptions()
     info = StageInfo()
     n_u = controls.size
+    info.bellman_points = space.n_nodes * n_u
     rows_per_block = max(1, int(options.max_block_elements) // n_u)
     is_line = isinstance(next_ctg, bnd.LineCostToGo)
     is_level = isinstance(next_ctg, bnd.LevelSetCostToGo)
     if is_line:
         # whole slots per block: the line search runs along the state axis
         rows_per_block = max(1, rows_per_block // space.n_cont) * space.n_cont
-    values = np.full(space.n_nodes, np.inf)
-    policy = np.full(space.n_nodes, -1, dtype=np.int32)
-    level = np.full(space.n_nodes, np.inf) if is_level else None
     u_row = controls.row()
     line_tol = options.boundary_tol * space.steps[0] if is_line else 0.0
     cubic = options.interpolation == "cubic"
     compiled = options.compiled and kernels.AVAILABLE and not is_line
+    # the compiled line candidates need two nodes (the numpy rule returns none for one)
+    compiled_lines = options.compiled and kernels.AVAILABLE and is_line and space.n_cont >= 2
+    key = getattr(model_k, "key", None) if cache is not None else None
+    reusing = cache is not None and cache.usable(key)
+
+    def evaluate(rows: slice):
+        x = {n: v[:, None] for n, v in space.node_values(np.arange(rows.start, rows.stop)).items()}
+        return evaluate_stage(
+            space, model_k, k, x, u_row, margin_tol=options.margin_tol, label=label
+        )
+
+    starts = range(0, space.n_nodes, rows_per_block)
+    if reusing and compiled:
+        tables = _kernel_tables(next_ctg, cubic)
+        nbytes = reuse.LocatedStage.nbytes_for(space.n_nodes, n_u, len(space.grids))
+        if tables is not None and cache.fits(nbytes) and ctg_size_ok(tables):
+            blocks = [slice(s, min(s + rows_per_block, space.n_nodes)) for s in starts]
+            return _located_stage(
+                space,
+                next_ctg,
+                model_k,
+                key,
+                cache,
+                blocks,
+                evaluate,
+                tables,
+                nbytes,
+                options,
+                info,
+            )
+    values = np.full(space.n_nodes, np.inf)
+    policy = np.full(space.n_nodes, -1, dtype=np.int32)
+    level = np.full(space.n_nodes, np.inf) if is_level else None
+    stored = cache.get("blocks", key) if reusing else None
+    fresh: dict[int, StageEval] = {}
 
     def block(start: int):
         # one block of nodes; blocks write disjoint rows, so they may run in threads
         rows = slice(start, min(start + rows_per_block, space.n_nodes))
-        x = {n: v[:, None] for n, v in space.node_values(np.arange(rows.start, rows.stop)).items()}
-        ev = evaluate_stage(space, model_k, k, x, u_row, margin_tol=options.margin_tol, label=label)
+        if stored is not None:
+            ev = stored[start]
+        else:
+            ev = fresh[start] = evaluate(rows)
         q = None
         fast = compiled_minimum(ev, next_ctg, cubic) if compiled else None
         if fast is not None:
@@ -95,14 +134,19 @@ def bellman_stage(
             best, best_q, q = _plain_minimum(ev, next_ctg, cubic)
         values[rows] = best_q
         policy[rows] = np.where(np.isfinite(best_q), best, -1)
-        found = _block_line_candidates(space, ev, q, next_ctg, line_tol) if is_line else {}
-        return int(np.prod(ev.shape)), found
+        found = {}
+        if is_line:
+            found = _block_line_candidates(space, ev, q, next_ctg, line_tol, compiled_lines)
+        return (0 if stored is not None else int(np.prod(ev.shape))), found
 
-    starts = range(0, space.n_nodes, rows_per_block)
     pool = _pool(options.threads) if len(starts) > 1 else None
     # map keeps the block order: the line candidates are concatenated in node order
     done = list(pool.map(block, starts)) if pool is not None else [block(s) for s in starts]
     info.evaluations += sum(n for n, _ in done)
+    if reusing and stored is None:
+        # the model's outputs of every block: about (2 m + 3) arrays of rows x controls
+        nbytes = space.n_nodes * n_u * 8 * (2 * len(space.grids) + 3)
+        cache.put("blocks", key, fresh, nbytes, model_k)
     candidates: dict[str, list[np.ndarray]] = {}
     for _, found in done:
         for key, value in found.items():
@@ -118,6 +162,29 @@ def bellman_stage(
     return line_stage(
         space, controls, model_k, k, next_ctg, values, policy, found, options, info, label=label
     )
+
+
+def _located_stage(
+    space, next_ctg, model_k, key, cache, blocks, evaluate, tables, nbytes, options, info
+):
+    """A plain or level-set stage over stored landings (evaluated once per stage key)."""
+    located = cache.get("located", key)
+    if located is None:
+        stored = cache.get("blocks", key)  # the model's outputs from a terminal-map stage
+        if stored is not None:
+            located = reuse.locate_stage(space, blocks, lambda rows: stored[rows.start], tables)
+        else:
+            located = reuse.locate_stage(space, blocks, evaluate, tables)
+            info.evaluations += located.evaluations
+        cache.put("located", key, located, nbytes, model_k)
+    threads = reuse.kernel_threads(options.kernel_threads)
+    best, best_q, lmin = reuse.located_minimum(located, tables, threads)
+    values = best_q.reshape(space.table_shape)
+    policy = np.where(np.isfinite(best_q), best, -1).astype(np.int32).reshape(space.table_shape)
+    if isinstance(next_ctg, bnd.LevelSetCostToGo):
+        level = lmin.reshape(space.table_shape)
+        return bnd.LevelSetCostToGo(values, level, space.grids, next_ctg.tol, policy), info
+    return bnd.NaiveCostToGo(values, space.grids, policy), info
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
@@ -189,7 +256,25 @@ def compiled_minimum(ev, next_ctg: bnd.CostToGo, cubic: bool = False):
     shape = ev.shape
     nxt = np.stack([np.broadcast_to(v, shape) for v in ev.next_cont])
     slot = np.broadcast_to(np.asarray(ev.next_slot, dtype=np.int64), shape)
+    if ctg_size_ok(tables):
+        # locate, then the pass of the reused landings: the numbers of kernels.bellman_rows
+        # (tested bit for bit) at several times its speed (the number of axes is a constant)
+        rows = shape[0]
+        flat = np.empty(shape, dtype=np.int32)
+        frac = np.empty((nxt.shape[0], *shape))
+        feasible = np.broadcast_to(ev.feasible, shape)
+        cached_kernels.locate_rows(nxt, slot, feasible, *tables[3:7], flat, frac)
+        best = np.zeros(rows, dtype=np.int64)
+        best_q, lmin = np.full(rows, np.inf), np.full(rows, np.inf)
+        cost = np.ascontiguousarray(np.broadcast_to(ev.cost, shape))
+        cached_kernels.cached_rows(flat, frac, cost, tables, 0, rows, best, best_q, lmin)
+        return best, best_q, lmin
     return kernels.bellman_rows(nxt, slot, ev.cost, ev.feasible, *tables)
+
+
+def ctg_size_ok(tables) -> bool:
+    """Whether a table's flat indices fit the int32 landings of :mod:`hevopt.dp.cached_kernels`."""
+    return tables[0].size < 2**31
 
 
 def _plain_minimum(ev, next_ctg, cubic=False):
@@ -224,14 +309,15 @@ def _level_set_minimum(ev, next_ctg, cubic=False):
     return best, best_q, lmin
 
 
-def _block_line_candidates(space, ev, q, next_ctg, line_tol):
-    """Step 1 of the boundary-line search on one block of whole slots."""
+def _block_line_candidates(space, ev, q, next_ctg, line_tol, compiled=False):
+    """Step 1 of the boundary-line search on one block of whole slots (compiled or numpy)."""
     s = ev.shape[0] // space.n_cont
     shape3 = (s, space.n_cont, ev.shape[1])
     with np.errstate(invalid="ignore"):
         band_low = np.where(ev.feasible, next_ctg.lower[ev.next_slot], np.nan)
         band_high = np.where(ev.feasible, next_ctg.upper[ev.next_slot], np.nan)
-    return line_candidates(
+    search = line_kernels.line_candidates if compiled else line_candidates
+    return search(
         space.grids[0],
         ev.next_raw[0].reshape(shape3),
         np.isfinite(q).reshape(shape3),
@@ -259,7 +345,13 @@ class BackwardResult:
     time_s : float
         Wall time of the recursion.
     evaluations : int
-        (state, control) pairs evaluated.
+        (state, control) pairs evaluated by the model (on the grids and the
+        boundary lines).
+    bellman_points : int
+        (state, control) pairs over which the Bellman minimum was taken (nodes
+        x controls x stages; the line refinement is not counted).
+    reused_stages : int
+        Stages that reused an earlier stage's evaluation (:mod:`hevopt.dp.reuse`).
     boundary_fallbacks : int
         Boundary points that fell back to the outermost feasible grid node.
     bridged_nodes : int
@@ -274,6 +366,8 @@ class BackwardResult:
     maps: list[bnd.CostToGo]
     time_s: float
     evaluations: int = 0
+    bellman_points: int = 0
+    reused_stages: int = 0
     boundary_fallbacks: int = 0
     bridged_nodes: int = 0
     stage_model: Callable[[int], Callable[[dict, dict], StageOutput]] | None = field(
@@ -300,15 +394,8 @@ def resolve_boundary(problem: Problem, requested: str) -> str:
 
 
 def _default_stage_model(problem: Problem):
-    def stage_model(k: int):
-        w = problem.stage_inputs(k)
-
-        def model_k(x, u):
-            return problem.model(x, u, w, problem.dt_s)
-
-        return model_k
-
-    return stage_model
+    """``stage_model(k)`` binding ``problem.model`` to stage ``k`` (see :mod:`hevopt.dp.reuse`)."""
+    return reuse.default_stage_model(problem)
 
 
 def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResult:
@@ -335,19 +422,32 @@ def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResu
     start = time.perf_counter()
     maps: list[bnd.CostToGo | None] = [None] * (n + 1)
     maps[n] = terminal_cost_to_go(problem, space, method, options)
+    # only models bound by reuse.default_stage_model carry a stage key: a stage_model
+    # hook of the user's may bind anything per stage and is never reused
+    reusing = options.reuse_evaluations
+    cache = reuse.StageCache(options.reuse_max_bytes) if reusing else None
     evaluations = 0
+    points = 0
     fallbacks = 0
     bridged = 0
     with Progress(n, f"DP backward ({problem.name})", enabled=options.progress) as bar:
         for k in range(n - 1, -1, -1):
             ctg, info = bellman_stage(
-                space, controls, stage_model(k), k, maps[k + 1], options, label=problem.name
+                space,
+                controls,
+                stage_model(k),
+                k,
+                maps[k + 1],
+                options,
+                label=problem.name,
+                cache=cache,
             )
             if not options.keep_policy and k > 0:
                 # stage 0 keeps its policy: it is tiny next to the rest and handy to inspect
                 ctg.policy = None
             maps[k] = ctg
             evaluations += info.evaluations
+            points += info.bellman_points
             fallbacks += info.boundary_fallbacks
             bridged += info.bridged_nodes
             bar.update()
@@ -360,6 +460,8 @@ def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResu
         maps=maps,
         time_s=time.perf_counter() - start,
         evaluations=evaluations,
+        bellman_points=points,
+        reused_stages=cache.hits if cache is not None else 0,
         boundary_fallbacks=fallbacks,
         bridged_nodes=bridged,
         stage_model=stage_model,

@@ -92,7 +92,29 @@ tail is kept only when it is feasible and cheaper on the model. The Bellman
 minimum of a block (interpolation on regular grids, masks, minimum over the
 controls) runs in the numba kernel of :mod:`hevopt.dp.kernels` when numba is
 installed (``DPOptions.compiled``; the numpy path gives the same numbers and
-stays the fallback); boundary-line stages run in numpy.
+stays the fallback); on boundary-line stages the interior landings and the
+candidate search of the lines (:mod:`hevopt.dp.line_kernels`) are compiled, the
+rest runs in numpy.
+
+Reuse of stage evaluations
+--------------------------
+By the :class:`hevopt.problem.Problem` contract the model is a pure function
+of ``(x, u, w, dt_s)``. Stages with equal exogenous values (all but
+``w["k"]``) and ``dt_s`` (every stage of a time-invariant problem, the idle
+stretches of a driving cycle) therefore share one evaluation of the grid
+(``DPOptions.reuse_evaluations``, default on; :mod:`hevopt.dp.reuse`): for the
+plain and level-set methods the landings are located once and every later stage
+is one compiled pass over them (:mod:`hevopt.dp.cached_kernels`, in
+``DPOptions.kernel_threads`` threads, every core by default; the model is never
+called from them); for the boundary lines and the numpy path the checked model
+outputs are kept. A stage whose model reads ``w["k"]`` is never reused, nor
+are the stages of a ``stage_model`` hook; ``DPOptions.reuse_max_bytes`` caps the
+memory. The numbers are the same as without reuse, bit for bit.
+``diagnostics["model_evaluations"]`` counts the model points actually
+evaluated (grid and line refinement), ``diagnostics["bellman_points"]`` the
+(state, control) pairs over which a Bellman minimum was taken (nodes x
+controls x stages, tail refinement included, line refinement not), and
+``diagnostics["reused_stages"]`` the stages that reused an evaluation.
 
 Hooks for specialised formulations
 ----------------------------------
@@ -118,9 +140,11 @@ Modules: :mod:`~hevopt.dp.options` (settings, errors), :mod:`~hevopt.dp.grids`,
 :mod:`~hevopt.dp.evaluation` (model on a block), :mod:`~hevopt.dp.backward`,
 :mod:`~hevopt.dp.lines` (boundary-line search), :mod:`~hevopt.dp.terminal`,
 :mod:`~hevopt.dp.forward`, :mod:`~hevopt.dp.refine` (tail refinement),
-:mod:`~hevopt.dp.kernels` (compiled block minimum), :mod:`~hevopt.dp.result` (summaries
-and settings); the cost-to-go types are in :mod:`~hevopt.dp.costtogo`,
-:mod:`~hevopt.dp.boundary` and :mod:`~hevopt.dp.line_costtogo`.
+:mod:`~hevopt.dp.kernels` (compiled block minimum), :mod:`~hevopt.dp.reuse` and
+:mod:`~hevopt.dp.cached_kernels` (reused evaluations), :mod:`~hevopt.dp.line_kernels`
+(compiled line candidates), :mod:`~hevopt.dp.result` (summaries and settings); the
+cost-to-go types are in :mod:`~hevopt.dp.costtogo`, :mod:`~hevopt.dp.boundary` and
+:mod:`~hevopt.dp.line_costtogo`.
 """
 
 from __future__ import annotations

@@ -160,6 +160,7 @@ class StageInfo:
     """Bookkeeping of one backward stage."""
 
     evaluations: int = 0
+    bellman_points: int = 0
     boundary_fallbacks: int = 0
     refinement_calls: int = 0
     bridged_nodes: int = 0

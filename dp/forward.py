@@ -171,6 +171,8 @@ def _diagnostics(result: BackwardResult) -> dict[str, Any]:
         "boundary_fallbacks": int(result.boundary_fallbacks),
         "bridged_nodes": int(result.bridged_nodes),
         "model_evaluations": int(result.evaluations),
+        "bellman_points": int(result.bellman_points),
+        "reused_stages": int(result.reused_stages),
         "stored_maps_bytes": int(sum(m.nbytes() for m in result.maps)),
     }
     if result.method == "line":
@@ -304,6 +306,7 @@ def forward(result: BackwardResult) -> Solution:
                 failure = None
             diagnostics["refined_tail"] = report
             diagnostics["model_evaluations"] += report["model_evaluations"]
+            diagnostics["bellman_points"] += report["bellman_points"]
         fields.update(nodes=rollout.nodes, stages=rollout.stages)
         if rollout.path_violations:
             diagnostics["policy_path_violations"] = rollout.path_violations

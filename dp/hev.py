@@ -51,11 +51,10 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict
 
 import numpy as np
 
-from hevopt.dp import hev_kernels, hev_limits, kernels, tabled_kernels
+from hevopt.dp import hev_limits, hev_report, hev_stage, kernels, tabled_kernels
 from hevopt.dp.hev_grid import HEVGrid, StageTables, _all_hold, stage_tables
 from hevopt.dp.options import DPInfeasibleError
 from hevopt.dp.penalty import SeparablePenalty
@@ -161,16 +160,16 @@ class HEVStages(TabledStages):
         power = self.t.power_W[k, cand]
         cap = self.dt / (3600.0 * self.battery.capacity_Ah)
         start = np.full(cand.size, target)
-        if self._compiled_steps():  # the same step, in one compiled call per iteration
-            for _ in range(4):
-                start = (
-                    target + hev_kernels.step_currents(self.battery, start, power, self.dt)[0] * cap
-                )
-            return start, hev_kernels.step_currents(self.battery, start, power, self.dt)[1]
-        for _ in range(4):
+        for _ in range(hev_stage.PREIMAGE_ITERATIONS):
             start = target + battery_step(self.battery, start, power, self.dt).current_A * cap
         step = battery_step(self.battery, start, power, self.dt)
         return start, _all_hold(step.current_margins(self.battery))
+
+    def line_extremes(self, k, cand, lower, upper):
+        # both lines' preimages, extremes and ties in one compiled call
+        if not self._compiled_steps():
+            return None
+        return hev_stage.line_extremes(self.battery, self.t.power_W[k], cand, lower, upper, self.dt)
 
     def _compiled_steps(self) -> bool:
         # numba, and no battery tables (their envelope margins stay in numpy)
@@ -231,11 +230,27 @@ class HEVStages(TabledStages):
         )
         return np.where(reachable, power, np.inf)
 
-    def resource_cut(self, k, x, sorted_resource, guess, upper):
-        # the walk from the guess in one compiled pass (the same step, the same cut)
-        if not self._compiled_steps():
+    def pruned_minimum(self, k, cand, x, upper, next_ctg):
+        # the basic stage in compiled passes (no battery tables, common lines)
+        if self.formulation != "basic" or not self._compiled_steps():
             return None
-        return hev_kernels.resource_cut(self.battery, x, sorted_resource, guess, self.dt, upper)
+        if next_ctg.kernel_arguments() is None:
+            return None
+        return hev_stage.pruned_minimum(
+            self.battery, x, *self._rows(k), cand, self.dt, upper, next_ctg
+        )
+
+    def full_minimum(self, k, cand, x, next_ctg):
+        # every candidate in compiled passes, where no extra cost applies
+        if self.formulation == "single" or not self._compiled_steps():
+            return None
+        if next_ctg.kernel_arguments() is None:
+            return None
+        return hev_stage.full_minimum(self.battery, x, *self._rows(k), cand, self.dt, next_ctg)
+
+    def _rows(self, k):
+        # stage k's tables as the compiled passes read them (views, no copies)
+        return self.t.power_W[k], self.t.fuel_g[k], self.slot_of_control[k]
 
     def resource_qualifies(self, k, x, resource, upper):
         step = battery_step(self.battery, x, resource, self.dt)
@@ -328,40 +343,12 @@ class HEVStages(TabledStages):
         return len(maps) - 1
 
 
-def _settings(problem, formulation, forward, grid, pareto_pruning) -> dict:
-    return {
-        "formulation": formulation,
-        "forward": forward,
-        "grid": asdict(grid),
-        "boundary": "line",
-        "bridge_holes": True,
-        "pareto_pruning": pareto_pruning,
-        "problem": problem.describe(),
-        "limits": (
-            {
-                "ratio_rate_limit_1ps": problem.ratio_rate_limit_1ps,
-                "jerk_limit_mps3": problem.jerk_limit_mps3,
-                "restriction": "transitions i_k-1 -> i_k with a negative limit margin forbidden",
-                "jerk_bound": "|Delta a_k| <= jerk_limit dt / 2 per stage (sufficient)"
-                if problem.jerk_limit_mps3 is not None
-                else None,
-            }
-            if problem.has_limits
-            else None
-        ),
-        "approximation": (
-            "single-state drivability: penalties against the next stage's stored control "
-            "map (an approximation of Bellman's recursion)"
-            if formulation == "single"
-            else "none"
-        ),
-    }
-
-
 def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads, timings):
     """Tables, backward and forward pass; returns ``(rec, ctg0, split, ratio, backtracks)``."""
+    if threads is None:
+        threads = min(os.cpu_count() or 1, 2)
     t0 = time.perf_counter()
-    tables = stage_tables(problem, grid)
+    tables = stage_tables(problem, grid, threads=threads)
     timings["precompute"] = time.perf_counter() - t0
     from hevopt.dp import hev_inertia  # it subclasses HEVStages
 
@@ -370,8 +357,6 @@ def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads,
         problem, grid, formulation, tables
     )
     slot0 = stages.initial_slot()
-    if threads is None:
-        threads = min(os.cpu_count() or 1, 2)
     # limits: forbidden transitions, per stage for the jerk bound (dp/hev_limits.py);
     # inertia: tables per previous ratio, lines per slot (dp/hev_inertia.py)
     if inertia:
@@ -406,29 +391,6 @@ def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads,
         split, ratio = tables.split[chosen], tables.ratio[chosen]
     timings["forward"] = time.perf_counter() - t2
     return rec, ctg0, split, ratio, backtracks
-
-
-def _diagnostics(rec: TabledRecursion, backtracks: int, store_cost_to_go: bool) -> dict:
-    summary = rec.feasible_set
-    memory = sum(m.values.nbytes + m.policy.nbytes for m in rec.maps if m.policy is not None)
-    out = {
-        "pruned_stages": rec.pruned_stages,
-        "full_search_nodes": rec.full_search_nodes,
-        "bridged_nodes": rec.bridged_nodes,
-        "forward_backtracks": backtracks,
-        "table_memory_bytes": int(memory),
-        "feasible_set": {
-            "stage": summary["stage"],
-            "fraction": summary["fraction"],
-            "soc_min": summary["state_min"],
-            "soc_max": summary["state_max"],
-        },
-        "boundary_lower": [float(m.lower[0]) for m in rec.maps],
-        "boundary_upper": [float(m.upper[0]) for m in rec.maps],
-    }
-    if store_cost_to_go:
-        out["cost_to_go"] = np.array([m.values for m in rec.maps])
-    return out
 
 
 def solve(
@@ -499,7 +461,7 @@ def solve(
         problem = problem.with_weights(0.0, 0.0)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    settings = _settings(problem, formulation, forward, grid, pareto_pruning)
+    settings = hev_report.settings(problem, formulation, forward, grid, pareto_pruning)
     if hev_inertia.has_inertia(problem):
         settings["inertia"] = hev_inertia.settings(problem, grid)
     try:
@@ -523,6 +485,9 @@ def solve(
     replay.settings = settings
     replay.metrics["cost_to_go_initial"] = ctg0
     replay.metrics["solve_time_s"] = timings["total"]
-    replay.diagnostics = {**replay.diagnostics, **_diagnostics(rec, backtracks, store_cost_to_go)}
+    replay.diagnostics = {
+        **replay.diagnostics,
+        **hev_report.diagnostics(rec, backtracks, store_cost_to_go),
+    }
     replay.status = "solved" if replay.success else "infeasible"
     return replay

@@ -26,39 +26,20 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import threading
 
 import numpy as np
 
 from hevopt.dp.interp import SNAP
+from hevopt.dp.jit import KernelRegistry
 
 AVAILABLE = os.environ.get("HEVOPT_DP_NUMBA", "1") != "0" and (
     importlib.util.find_spec("numba") is not None
 )
 
-_KERNELS: list[str] = []  # compiled on first use, helpers first (see _compiled)
-_LOCK = threading.Lock()
-_READY = False
 
-
-def _kernel(function):
-    """Register ``function`` for compilation; until then it is the plain Python function."""
-    _KERNELS.append(function.__name__)
-    return function
-
-
-def _compiled():
-    """Compile every kernel with numba once (importing numba only now: ~0.4 s)."""
-    global _READY
-    if _READY:
-        return
-    with _LOCK:
-        if not _READY:
-            from numba import njit
-
-            for name in _KERNELS:
-                globals()[name] = njit(cache=True, nogil=True)(globals()[name])
-            _READY = True
+_REGISTRY = KernelRegistry(globals(), ())
+_kernel = _REGISTRY.kernel
+_compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
 
 
 @_kernel

@@ -67,7 +67,30 @@ class DPOptions:
         controls) in the compiled kernel of :mod:`hevopt.dp.kernels` when numba
         is installed (default True); False runs the numpy path, which gives the
         same numbers (a test checks both to 1e-12) and is the fallback without
-        numba. Boundary-line stages always run in numpy.
+        numba. It also runs the pass over reused landings
+        (:mod:`hevopt.dp.cached_kernels`) and the candidate search of the
+        boundary lines (:mod:`hevopt.dp.line_kernels`); the rest of a
+        boundary-line stage runs in numpy.
+    reuse_evaluations : bool
+        Evaluate the model once per distinct stage input and reuse it for the
+        other stages with the same input (default True; :mod:`hevopt.dp.reuse`).
+        This relies on the model being a pure function of ``(x, u, w, dt_s)``
+        (the :class:`hevopt.problem.Problem` contract): stages whose exogenous
+        values (all but ``w["k"]``) and ``dt_s`` are equal get the same next
+        states, costs and masks. A stage whose model reads ``w["k"]`` is never
+        reused; a model with hidden state (a counter, a global, randomness)
+        must set False. Off with a ``stage_model`` hook. The results are the same
+        bit for bit; ``diagnostics["model_evaluations"]`` counts the model points
+        actually evaluated, ``diagnostics["bellman_points"]`` the (state,
+        control) pairs of the Bellman minima.
+    reuse_max_bytes : int
+        Memory cap of the reused evaluations (default 512 MiB; about 28 bytes
+        per (state, control) pair and stage input for the compiled path with
+        two continuous states); above it a stage is evaluated anew.
+    kernel_threads : int
+        Threads of the compiled pass over reused landings (default 0: every
+        core). Only the compiled kernel runs in them, never the model, so no
+        thread safety is asked of the model (unlike ``threads``).
     boundary_tol : float
         Landing tolerance on the boundary lines, in grid steps.
     line_max_iter : int
@@ -120,6 +143,9 @@ class DPOptions:
     max_block_elements: int = 65_536
     threads: int = 1
     compiled: bool = True
+    reuse_evaluations: bool = True
+    reuse_max_bytes: int = 512 * 2**20
+    kernel_threads: int = 0
     boundary_tol: float = 1e-6
     line_max_iter: int = 60
     line_root_tol: float = 1e-12
@@ -145,6 +171,10 @@ class DPOptions:
             raise ValueError("max_block_elements must be >= 1")
         if int(self.threads) < 1:
             raise ValueError("threads must be >= 1")
+        if int(self.kernel_threads) < 0:
+            raise ValueError("kernel_threads must be >= 0 (0: every core)")
+        if int(self.reuse_max_bytes) < 0:
+            raise ValueError("reuse_max_bytes must be >= 0")
         if int(self.refine_tail) < 0:
             raise ValueError("refine_tail must be >= 0")
         if int(self.line_max_iter) < 0 or not self.line_root_tol >= 0.0:

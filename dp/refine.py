@@ -139,12 +139,17 @@ def refine(result: BackwardResult, rollout, final_state, tail_cost) -> tuple[Any
         The final state after refinement.
     report : dict
         ``stages``, ``accepted``, ``coarse_tail_cost``, ``refined_tail_cost``,
-        ``model_evaluations`` (of the local solves).
+        ``model_evaluations`` and ``bellman_points`` (of the local solves).
     """
     n = rollout.n
     m = min(int(result.options.refine_tail), n)
     k0 = n - m
-    report: dict[str, Any] = {"stages": m, "accepted": False, "model_evaluations": 0}
+    report: dict[str, Any] = {
+        "stages": m,
+        "accepted": False,
+        "model_evaluations": 0,
+        "bellman_points": 0,
+    }
     state = {name: float(values[k0]) for name, values in rollout.nodes.items()}
     if m < 2 or not all(np.isfinite(v) for v in state.values()):
         return final_state, report
@@ -154,6 +159,7 @@ def refine(result: BackwardResult, rollout, final_state, tail_cost) -> tuple[Any
     if sub is None:
         return final_state, report
     report["model_evaluations"] = int(sub.diagnostics["model_evaluations"])
+    report["bellman_points"] = int(sub.diagnostics["bellman_points"])
     report["refined_tail_cost"] = float(sub.cost) if sub.success else float("inf")
     if not (sub.success and sub.cost < coarse):
         return final_state, report

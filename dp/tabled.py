@@ -25,8 +25,10 @@ describes that structure through the hooks of :class:`TabledStages`, and
   a checked closed-form guess instead of a bisection);
 * **a fused pass** where the problem offers one (:meth:`TabledStages.fused_costs`:
   transition, feasibility, landing and stage cost of every pair in one compiled
-  loop, the HEV's :func:`hevopt.dp.tabled_kernels.battery_line_costs`), and the penalty
-  pass on row chunks that stay in cache;
+  loop, the HEV's :func:`hevopt.dp.tabled_kernels.battery_line_costs`), the penalty
+  pass on row chunks that stay in cache, and compiled lines and minima where the
+  problem offers them (:meth:`TabledStages.line_extremes`, ``pruned_minimum``,
+  ``full_minimum``: the HEV's :mod:`hevopt.dp.hev_stage`);
 * large blocks split over a thread pool (numpy and the kernels release the GIL).
 
 The forward passes are in :mod:`hevopt.dp.tabled_forward`. The HEV formulations
@@ -106,6 +108,10 @@ class TabledStages:
         """
         raise NotImplementedError
 
+    def line_extremes(self, k: int, cand: np.ndarray, lower: float, upper: float):
+        """Optional: :meth:`TabledRecursion._line_extremes` in one compiled pass, or None."""
+        return None
+
     def control_slot(self, k: int, cand: np.ndarray) -> np.ndarray:
         """Slot of the next stage reached by each candidate (with a penalty)."""
         raise NotImplementedError
@@ -161,12 +167,18 @@ class TabledStages:
         """
         return None
 
-    def resource_cut(self, k: int, x: np.ndarray, sorted_resource: np.ndarray, guess, upper):
-        """Optional: the exact Pareto cut per node in one compiled pass, or None (the default).
+    def full_minimum(self, k: int, cand: np.ndarray, x: np.ndarray, next_ctg):
+        """Optional: :meth:`TabledRecursion._minimise` without penalty or pruning, or None.
 
-        What :func:`hevopt.dp.pareto.monotone_cutoff` returns for
-        :meth:`resource_qualifies` on the candidates sorted by resource, from the
-        ``guess`` of :meth:`resource_threshold`.
+        ``(best, policy)`` per node, compiled.
+        """
+        return None
+
+    def pruned_minimum(self, k: int, cand: np.ndarray, x: np.ndarray, upper, next_ctg):
+        """Optional: :meth:`TabledRecursion._pruned_minimum` compiled, or None (the default).
+
+        ``(best, policy, full_search_nodes)`` from the cut's bound ``upper`` and
+        the next stage's cost-to-go.
         """
         return None
 
@@ -339,6 +351,10 @@ class TabledRecursion:
         if resource is not None and self._prunable(k + 1):
             best, arg = self._pruned_minimum(k, cand, x, resource)
             return best[None, :], arg[None, :]
+        if self.compiled:
+            fast = self.stages.full_minimum(k, cand, x, self.maps[k + 1])
+            if fast is not None:
+                return fast[0][None, :], fast[1][None, :]
         cost, _ = self.stage_costs(k, cand, x)
         arg = np.argmin(cost, axis=1)
         return cost[np.arange(x.size), arg][None, :], cand[arg][None, :]
@@ -376,9 +392,16 @@ class TabledRecursion:
 
     def _pruned_minimum(self, k: int, cand: np.ndarray, x: np.ndarray, resource: np.ndarray):
         """Search only the Pareto front of the suffix from each node's cut (exact)."""
+        upper = float(self.maps[k + 1].upper[0]) + self.stages.landing_tol
+        if self.compiled:
+            fast = self.stages.pruned_minimum(k, cand, x, upper, self.maps[k + 1])
+            if fast is not None:
+                best, policy, full = fast
+                self.full_search_nodes += full
+                self.pruned_stages += 1
+                return best, policy
         cost = self.stages.stage_cost(k, cand)
         order = np.lexsort((cost, resource))
-        upper = float(self.maps[k + 1].upper[0]) + self.stages.landing_tol
         sorted_resource = resource[order]
 
         def qualifies(index):
@@ -388,11 +411,7 @@ class TabledRecursion:
         guess = None
         if threshold is not None:
             guess = np.searchsorted(sorted_resource, threshold, side="left")
-        cutoff = None
-        if guess is not None and self.compiled:
-            cutoff = self.stages.resource_cut(k, x, sorted_resource, guess, upper)
-        if cutoff is None:
-            cutoff = pareto.monotone_cutoff(qualifies, x.size, cand.size, guess)
+        cutoff = pareto.monotone_cutoff(qualifies, x.size, cand.size, guess)
         best = np.full(x.size, np.inf)
         policy = np.zeros(x.size, dtype=np.intp)
         for group in (cutoff == 0, (cutoff > 0) & (cutoff < cand.size)):
@@ -418,29 +437,47 @@ class TabledRecursion:
         candidates reaching it (``ties``) define its cost.
         """
         nxt = self.maps[k + 1]
+        targets = float(nxt.lower[0]), float(nxt.upper[0])
+        sides = self.stages.line_extremes(k, cand, *targets) if self.compiled else None
+        if sides is None:
+            sides = self._line_extremes(k, cand, *targets)
         out = {}
-        # both lines in one call of the hook (a target per candidate)
-        targets = np.repeat([float(nxt.lower[0]), float(nxt.upper[0])], cand.size)
-        starts, oks = self.stages.preimage(k, np.concatenate([cand, cand]), targets)
-        starts, oks = np.asarray(starts), np.asarray(oks, dtype=bool)
-        for i, side in enumerate(("lower", "upper")):
-            part = slice(i * cand.size, (i + 1) * cand.size)
-            start, ok = starts[part], oks[part]
-            if not np.any(ok):
+        for side, (extreme, ties) in zip(("lower", "upper"), sides, strict=True):
+            if ties.size == 0:
                 raise DPInfeasibleError(
                     f"{self.stages.stage_label(k)}: the terminal set cannot be reached "
                     "from any state"
                 )
-            j = np.flatnonzero(ok)
-            pick = j[np.argmin(start[j])] if side == "lower" else j[np.argmax(start[j])]
-            extreme = float(start[pick])
-            ties = j[np.abs(start[j] - extreme) <= 1e-12]
             edge = self.grid[0] if side == "lower" else self.grid[-1]
             beyond = extreme <= edge if side == "lower" else extreme >= edge
             out[side] = (edge if beyond else extreme, ties, beyond)
         if out["lower"][0] > out["upper"][0]:
             raise DPInfeasibleError(f"stage {k}: the feasible state interval is empty")
         return out
+
+    def _line_extremes(self, k: int, cand: np.ndarray, lower: float, upper: float):
+        """Per line, the extreme preimage over the feasible candidates and its ties.
+
+        ``[(lowest start, ties), (highest start, ties)]``; ties (indices into
+        ``cand``) are the feasible candidates within 1e-12 of the extreme, empty
+        when none is feasible.
+        """
+        # both lines in one call of the hook (a target per candidate)
+        targets = np.repeat([lower, upper], cand.size)
+        starts, oks = self.stages.preimage(k, np.concatenate([cand, cand]), targets)
+        starts, oks = np.asarray(starts), np.asarray(oks, dtype=bool)
+        sides = []
+        for i in range(2):
+            part = slice(i * cand.size, (i + 1) * cand.size)
+            start, ok = starts[part], oks[part]
+            j = np.flatnonzero(ok)
+            if j.size == 0:
+                sides.append((np.nan, j))
+                continue
+            pick = j[np.argmin(start[j])] if i == 0 else j[np.argmax(start[j])]
+            extreme = float(start[pick])
+            sides.append((extreme, j[np.abs(start[j] - extreme) <= 1e-12]))
+        return sides
 
     def _boundary_values(self, k: int, cand: np.ndarray, lines: dict, value: np.ndarray):
         """Cost-to-go on the two lines, per slot."""

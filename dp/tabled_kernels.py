@@ -13,35 +13,14 @@ switch applies.
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
+from hevopt.dp.jit import KernelRegistry
 from hevopt.model.powertrain import battery_step_scalar
 
-_KERNELS: list[str] = ["battery_step_scalar"]  # compiled on first use (see _compiled)
-_LOCK = threading.Lock()
-_READY = False
-
-
-def _kernel(function):
-    """Register ``function`` for compilation; until then it is the plain Python function."""
-    _KERNELS.append(function.__name__)
-    return function
-
-
-def _compiled():
-    """Compile every kernel with numba once (the model's step first: the others call it)."""
-    global _READY
-    if _READY:
-        return
-    with _LOCK:
-        if not _READY:
-            from numba import njit
-
-            for name in _KERNELS:
-                globals()[name] = njit(cache=True, nogil=True)(globals()[name])
-            _READY = True
+_REGISTRY = KernelRegistry(globals(), ["battery_step_scalar"])
+_kernel = _REGISTRY.kernel
+_compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
 
 
 @_kernel

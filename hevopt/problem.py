@@ -20,6 +20,16 @@ The model function
 It returns the next states, the stage cost and the constraint margins (each
 ``>= 0`` where feasible). ``infeasible`` is an optional extra boolean mask for
 conditions that are not margins (numpy side only; the NLP ignores it).
+
+Purity
+------
+The model must be a pure function of its arguments: the same ``(x, u, w,
+dt_s)`` give the same outputs, with no hidden state (counters, globals,
+randomness). The DP relies on it: stages with equal exogenous values and
+``dt_s`` share one evaluation of the grid (``DPOptions.reuse_evaluations`` of
+:mod:`hevopt.dp.options`, on by default). A model that reads the stage index
+``w["k"]`` is detected and evaluated at every stage; a model with hidden state
+must be solved with ``reuse_evaluations=False``.
 """
 
 from __future__ import annotations
@@ -54,8 +64,10 @@ class ContinuousState:
 
     def __post_init__(self):
         grid = np.asarray(self.grid, dtype=float)
-        if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0):
-            raise ValueError(f"state {self.name!r}: grid must be 1-D, increasing, >= 2 points")
+        if grid.ndim != 1 or grid.size < 2 or not np.all(np.isfinite(grid)):
+            raise ValueError(f"state {self.name!r}: grid must be 1-D, finite, >= 2 points")
+        if np.any(np.diff(grid) <= 0):
+            raise ValueError(f"state {self.name!r}: grid must be increasing")
         object.__setattr__(self, "grid", grid)
 
 
@@ -86,8 +98,10 @@ class Control:
 
     def __post_init__(self):
         grid = np.asarray(self.grid, dtype=float)
-        if grid.ndim != 1 or grid.size < 1 or np.any(np.diff(grid) <= 0):
-            raise ValueError(f"control {self.name!r}: grid must be 1-D and increasing")
+        if grid.ndim != 1 or grid.size < 1 or not np.all(np.isfinite(grid)):
+            raise ValueError(f"control {self.name!r}: grid must be 1-D, finite, non-empty")
+        if np.any(np.diff(grid) <= 0):
+            raise ValueError(f"control {self.name!r}: grid must be increasing")
         object.__setattr__(self, "grid", grid)
 
 

@@ -16,6 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from hevopt import backend as bk
 from hevopt.model.maps import Table1D, Table2D
 from hevopt.model.validation import check_fields
@@ -342,6 +344,49 @@ class Battery:
     def window_energy_Wh(self) -> float:
         """Energy available in the operating window ``[soc_min, soc_max]``."""
         return self._energy_Wh(self.soc_min, self.soc_max)
+
+    def scalar_parameters(self):
+        """The equivalent circuit as one float array for compiled solvers, or None.
+
+        ``[n_series, resistance_ohm, resistance_curvature_ohm,
+        resistance_reference_soc, c_0, c_1, ...]`` for
+        :func:`battery_ocv_scalar_V` and :func:`battery_resistance_scalar_ohm`,
+        which repeat :meth:`open_circuit_voltage_V` and
+        :meth:`internal_resistance_ohm` operation for operation. None with tables
+        (their interpolation stays in numpy).
+        """
+        if self.ocv_table is not None or self.resistance_table is not None:
+            return None
+        head = (
+            float(self.n_series),
+            self.resistance_ohm,
+            self.resistance_curvature_ohm,
+            self.resistance_reference_soc,
+        )
+        return np.array(head + tuple(self.ocv_coefficients_V), dtype=float)
+
+
+BATTERY_OCV_OFFSET = 4  # position of c_0 in Battery.scalar_parameters()
+
+
+def battery_ocv_scalar_V(parameters, soc: float) -> float:
+    """:meth:`Battery.open_circuit_voltage_V` at one SOC from :meth:`Battery.scalar_parameters`.
+
+    The same Horner scheme as :func:`hevopt.backend.polyval`, operation for
+    operation, on floats only, so that numba compiles it into a DP kernel; the
+    tests check it against the method bit for bit.
+    """
+    last = parameters.size - 1
+    cell = 0.0 * soc + parameters[last]
+    for j in range(last - 1, BATTERY_OCV_OFFSET - 1, -1):
+        cell = cell * soc + parameters[j]
+    return parameters[0] * cell
+
+
+def battery_resistance_scalar_ohm(parameters, soc: float) -> float:
+    """:meth:`Battery.internal_resistance_ohm` at one SOC (see :func:`battery_ocv_scalar_V`)."""
+    d = soc - parameters[3]
+    return parameters[0] * (parameters[1] + parameters[2] * d * d)
 
 
 @dataclass(frozen=True)

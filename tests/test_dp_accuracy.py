@@ -314,7 +314,12 @@ def _compiled_cases():
 @pytest.mark.parametrize("case", range(4))
 def test_compiled_kernel_and_numpy_path_agree(case, rule):
     pytest.importorskip("numba")  # a dependency; the numpy path is the fallback without it
+    from hevopt.dp import cached_kernels, kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("HEVOPT_DP_NUMBA=0: no compiled path to compare")
     problem, boundary = _compiled_cases()[case]
+    before = cached_kernels.CALLS["cached_rows"]
     runs = {
         compiled: solve(
             problem,
@@ -338,6 +343,21 @@ def test_compiled_kernel_and_numpy_path_agree(case, rule):
     if "level_set" in numpy_path:
         np.testing.assert_allclose(numpy_path["level_set"], kernel["level_set"], rtol=1e-12)
     assert runs[True].cost == pytest.approx(runs[False].cost, rel=1e-12)
+    # the compiled run took its stages in the pass over reused landings (time-invariant
+    # model: all but the first one or two stages), so the comparison is not vacuous
+    assert cached_kernels.CALLS["cached_rows"] >= before + problem.n_stages - 2
+    assert runs[True].diagnostics["reused_stages"] >= problem.n_stages - 2
+    # and the per-block kernel (no reuse) gives the same numbers bit for bit
+    block = solve(
+        problem,
+        boundary=boundary,
+        interpolation=rule,
+        reuse_evaluations=False,
+        store_cost_to_go=True,
+        progress=False,
+    )
+    assert np.array_equal(block.diagnostics["cost_to_go"], b)
+    assert block.diagnostics["reused_stages"] == 0
 
 
 def test_tail_refinement_with_a_discrete_state_reaches_the_optimum():

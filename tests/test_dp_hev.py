@@ -234,41 +234,53 @@ def test_battery_step_scalar_is_battery_step():
     np.testing.assert_array_equal(scalar[:, 2], step.soc_next)
 
 
-def test_compiled_step_currents_are_battery_step():
-    """The preimage's compiled step and limits against the model's array step: bit for bit.
+def test_compiled_preimages_are_the_numpy_iteration(monkeypatch):
+    """The compiled preimage of the boundary lines against the numpy iteration: bit for bit.
 
-    The kernel runs the model's scalar step and the margins' expressions, so the
-    current and the feasibility flags are equal exactly; powers span charge and
+    The kernel runs the model's scalar step with the battery's scalar open-circuit
+    voltage and resistance, four fixed-point steps and the current margins, so the
+    SOC and the feasibility flags are equal exactly; powers span charge and
     discharge beyond both current limits and beyond the deliverable power.
     """
     pytest.importorskip("numba")
-    from hevopt.dp import hev_kernels
-    from hevopt.dp.hev_grid import _all_hold
-    from hevopt.model.components import Battery
-    from hevopt.model.powertrain import battery_step
+    from hevopt.dp import hev_stage, kernels
+    from hevopt.dp.hev import HEVStages, stage_tables
 
-    battery = Battery()
+    p = _problem(cycle=SHORT.head(20))
+    stages = HEVStages(p, COARSE, "basic", stage_tables(p, COARSE))
     rng = np.random.default_rng(7)
-    soc = rng.uniform(battery.soc_min, battery.soc_max, 300)
     power = np.concatenate([rng.uniform(-80e3, 80e3, 299), [1e7]])
-    current, ok = hev_kernels.step_currents(battery, soc, power, 1.0)
-    step = battery_step(battery, soc, power, 1.0)
-    expected = _all_hold(step.current_margins(battery))
-    assert 0 < expected.sum() < expected.size  # both outcomes are exercised
-    np.testing.assert_array_equal(current, step.current_A)
-    np.testing.assert_array_equal(ok, expected)
+    target = rng.uniform(0.4, 0.8, power.size)
+    battery = stages.battery
+    hev_stage._compiled()
+    start, ok = hev_stage._preimages(
+        battery.scalar_parameters(),
+        power,
+        target,
+        stages.dt,
+        battery.capacity_Ah,
+        battery.current_max_A,
+        battery.current_min_A,
+    )
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    stages.t.power_W = np.tile(power, (1, 1))
+    expected_start, expected_ok = stages.preimage(0, np.arange(power.size), target)
+    assert 0 < expected_ok.sum() < expected_ok.size  # both outcomes are exercised
+    np.testing.assert_array_equal(start, expected_start)
+    np.testing.assert_array_equal(ok, expected_ok)
 
 
-def test_compiled_pareto_cut_is_the_bisection():
-    """The compiled walk to the Pareto cut against the numpy bisection: equal exactly.
+def test_compiled_pareto_fronts_are_the_bisection_and_suffix_fronts():
+    """The compiled Pareto cut and fronts against the numpy bisection and suffix fronts: exactly.
 
-    Both return the first candidate (by power) meeting the charge limit and the
+    The cut is the first candidate (by power) meeting the charge limit and the
     upper line, a unique index because the bounds are monotone in the power; the
-    guesses are random (far from the cut, below 0 and beyond the last candidate),
-    so the walk runs in both directions, and some nodes have no qualifying power.
+    fronts of the nodes cut at 0 and of those cut inside are the union of the
+    suffix fronts of :func:`hevopt.dp.pareto.suffix_fronts`. Some nodes have no
+    qualifying power, the candidate order is a permutation of the tables.
     """
     pytest.importorskip("numba")
-    from hevopt.dp import hev_kernels, pareto
+    from hevopt.dp import hev_stage, pareto
     from hevopt.dp.hev import HEVStages, stage_tables
 
     p = _problem(cycle=SHORT.head(20))
@@ -276,15 +288,30 @@ def test_compiled_pareto_cut_is_the_bisection():
     battery, dt = stages.battery, stages.dt
     rng = np.random.default_rng(11)
     x = np.linspace(battery.soc_min, battery.soc_max, 401)
-    power = np.sort(rng.uniform(-80e3, 40e3, 90))
+    power = np.repeat(rng.uniform(-30e3, 40e3, 45), 2)  # ties in power: lexsort by cost
+    cost = rng.uniform(0.0, 2.0, power.size)
+    controls = np.lexsort((cost, power))
     upper = 0.6
-    guess = rng.integers(-5, power.size + 5, x.size)
-    cut = hev_kernels.resource_cut(battery, x, power, guess, dt, upper)
-    expected = pareto.monotone_cutoff(
-        lambda i: stages.resource_qualifies(0, x, power[i], upper), x.size, power.size
+    hev_stage._compiled()
+    group, fronts, counts = hev_stage._pareto_fronts(
+        battery.scalar_parameters(),
+        x,
+        power,
+        cost,
+        controls,
+        dt,
+        battery.capacity_Ah,
+        battery.current_min_A,
+        upper,
     )
-    assert 0 < expected.min() and expected.max() == power.size  # interior cuts and none
-    np.testing.assert_array_equal(cut, expected)
+    cut = pareto.monotone_cutoff(
+        lambda i: stages.resource_qualifies(0, x, power[controls][i], upper), x.size, power.size
+    )
+    assert cut.min() == 0 and 0 < cut[cut < power.size].max() and cut.max() == power.size
+    np.testing.assert_array_equal(group, np.where(cut == 0, 0, np.where(cut < power.size, 1, -1)))
+    for g, members in enumerate((cut == 0, (cut > 0) & (cut < power.size))):
+        expected = pareto.suffix_fronts(cost[controls], np.unique(cut[members]))
+        np.testing.assert_array_equal(fronts[g, : counts[g]], expected)
 
 
 @pytest.mark.parametrize("formulation", ["basic", "exact"])
@@ -312,37 +339,42 @@ def test_compiled_kernels_and_numpy_path_agree(monkeypatch, formulation):
             return _original(*args)
 
         monkeypatch.setattr(tabled_kernels, name, counted)
-    from hevopt.dp import hev_kernels
+    from hevopt.dp import hev_stage
 
-    original_steps = hev_kernels.step_currents
+    # the compiled HEV passes (the lines everywhere, the pruned and full minima in basic)
+    stage_passes = ["line_extremes"] + (
+        ["pruned_minimum", "full_minimum"] if formulation == "basic" else []
+    )
+    for name in stage_passes:
+        calls[name] = 0
+        original = getattr(hev_stage, name)
 
-    def counted_steps(*args):
-        calls["step_currents"] += 1
-        return original_steps(*args)
+        def counted(*args, _name=name, _original=original):
+            calls[_name] += 1
+            return _original(*args)
 
-    original_cut = hev_kernels.resource_cut
-
-    def counted_cut(*args):
-        calls["resource_cut"] += 1
-        return original_cut(*args)
-
-    calls["step_currents"] = 0
-    monkeypatch.setattr(hev_kernels, "step_currents", counted_steps)
-    if formulation == "basic":  # the Pareto cut (basic prunes)
-        calls["resource_cut"] = 0
-        monkeypatch.setattr(hev_kernels, "resource_cut", counted_cut)
-    runs = {}
-    for available in (False, True):
-        monkeypatch.setattr(kernels, "AVAILABLE", available)
-        runs[available] = solve(
-            p, formulation, COARSE, progress=False, store_cost_to_go=True, threads=1
-        )
-    a, b = runs[False].diagnostics["cost_to_go"], runs[True].diagnostics["cost_to_go"]
-    assert np.array_equal(np.isinf(a), np.isinf(b))
-    finite = np.isfinite(a)
-    np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=0.0)
-    np.testing.assert_array_equal(runs[False].stages["split"], runs[True].stages["split"])
-    for side in ("boundary_lower", "boundary_upper"):  # the compiled preimage: bit for bit
-        assert runs[False].diagnostics[side] == runs[True].diagnostics[side]
-    assert runs[True].cost == pytest.approx(runs[False].cost, rel=1e-12)
+        monkeypatch.setattr(hev_stage, name, counted)
+    # basic also searches every control at every stage (the full minimum)
+    searches = (True, False) if formulation == "basic" else (True,)
+    for pruning in searches:
+        runs = {}
+        for available in (False, True):
+            monkeypatch.setattr(kernels, "AVAILABLE", available)
+            runs[available] = solve(
+                p,
+                formulation,
+                COARSE,
+                progress=False,
+                store_cost_to_go=True,
+                threads=1,
+                pareto_pruning=pruning,
+            )
+        a, b = runs[False].diagnostics["cost_to_go"], runs[True].diagnostics["cost_to_go"]
+        assert np.array_equal(np.isinf(a), np.isinf(b))
+        finite = np.isfinite(a)
+        np.testing.assert_allclose(a[finite], b[finite], rtol=1e-12, atol=0.0)
+        np.testing.assert_array_equal(runs[False].stages["split"], runs[True].stages["split"])
+        for side in ("boundary_lower", "boundary_upper"):  # the compiled preimage: bit for bit
+            assert runs[False].diagnostics[side] == runs[True].diagnostics[side]
+        assert runs[True].cost == pytest.approx(runs[False].cost, rel=1e-12)
     assert all(count > 0 for count in calls.values()), calls  # the kernels ran
