@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hevopt.dp import boundary as bnd
-from hevopt.dp import cached_kernels, kernels, line_kernels, reuse
+from hevopt.dp import cached_kernels, kernels, line_kernels, line_reuse, reuse
 from hevopt.dp.cubic import _is_regular
 from hevopt.dp.evaluation import StageEval, StageInfo, evaluate_stage
 from hevopt.dp.grids import ControlGrid, StateSpace
@@ -114,6 +114,8 @@ def bellman_stage(
     level = np.full(space.n_nodes, np.inf) if is_level else None
     stored = cache.get("blocks", key) if reusing else None
     fresh: dict[int, StageEval] = {}
+    # reused line stages: the grid minimum in one compiled pass (hevopt.dp.line_reuse)
+    line_tables = line_reuse.line_tables(next_ctg, cubic) if reusing and options.compiled else None
 
     def block(start: int):
         # one block of nodes; blocks write disjoint rows, so they may run in threads
@@ -124,7 +126,9 @@ def bellman_stage(
             ev = fresh[start] = evaluate(rows)
         q = None
         fast = compiled_minimum(ev, next_ctg, cubic) if compiled else None
-        if fast is not None:
+        if line_tables is not None:
+            best, best_q, q = line_reuse.line_minimum(ev, next_ctg, line_tables)
+        elif fast is not None:
             best, best_q, lmin = fast
             if is_level:
                 level[rows] = lmin
@@ -313,11 +317,23 @@ def _block_line_candidates(space, ev, q, next_ctg, line_tol, compiled=False):
     """Step 1 of the boundary-line search on one block of whole slots (compiled or numpy)."""
     s = ev.shape[0] // space.n_cont
     shape3 = (s, space.n_cont, ev.shape[1])
+    if compiled:
+        # the bands and the usable mask formed inside the pass (no arrays of the block)
+        slot = np.broadcast_to(np.asarray(ev.next_slot, dtype=np.int64), ev.shape)
+        return line_kernels.slot_line_candidates(
+            space.grids[0],
+            ev.next_raw[0].reshape(shape3),
+            q.reshape(shape3),
+            np.broadcast_to(ev.feasible, ev.shape).reshape(shape3),
+            slot.reshape(shape3),
+            next_ctg.lower,
+            next_ctg.upper,
+            line_tol,
+        )
     with np.errstate(invalid="ignore"):
         band_low = np.where(ev.feasible, next_ctg.lower[ev.next_slot], np.nan)
         band_high = np.where(ev.feasible, next_ctg.upper[ev.next_slot], np.nan)
-    search = line_kernels.line_candidates if compiled else line_candidates
-    return search(
+    return line_candidates(
         space.grids[0],
         ev.next_raw[0].reshape(shape3),
         np.isfinite(q).reshape(shape3),
@@ -422,6 +438,8 @@ def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResu
     start = time.perf_counter()
     maps: list[bnd.CostToGo | None] = [None] * (n + 1)
     maps[n] = terminal_cost_to_go(problem, space, method, options)
+    if isinstance(maps[n], bnd.LineCostToGo):
+        maps[n].compiled = options.compiled  # compiled=False: the landing rules in numpy
     # only models bound by reuse.default_stage_model carry a stage key: a stage_model
     # hook of the user's may bind anything per stage and is never reused
     reusing = options.reuse_evaluations

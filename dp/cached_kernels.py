@@ -340,7 +340,7 @@ def locate_rows(nxt, slot, feasible, origin, inv_step, sizes, strides, flat, fra
 
 
 def cached_rows(flat, frac, cost, tables, first, last, best, best_q, lmin) -> None:
-    """Bellman minimum of rows ``first .. last - 1`` on stored landings (writes the outputs).
+    """Bellman minimum of the rows from ``first`` to ``last`` (excluded) on stored landings.
 
     Parameters
     ----------

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hevopt.dp import interp, kernels
+from hevopt.dp import interp, kernels, line_kernels
 from hevopt.dp.costtogo import CostToGo
+from hevopt.dp.cubic import _is_regular, catmull_rom
 
 # smaller blocks stay in numpy, where the kernel's gain is below its call overhead
 KERNEL_MIN_LANDINGS = 4096
@@ -60,17 +61,19 @@ class LineCostToGo(CostToGo):
         self.policy_upper = policy_upper
 
     def landing(self, points, slot):
-        grid = self.grids[0]
-        step = (grid[-1] - grid[0]) / (grid.size - 1)
-        common = np.all(self.lower == self.lower[0]) and np.all(self.upper == self.upper[0])
-        regular = np.all(np.abs(np.diff(grid) - step) <= 1e-12 * step)
         y = np.asarray(points[0], dtype=float)
-        lines = np.isfinite(self.lower[0]) and np.isfinite(self.upper[0])
-        if common and regular and lines and y.ndim > 0:
-            return self._landing_regular(y, slot, step)
+        # the regular rule's conditions are checked once per map (kernel_arguments)
+        arguments = self.kernel_arguments() if y.ndim > 0 else None
+        if arguments is not None:
+            return self._landing_regular(y, slot, arguments)
         return self._landing_general(points[0], slot)
 
     def _landing_general(self, y, slot):
+        compiled = self.compiled and kernels.AVAILABLE and np.ndim(y) == 1
+        rule = self._general_rule() if compiled else None
+        if rule is not None:
+            # one slot on a regular grid: the same rule compiled (a few points per call)
+            return line_kernels.general_one_slot(np.asarray(y, dtype=float), *rule)
         return interp.boundary_line_1d(
             self.values,
             self.grids[0],
@@ -83,7 +86,7 @@ class LineCostToGo(CostToGo):
             self.tol,
         )
 
-    def _landing_regular(self, y, slot, step):
+    def _landing_regular(self, y, slot, arguments):
         """Index arithmetic on a regular grid when every slot has the same lines.
 
         Landings between two finite nodes strictly inside the lines are
@@ -94,32 +97,56 @@ class LineCostToGo(CostToGo):
         the value step across the cell (snapping only matters next to an
         infinite node, and those landings take the general path).
         """
-        grid = self.grids[0]
-        n = grid.size
-        lower, upper = float(self.lower[0]), float(self.upper[0])
+        flat, n, origin, inv_step, lower, upper, tol, first_in, last_in = arguments
         slot = np.asarray(slot, dtype=np.intp)
         big = y.ndim == 2 and y.size >= KERNEL_MIN_LANDINGS
         if self.compiled and kernels.AVAILABLE and big:
-            return self._landing_compiled(y, slot, step)
-        pos = (y - grid[0]) * (1.0 / step)
+            return self._landing_compiled(y, slot, arguments)
+        pos = (y - origin) * inv_step
         j = pos.astype(np.intp)
         np.clip(j, 0, n - 2, out=j)
         t = pos - j
-        flat = self.values.ravel()
         base = j + slot * n if self.values.shape[0] > 1 else j
         va = flat.take(base)
         vb = flat.take(base + 1)
         with np.errstate(invalid="ignore"):
             out = va + t * (vb - va)
         # cells strictly inside the lines: first_in <= j and j + 1 <= last_in
-        first_in = int(np.searchsorted(grid, lower, side="left"))
-        last_in = int(np.searchsorted(grid, upper, side="right")) - 1
-        inside = (y >= lower - self.tol) & (y <= upper + self.tol)
+        inside = (y >= lower - tol) & (y <= upper + tol)
         slow = inside & ((j < first_in) | (j >= last_in) | ~np.isfinite(out))
         out[~inside | slow] = np.inf
         if slow.any():
             out[slow] = self._landing_general(y[slow], np.broadcast_to(slot, y.shape)[slow])
         return out
+
+    def _general_rule(self):
+        """``(row, grid, rule)`` of :func:`hevopt.dp.line_kernels.general_one_slot`, or None.
+
+        For one slot with finite lines on a regular grid (used with numba and the
+        map's ``compiled`` switch on); the numbers of ``boundary_line_1d``'s
+        one-slot path, formed as it forms them.
+        """
+        if "_general" not in self.__dict__:
+            rule = None
+            arguments = self.kernel_arguments()
+            one = self.values.shape[0] == 1 and self.lower.size == 1
+            if one and arguments is not None:
+                grid = np.ascontiguousarray(self.grids[0], dtype=float)
+                lo, hi = float(self.lower[0]), float(self.upper[0])
+                fixed = (
+                    arguments[2],
+                    arguments[3],
+                    lo,
+                    hi,
+                    float(self.value_lower[0]),
+                    float(self.value_upper[0]),
+                    self.tol,
+                    int(np.searchsorted(grid, lo, side="right")) - 1,
+                    int(np.searchsorted(grid, hi, side="left")),
+                )
+                rule = (np.ascontiguousarray(self.values[0], dtype=float), grid, fixed)
+            self._general = rule
+        return self._general
 
     def kernel_arguments(self):
         """The table and rule of the interior landings as the kernels take them, or None.
@@ -151,16 +178,49 @@ class LineCostToGo(CostToGo):
             self._kernel_arguments = arguments
         return self._kernel_arguments
 
-    def _landing_compiled(self, y, slot, step):
+    def _landing_compiled(self, y, slot, arguments):
         # the same rule by the kernel of hevopt.dp.kernels (one pass, no temporaries)
         out, slow = kernels.line_landing(
-            y,
-            np.broadcast_to(slot.astype(np.int64, copy=False), y.shape),
-            *self.kernel_arguments(),
+            y, np.broadcast_to(slot.astype(np.int64, copy=False), y.shape), *arguments
         )
         if slow.any():
             out[slow] = self._landing_general(y[slow], np.broadcast_to(slot, y.shape)[slow])
         return out
+
+    def smooth_landing(self, points, slot):
+        linear = self.landing(points, slot)
+        return self.cubic_on(points[0], slot, linear)
+
+    def cubic_on(self, y, slot, linear):
+        """:func:`hevopt.dp.cubic.catmull_rom` from the linear landing ``linear`` at ``y``.
+
+        The rule of :meth:`smooth_landing`; compiled on a regular grid of three
+        nodes or more (:func:`hevopt.dp.line_kernels.cubic_points`, the same
+        numbers), in numpy otherwise.
+        """
+        tables = self._cubic_tables() if self.compiled and kernels.AVAILABLE else None
+        if tables is None:
+            return catmull_rom(self.values, self.grids, [y], slot, self._usable_nodes(), linear)
+        linear = np.asarray(linear, dtype=float)
+        shape = linear.shape
+        y = np.broadcast_to(np.asarray(y, dtype=float), shape).reshape(-1)
+        slot = np.broadcast_to(np.asarray(slot, dtype=np.int64), shape).reshape(-1)
+        out = line_kernels.cubic_points(y, slot, linear.reshape(-1), *tables)
+        return out.reshape(shape)
+
+    def _cubic_tables(self):
+        # (values, usable, rule) of line_kernels.cubic_points, once per map (None: numpy)
+        if "_cubic" not in self.__dict__:
+            grid = self.grids[0]
+            tables = None
+            if grid.size >= 3 and _is_regular(grid):
+                step = (grid[-1] - grid[0]) / (grid.size - 1)
+                usable = (np.isfinite(self.values) & self._usable_nodes()).reshape(-1)
+                multi = self.values.shape[0] > 1
+                rule = (int(grid.size), float(grid[0]), float(1.0 / step), multi)
+                tables = (np.ascontiguousarray(self.values, dtype=float).reshape(-1), usable, rule)
+            self._cubic = tables
+        return self._cubic
 
     def _smooth_valid(self):
         # nodes between the lines: a cell that a line cuts keeps the line rule

@@ -12,6 +12,16 @@ same interpolation of the crossing, first minimum or maximum as ``argmin`` /
 ``tests/test_dp_engine_reuse.py`` checks it on random columns. Compiled on
 first use and cached on disk like :mod:`hevopt.dp.kernels`, whose
 :data:`~hevopt.dp.kernels.AVAILABLE` switch applies. ``CALLS`` counts its calls.
+:func:`slot_line_candidates` is the same search with the bands and the usable
+mask formed inside the pass (what the engine calls).
+
+The boundary-line stages also have here :func:`line_rows`, the grid minimum over
+reused evaluations (:mod:`hevopt.dp.line_reuse`), and :func:`general_one_slot`,
+the general landing rule of :func:`hevopt.dp.interp.boundary_line_1d` for one
+slot (the landings next to a line). Those go through the project's registry
+(:mod:`hevopt.dp.jit`); the two candidate searches keep their own compilation
+because they need numpy's error model (0/0 is NaN there, as in the numpy rule),
+which the registry does not pass to numba.
 """
 
 from __future__ import annotations
@@ -20,6 +30,9 @@ import threading
 from collections import Counter
 
 import numpy as np
+
+from hevopt.dp import kernels
+from hevopt.dp.jit import KernelRegistry
 
 _LOCK = threading.Lock()
 _COMPILED = None
@@ -97,7 +110,104 @@ def _columns(grid, y, usable, feasible, band_low, band_high, tol, point, cell, t
                 yb[side, si, j] = y[si, pick + 1, j]
 
 
-def _kernel():
+def _slot_columns(grid, y, q, feasible, slot, lower, upper, tol, point, cell, target, ya, yb):
+    # _columns with usable = isfinite(q) and the bands looked up per slot where they are
+    # read (band_low = lower[slot] where feasible, NaN elsewhere: no band arrays), traversed
+    # row by row (the arrays are C-ordered with the controls last); the same operations per
+    # column
+    s, n, n_u = y.shape
+    status = np.empty((n, n_u), dtype=np.int8)
+    node_low = np.empty(n_u)
+    node_high = np.empty(n_u)
+    pick = np.empty((2, n_u), dtype=np.int64)
+    best = np.empty((2, n_u))
+    nan_seen = np.empty((2, n_u), dtype=np.bool_)
+    multi = lower.size > 1  # one slot: its lines, without reading the slots
+    for si in range(s):
+        for j in range(n_u):
+            node_low[j], node_high[j] = np.inf, -np.inf
+            pick[0, j], pick[1, j] = 0, 0
+            best[0, j], best[1, j] = np.inf, -np.inf
+            nan_seen[0, j], nan_seen[1, j] = False, False
+        for i in range(n):
+            for j in range(n_u):
+                ok = feasible[si, i, j]
+                v = y[si, i, j]
+                code = -1
+                at = 0
+                if ok:
+                    at = slot[si, i, j] if multi else 0
+                    if v < lower[at] - tol:
+                        code = 0
+                if np.isfinite(q[si, i, j]):
+                    code = 1
+                if ok and v > upper[at] + tol:
+                    code = 2
+                status[i, j] = code
+                if code == 1:
+                    node_low[j] = min(node_low[j], grid[i])
+                    node_high[j] = max(node_high[j], grid[i])
+        for i in range(n - 1):
+            for j in range(n_u):
+                sa, sb = status[i, j], status[i + 1, j]
+                # equal bands: both nodes feasible (NaN bands never compare equal)
+                if sa < 0 or sb < 0 or not (feasible[si, i, j] and feasible[si, i + 1, j]):
+                    continue
+                at_a = slot[si, i, j] if multi else 0
+                at_b = slot[si, i + 1, j] if multi else 0
+                lo_a, hi_a = lower[at_a], upper[at_a]
+                if not (lo_a == lower[at_b] and hi_a == upper[at_b]):
+                    continue
+                for side in range(2):
+                    if side == 0:
+                        to_low = sa == 0 and sb >= 1
+                        to_high = sa == 2 and sb <= 1
+                    else:
+                        to_low = sb == 0 and sa >= 1
+                        to_high = sb == 2 and sa <= 1
+                    if not (to_low or to_high) or nan_seen[side, j]:
+                        continue
+                    aim = lo_a if to_low else hi_a
+                    y_a, y_b = y[si, i, j], y[si, i + 1, j]
+                    fraction = (aim - y_a) / (y_b - y_a)
+                    if not np.isnan(fraction):
+                        fraction = min(max(fraction, 0.0), 1.0)
+                    estimate = grid[i] + (grid[i + 1] - grid[i]) * fraction
+                    if np.isnan(estimate):
+                        nan_seen[side, j] = True  # argmin/argmax stop at the first NaN
+                        pick[side, j], best[side, j] = i, estimate
+                    elif (side == 0 and estimate < best[0, j]) or (
+                        side == 1 and estimate > best[1, j]
+                    ):
+                        pick[side, j], best[side, j] = i, estimate
+        for j in range(n_u):
+            for side in range(2):
+                node = node_low[j] if side == 0 else node_high[j]
+                b = best[side, j]
+                is_cell = b < node if side == 0 else b > node
+                at = pick[side, j]
+                point[side, si, j] = b if is_cell else node
+                cell[side, si, j] = at if is_cell else -1
+                # the line value and landings at the picked cell (cell 0 when none crossed)
+                sa, sb = status[at, j], status[at + 1, j]
+                lo_a, lo_b, hi_a, hi_b = np.nan, np.nan, np.nan, np.nan
+                if feasible[si, at, j]:
+                    at_a = slot[si, at, j] if multi else 0
+                    lo_a, hi_a = lower[at_a], upper[at_a]
+                if feasible[si, at + 1, j]:
+                    at_b = slot[si, at + 1, j] if multi else 0
+                    lo_b, hi_b = lower[at_b], upper[at_b]
+                both = sa >= 0 and sb >= 0 and lo_a == lo_b and hi_a == hi_b
+                if side == 0:
+                    to_low = both and sa == 0 and sb >= 1
+                else:
+                    to_low = both and sb == 0 and sa >= 1
+                target[side, si, j] = lo_a if to_low else hi_a
+                ya[side, si, j] = y[si, at, j]
+                yb[side, si, j] = y[si, at + 1, j]
+
+
+def _kernel(name="_columns"):
     global _COMPILED
     if _COMPILED is None:
         with _LOCK:
@@ -105,8 +215,9 @@ def _kernel():
                 from numba import njit
 
                 # numpy's error model: 0/0 is NaN here as in the numpy rule, not an exception
-                _COMPILED = njit(cache=True, nogil=True, error_model="numpy")(_columns)
-    return _COMPILED
+                jit = njit(cache=True, nogil=True, error_model="numpy")
+                _COMPILED = {"_columns": jit(_columns), "_slot_columns": jit(_slot_columns)}
+    return _COMPILED[name]
 
 
 def line_candidates(grid, y, usable, feasible, band_low, band_high, tol) -> dict[str, np.ndarray]:
@@ -115,13 +226,8 @@ def line_candidates(grid, y, usable, feasible, band_low, band_high, tol) -> dict
     Needs ``grid.size >= 2``.
     """
     CALLS["line_candidates"] += 1
-    s, _, n_u = y.shape
-    point = np.empty((2, s, n_u))
-    cell = np.empty((2, s, n_u), dtype=np.intp)
-    target = np.empty((2, s, n_u))
-    ya = np.empty((2, s, n_u))
-    yb = np.empty((2, s, n_u))
-    _kernel()(
+    point, cell, target, ya, yb = _outputs(y.shape)
+    _kernel("_columns")(
         np.ascontiguousarray(grid, dtype=float),
         y,
         usable,
@@ -135,8 +241,246 @@ def line_candidates(grid, y, usable, feasible, band_low, band_high, tol) -> dict
         ya,
         yb,
     )
+    return _as_dict(point, cell, target, ya, yb)
+
+
+def _outputs(shape) -> tuple[np.ndarray, ...]:
+    """The five per-side outputs of the candidate passes: ``(2, s, n_controls)`` each."""
+    s, _, n_u = shape
+    cell = np.empty((2, s, n_u), dtype=np.intp)
+    point, target, ya, yb = (np.empty((2, s, n_u)) for _ in range(4))
+    return point, cell, target, ya, yb
+
+
+def _as_dict(point, cell, target, ya, yb) -> dict[str, np.ndarray]:
     out = {}
     for k, side in enumerate(SIDES):
         for name, array in zip(FIELDS, (point, cell, target, ya, yb), strict=True):
             out[side + name] = array[k]
+    return out
+
+
+def slot_line_candidates(grid, y, q, feasible, slot, lower, upper, tol) -> dict[str, np.ndarray]:
+    """:func:`line_candidates` from the full costs and the slots, in one row-major pass.
+
+    The bands ``band_low = lower[slot]`` where ``feasible`` (``nan`` elsewhere),
+    ``band_high`` likewise, and ``usable = isfinite(q)`` are formed inside the
+    pass instead of as arrays; the result is :func:`hevopt.dp.lines.line_candidates`
+    on those arrays, bit for bit. Needs ``grid.size >= 2``.
+
+    Parameters
+    ----------
+    grid : numpy.ndarray
+        The continuous grid (``n`` nodes).
+    y, q : numpy.ndarray
+        Landing state and full cost, ``(s, n, n_controls)``.
+    feasible : numpy.ndarray of bool
+        Path feasibility, same shape.
+    slot : numpy.ndarray of int
+        Landing slot, same shape.
+    lower, upper : numpy.ndarray
+        The next stage's lines per slot (``nan`` for an empty slot).
+    tol : float
+        Absolute landing tolerance on the lines.
+    """
+    CALLS["slot_line_candidates"] += 1
+    point, cell, target, ya, yb = _outputs(y.shape)
+    _kernel("_slot_columns")(
+        np.ascontiguousarray(grid, dtype=float),
+        y,
+        q,
+        feasible,
+        slot,
+        np.ascontiguousarray(lower, dtype=float),
+        np.ascontiguousarray(upper, dtype=float),
+        float(tol),
+        point,
+        cell,
+        target,
+        ya,
+        yb,
+    )
+    return _as_dict(point, cell, target, ya, yb)
+
+
+# the landing rule of the boundary lines over stored landings: compiled on first use by the
+# project's registry (the helpers are kernels.py's, compiled here from their Python source)
+_locate = getattr(kernels._locate, "py_func", kernels._locate)
+_weights = getattr(kernels._weights, "py_func", kernels._weights)
+_cubic_1d = getattr(kernels._cubic_1d, "py_func", kernels._cubic_1d)
+_REGISTRY = KernelRegistry(
+    globals(), ["_locate", "_weights", "_cubic_1d"], inline={"_locate"}, before=(kernels._compiled,)
+)
+
+
+@_REGISTRY.kernel
+def _line_rows(landing, table, rule, first, last, out):
+    # rows first..last-1: kernels._line_landing's interior rule, the cubic of cubic.catmull_rom
+    # there (kernels._cubic_1d, located by kernels._locate as interp.locate), the stage cost
+    # added and the first minimum kept, as backward._plain_minimum does in numpy
+    y, slot, feasible, cost = landing
+    values, usable = table
+    n, origin, inv_step, lower, upper, tol, first_in, last_in, cubic = rule
+    q, slow, row_slow, best, best_q = out
+    n_u = y.shape[1]
+    multi = values.size > n
+    index = np.empty(1, dtype=np.int64)
+    frac = np.empty(1)
+    w = np.empty((2, 4))
+    for r in range(first, last):
+        row_best, row_q = 0, np.inf
+        for c in range(n_u):
+            qv = np.inf
+            v = y[r, c]
+            if feasible[r, c] and v >= lower - tol and v <= upper + tol:
+                pos = (v - origin) * inv_step
+                j = int(pos)
+                j = min(max(j, 0), n - 2)
+                t = pos - j
+                base = slot[r, c] * n if multi else 0
+                va = values[base + j]
+                vb = values[base + j + 1]
+                value = va + t * (vb - va)
+                if j < first_in or j >= last_in or not np.isfinite(value):
+                    slow[r, c] = True  # next to a line or an infinite node: the general rule
+                    row_slow[r] = True
+                else:
+                    if cubic:
+                        _locate(v, origin, inv_step, n, index, frac, 0)
+                        value = _cubic_1d(values, usable, base, index[0], frac[0], n, 1, value, w)
+                    qv = cost[r, c] + value
+            q[r, c] = qv
+            if qv < row_q:
+                row_q = qv
+                row_best = c
+        best[r] = row_best
+        best_q[r] = row_q
+
+
+def line_rows(landing, table, rule, first, last, out) -> None:
+    """Bellman minimum of the rows from ``first`` to ``last`` (excluded) over a line map's interior.
+
+    Parameters
+    ----------
+    landing : tuple
+        ``(y, slot, feasible, cost)``, each ``(rows, n_u)``: the clamped landing
+        state, its slot (int64), the path feasibility and the stage cost.
+    table : tuple
+        ``(values, usable)``: the flat table of the next map and the nodes its
+        cubic may use (finite and between the lines).
+    rule : tuple
+        ``(n, origin, inv_step, lower, upper, tol, first_in, last_in, cubic)``:
+        :meth:`hevopt.dp.line_costtogo.LineCostToGo.kernel_arguments` without its
+        table, and whether the cubic applies.
+    first, last : int
+        Row range.
+    out : tuple
+        ``(q, slow, row_slow, best, best_q)``: full costs ``(rows, n_u)``
+        (``+inf`` where infeasible or slow), the landings left to the general
+        rule and the rows holding one (set to True there, never cleared), argmin
+        and minimum per row (valid on rows without a slow landing).
+    """
+    _REGISTRY.compile()
+    CALLS["line_rows"] += 1
+    _line_rows(landing, table, rule, first, last, out)
+
+
+@_REGISTRY.kernel
+def _general_one_slot(y, row, grid, rule, out):
+    # interp.boundary_line_1d's one-slot path point by point (its locate is kernels._locate)
+    origin, inv_step, lo, hi, vlo, vhi, tol, last_at_or_below, first_at_or_above = rule
+    n = grid.size
+    index = np.empty(1, dtype=np.int64)
+    frac = np.empty(1)
+    for p in range(y.size):
+        v = y[p]
+        if not (v >= lo - tol and v <= hi + tol):
+            out[p] = np.inf
+            continue
+        yc = min(max(v, lo), hi)
+        _locate(yc, origin, inv_step, n, index, frac, 0)
+        i, t = index[0], frac[0]
+        va, vb = row[i], row[i + 1]
+        at_lower = i <= last_at_or_below
+        at_upper = i + 1 >= first_at_or_above
+        if at_lower or at_upper:
+            # a cell that touches a line: the partner beyond the line is the line point
+            xa = lo if at_lower else grid[i]
+            xb = hi if at_upper else grid[i + 1]
+            if at_lower:
+                va = vlo
+            if at_upper:
+                vb = vhi
+            width = xb - xa
+            t = min(max((yc - xa) / width, 0.0), 1.0) if width > 0.0 else 0.0
+        result = va + t * (vb - va)
+        if not (np.isfinite(va) and np.isfinite(vb)):
+            # strict rule: an infinite partner only counts with a positive weight
+            if t == 0.0 and np.isfinite(va):
+                result = va
+            elif t == 1.0 and np.isfinite(vb):
+                result = vb
+            else:
+                result = np.inf
+        out[p] = result
+
+
+def general_one_slot(y, row, grid, rule) -> np.ndarray:
+    """:func:`hevopt.dp.interp.boundary_line_1d` for one slot on a regular grid, compiled.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        Query points (1-D).
+    row : numpy.ndarray
+        The slot's values at the grid nodes.
+    grid : numpy.ndarray
+        The regular grid.
+    rule : tuple
+        ``(origin, inv_step, lower, upper, value_lower, value_upper, tol,
+        last_at_or_below, first_at_or_above)`` as ``boundary_line_1d`` forms them
+        (finite lines).
+    """
+    _REGISTRY.compile()
+    CALLS["general_one_slot"] += 1
+    out = np.empty(y.shape)
+    _general_one_slot(y, row, grid, rule, out)
+    return out
+
+
+@_REGISTRY.kernel
+def _cubic_points(y, slot, linear, values, usable, rule, out):
+    # cubic.catmull_rom on one regular axis, point by point: kernels._cubic_1d where the
+    # linear value is finite (located by kernels._locate as interp.locate does)
+    n, origin, inv_step, multi = rule
+    index = np.empty(1, dtype=np.int64)
+    frac = np.empty(1)
+    w = np.empty((2, 4))
+    for p in range(y.size):
+        lin = linear[p]
+        out[p] = lin
+        if not np.isfinite(lin):
+            continue
+        _locate(y[p], origin, inv_step, n, index, frac, 0)
+        base = slot[p] * n if multi else 0
+        out[p] = _cubic_1d(values, usable, base, index[0], frac[0], n, 1, lin, w)
+
+
+def cubic_points(y, slot, linear, values, usable, rule) -> np.ndarray:
+    """:func:`hevopt.dp.cubic.catmull_rom` on one regular axis at a few points, compiled.
+
+    Parameters
+    ----------
+    y, slot, linear : numpy.ndarray
+        Points, their slots (int64) and the linear value there, 1-D of one size.
+    values, usable : numpy.ndarray
+        The flat table and the nodes the cubic may use (finite and valid).
+    rule : tuple
+        ``(n, origin, inv_step, multi)``: grid size (at least 3), first node,
+        inverse step and whether the table has several slots.
+    """
+    _REGISTRY.compile()
+    CALLS["cubic_points"] += 1
+    out = np.empty(y.shape)
+    _cubic_points(y, slot, linear, values, usable, rule, out)
     return out

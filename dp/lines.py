@@ -121,6 +121,7 @@ def illinois(
     xtol: float,
     ftol: float,
     max_iter: int = 60,
+    masked: bool = False,
 ) -> tuple[np.ndarray, int]:
     """Vectorised Illinois (modified regula falsi) root finding on brackets.
 
@@ -128,7 +129,9 @@ def illinois(
     ----------
     residual : callable
         ``residual(x) -> r`` elementwise for the whole vector ``x`` (``nan``
-        where it cannot be evaluated; those entries keep their last estimate).
+        where it cannot be evaluated; those entries keep their last estimate);
+        with ``masked``, ``residual(x, active) -> r`` needs only the entries
+        still iterating (``active``, a boolean mask; the others are ignored).
     a, b : numpy.ndarray
         Bracket ends with ``fa * fb <= 0``.
     fa, fb : numpy.ndarray
@@ -137,6 +140,8 @@ def illinois(
         Stop when the bracket is shorter than ``xtol`` or ``|r| <= ftol``.
     max_iter : int
         Iteration cap (each iteration is one vectorised call of ``residual``).
+    masked : bool
+        Pass the mask of the entries still iterating to ``residual``.
 
     Returns
     -------
@@ -154,7 +159,7 @@ def illinois(
     for _ in range(max_iter):
         if not np.any(active):
             break
-        fr = residual(root)
+        fr = residual(root, active) if masked else residual(root)
         evaluations += 1
         bad = ~np.isfinite(fr)
         active &= ~bad
@@ -227,12 +232,8 @@ def line_stage(
     """
     info = info or StageInfo()
     ctx = _LineContext(space, controls, model_k, k, options, info, label)
-    lines = {side: _refine_line(ctx, found, side) for side in ("low", "high")}
-    line_values, line_policy = {}, {}
-    for side in ("low", "high"):
-        line_values[side], line_policy[side] = _line_values(
-            ctx, next_ctg, lines[side], side, values, policy
-        )
+    lines = _refine_lines(ctx, found)
+    line_values, line_policy = _lines_values(ctx, next_ctg, lines, values, policy)
     empty = ~(np.isfinite(lines["low"]) & np.isfinite(lines["high"]))
     for side in ("low", "high"):
         lines[side][empty] = np.nan
@@ -259,6 +260,7 @@ def line_stage(
         line_policy["low"],
         line_policy["high"],
     )
+    ctg.compiled = options.compiled  # compiled=False: the landing rules in numpy throughout
     return ctg, info
 
 
@@ -286,37 +288,53 @@ class _LineContext:
         return ev
 
 
-def _refine_line(ctx: _LineContext, found: Mapping[str, np.ndarray], side: str) -> np.ndarray:
-    """Step 2: the line of each slot, crossings near the extreme refined on the model."""
+def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Step 2: the lines of each slot, crossings near the extreme refined on the model.
+
+    Both lines in one Illinois iteration (one model call per step, on the
+    crossings still iterating only): every operation is elementwise, so each
+    crossing takes the steps it took alone.
+    """
     space = ctx.space
     grid, step = space.grids[0], space.steps[0]
     tol = ctx.options.boundary_tol * step
-    point = found[side].copy()
-    cell = found[f"{side}_cell"]
-    extreme = point.min(axis=1) if side == "low" else point.max(axis=1)
-    with np.errstate(invalid="ignore"):
-        # only crossings within two cells of the slot's extreme can become the extreme
-        near = (cell >= 0) & (np.abs(point - extreme[:, None]) <= 2.0 * np.max(np.diff(grid)))
-    d_idx, j_idx = np.nonzero(near)
-    if d_idx.size:
+    reach = 2.0 * np.max(np.diff(grid))
+    points, picked = {}, []
+    for side in ("low", "high"):
+        point = points[side] = found[side].copy()
+        cell = found[f"{side}_cell"]
+        extreme = point.min(axis=1) if side == "low" else point.max(axis=1)
+        with np.errstate(invalid="ignore"):
+            # only crossings within two cells of the slot's extreme can become the extreme
+            near = (cell >= 0) & (np.abs(point - extreme[:, None]) <= reach)
+        d_idx, j_idx = np.nonzero(near)
         c = cell[d_idx, j_idx]
         target = found[f"{side}_target"][d_idx, j_idx]
-        xa, xb = grid[c], grid[c + 1]
         fa = found[f"{side}_ya"][d_idx, j_idx] - target
         fb = found[f"{side}_yb"][d_idx, j_idx] - target
+        picked.append((side, d_idx, j_idx, c, target, fa, fb))
+    d_idx, j_idx, c, target, fa, fb = (np.concatenate([p[i] for p in picked]) for i in range(1, 7))
+    if d_idx.size:
+        xa, xb = grid[c], grid[c + 1]
         slot_x = space.slot_values(d_idx)
         u_sel = ctx.controls.at(j_idx)
-        expected_slot = None
+        name = space.continuous[0].name
+        expected_slot = None  # the landing slot of the first evaluation, per crossing
 
-        def residual(xv):
+        def residual(xv, active):
             nonlocal expected_slot
-            state = dict(slot_x)
-            state[space.continuous[0].name] = xv
-            ev = ctx.evaluate(state, u_sel)
+            where = np.flatnonzero(active)
+            state = {n: v[where] for n, v in slot_x.items()}
+            state[name] = xv[where]
+            ev = ctx.evaluate(state, {n: v[where] for n, v in u_sel.items()})
+            slot = np.broadcast_to(ev.next_slot, where.shape)
             if expected_slot is None:
-                expected_slot = ev.next_slot
-            same = ev.next_slot == expected_slot
-            return np.where(same, ev.next_raw[0] - target, np.nan)
+                expected_slot = np.zeros(xv.shape, dtype=slot.dtype)
+                expected_slot[where] = slot
+            r = np.full(xv.shape, np.nan)
+            same = slot == expected_slot[where]
+            r[where] = np.where(same, ev.next_raw[0] - target[where], np.nan)
+            return r
 
         root, calls = illinois(
             residual,
@@ -327,31 +345,42 @@ def _refine_line(ctx: _LineContext, found: Mapping[str, np.ndarray], side: str) 
             xtol=ctx.options.line_root_tol * step,
             ftol=1e-3 * tol,
             max_iter=ctx.options.line_max_iter,
+            masked=True,
         )
         ctx.info.refinement_calls += calls
-        point[d_idx, j_idx] = np.clip(root, xa, xb)
-    with np.errstate(invalid="ignore"):
-        line = point.min(axis=1) if side == "low" else point.max(axis=1)
-    return np.where(np.isfinite(line), line, np.nan)
+        root = np.clip(root, xa, xb)
+        first = 0
+        for side, d, j, *_ in picked:
+            points[side][d, j] = root[first : first + d.size]
+            first += d.size
+    lines = {}
+    for side in ("low", "high"):
+        with np.errstate(invalid="ignore"):
+            point = points[side]
+            line = point.min(axis=1) if side == "low" else point.max(axis=1)
+        lines[side] = np.where(np.isfinite(line), line, np.nan)
+    return lines
 
 
-def _line_values(ctx: _LineContext, next_ctg, line, side, values, policy):
-    """Step 3: cost-to-go and policy on a line (the model at the line for every control).
+def _lines_values(ctx: _LineContext, next_ctg, lines, values, policy):
+    """Step 3: cost-to-go and policy on both lines (the model at the lines for every control).
 
-    Where the refined line is not feasible on the model (e.g. a margin edge
-    inside the cell) it falls back to the outermost feasible grid node of the
-    slot (``line`` is updated in place).
+    One model call and one landing for both lines. Where a refined line is not
+    feasible on the model (e.g. a margin edge inside the cell) it falls back to
+    the outermost feasible grid node of the slot (``lines`` is updated in place).
     """
     space = ctx.space
     n_slots = space.n_slots
     table = values.reshape(n_slots, -1)
     pol = policy.reshape(n_slots, -1)
-    value = np.full(n_slots, np.inf)
-    best = np.full(n_slots, -1, dtype=np.int32)
-    defined = np.flatnonzero(np.isfinite(line))
-    if defined.size:
-        state = {n: v[:, None] for n, v in space.slot_values(defined).items()}
-        state[space.continuous[0].name] = line[defined][:, None]
+    defined = {side: np.flatnonzero(np.isfinite(lines[side])) for side in ("low", "high")}
+    slots = np.concatenate([defined["low"], defined["high"]])
+    value = {side: np.full(n_slots, np.inf) for side in ("low", "high")}
+    best = {side: np.full(n_slots, -1, dtype=np.int32) for side in ("low", "high")}
+    if slots.size:
+        state = {n: v[:, None] for n, v in space.slot_values(slots).items()}
+        at = np.concatenate([lines["low"][defined["low"]], lines["high"][defined["high"]]])
+        state[space.continuous[0].name] = at[:, None]
         ev = ctx.evaluate(state, ctx.controls.row())
         if ctx.options.interpolation == "cubic":  # the rule of the grid nodes' minimum
             landing = next_ctg.smooth_landing(ev.next_cont, ev.next_slot)
@@ -360,16 +389,21 @@ def _line_values(ctx: _LineContext, next_ctg, line, side, values, policy):
         ok = ev.feasible & np.isfinite(landing)
         q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
         j = np.argmin(q, axis=1)
-        value[defined] = q[np.arange(defined.size), j]
-        best[defined] = j
-    for d in np.flatnonzero(np.isfinite(line) & ~np.isfinite(value)):
-        feasible_nodes = np.flatnonzero(np.isfinite(table[d]))
-        ctx.info.boundary_fallbacks += 1
-        if feasible_nodes.size == 0:
-            line[d] = np.nan
-            continue
-        node = feasible_nodes[0] if side == "low" else feasible_nodes[-1]
-        line[d] = space.grids[0][node]
-        value[d] = table[d, node]
-        best[d] = pol[d, node]
+        q_best = q[np.arange(slots.size), j]
+        n_low = defined["low"].size
+        for side, part in (("low", slice(0, n_low)), ("high", slice(n_low, None))):
+            value[side][defined[side]] = q_best[part]
+            best[side][defined[side]] = j[part]
+    for side in ("low", "high"):
+        line = lines[side]
+        for d in np.flatnonzero(np.isfinite(line) & ~np.isfinite(value[side])):
+            feasible_nodes = np.flatnonzero(np.isfinite(table[d]))
+            ctx.info.boundary_fallbacks += 1
+            if feasible_nodes.size == 0:
+                line[d] = np.nan
+                continue
+            node = feasible_nodes[0] if side == "low" else feasible_nodes[-1]
+            line[d] = space.grids[0][node]
+            value[side][d] = table[d, node]
+            best[side][d] = pol[d, node]
     return value, best

@@ -15,8 +15,10 @@ input, either
   over them (:func:`hevopt.dp.cached_kernels.cached_rows`), in
   ``DPOptions.kernel_threads`` threads; or
 * the checked model outputs of each block (:class:`hevopt.dp.evaluation.StageEval`),
-  for the numpy path and the boundary lines (whose line refinement still calls
-  the model at off-grid states every stage).
+  for the numpy path and the boundary lines. A boundary-line stage's grid
+  minimum over them is one compiled pass per block (:mod:`hevopt.dp.line_reuse`);
+  its line refinement still calls the model at off-grid states every stage
+  (both lines in one call per Illinois step, :func:`hevopt.dp.lines.line_stage`).
 
 A stage whose model reads ``w["k"]`` (detected by :class:`WatchedInputs`) is
 never reused: it depends on the stage index itself. Reuse is off with a

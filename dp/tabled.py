@@ -230,11 +230,10 @@ class TabledRecursion:
         self.penalty = stages.penalty
         self.n_slots = stages.penalty.n_slots if stages.penalty is not None else 1
         self.penalty_matrix = stages.penalty.matrix() if stages.penalty is not None else None
-        # the compiled landings pay on slotted problems (whole-grid blocks of every slot:
-        # the HEV exact formulation runs 2.1x faster); a single-slot problem searches
-        # small pruned blocks, where importing and loading the kernels (0.5 s, 90 MB)
-        # costs more than the landing kernel alone saves (HEV basic: 4.4 s in numpy,
-        # 5.2 s with it), but less than a fused stage (fused_costs: 3.0 s -> 2.5 s)
+        # the compiled landings pay on slotted problems (whole-grid blocks of every slot);
+        # a single-slot problem searches small pruned blocks, where loading the landing
+        # kernel alone costs more than it saves, unless its stages are fused (the HEV's
+        # compiled stage passes); figures: benchmarks/bench_dp.py --numpy
         fused = type(stages).fused_costs is not TabledStages.fused_costs
         self.compiled = self.n_slots > 1 or fused
 

@@ -1,0 +1,118 @@
+# SPDX-License-Identifier: MIT
+"""Boundary-line stages over reused stage evaluations: the grid minimum in one compiled pass.
+
+With ``DPOptions.reuse_evaluations`` a boundary-line stage (``boundary="line"``)
+reads the checked model outputs of each block stored by an earlier stage with
+the same inputs (:mod:`hevopt.dp.reuse`). Its Bellman minimum at the grid nodes
+is then one compiled pass per block (:func:`hevopt.dp.line_kernels.line_rows`)
+instead of the landing rule, the cubic and the minimum in numpy: the landings
+strictly between the two lines of the next stage and away from infinite nodes
+(the "fast" ones of :meth:`hevopt.dp.line_costtogo.LineCostToGo._landing_regular`)
+are interpolated there, the cubic of :func:`hevopt.dp.cubic.catmull_rom` on top
+when ``DPOptions.interpolation="cubic"``, the stage cost added and the first
+minimum kept. The landings next to a line or an infinite node (a few per row at
+most) take the general rule of :func:`hevopt.dp.interp.boundary_line_1d` in
+numpy, and the rows that hold one take numpy's minimum again. Every operation is
+the numpy path's, so the cost-to-go, policy and lines are the same bit for bit
+(``tests/test_dp_engine_lines.py``).
+
+A one-state landing is located in the pass itself (two floating-point
+operations: storing its cell and fraction would cost more memory traffic than it
+saves). The pass applies where :meth:`LineCostToGo.kernel_arguments` does (one
+regular grid, every slot with the same finite lines).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from hevopt.dp import kernels, line_kernels
+from hevopt.dp.line_costtogo import LineCostToGo
+
+# landings finished by the general rule (tests check that both branches ran)
+LANDINGS: Counter = Counter()
+
+
+def line_tables(ctg, cubic: bool):
+    """``(table, rule)`` of :func:`~hevopt.dp.line_kernels.line_rows` for a map, or None.
+
+    None when numba is missing or disabled, the map is not a
+    :class:`LineCostToGo` or its regular rule does not apply. Computed once per
+    map and rule (every block of a stage asks).
+    """
+    if not kernels.AVAILABLE or type(ctg) is not LineCostToGo:
+        return None
+    key = "_line_rows_cubic" if cubic else "_line_rows_linear"
+    if key not in ctg.__dict__:
+        tables = None
+        arguments = ctg.kernel_arguments()
+        if arguments is not None:
+            values, n, origin, inv_step, lower, upper, tol, first_in, last_in = arguments
+            smooth = bool(cubic and n >= 3)  # catmull_rom keeps the linear value below 3 nodes
+            usable = np.zeros(1, dtype=bool)
+            if smooth:
+                usable = (np.isfinite(ctg.values) & ctg._usable_nodes()).reshape(-1)
+            table = (np.ascontiguousarray(values, dtype=float), usable)
+            rule = (int(n), origin, inv_step, lower, upper, tol, first_in, last_in, smooth)
+            tables = (table, rule)
+        ctg.__dict__[key] = tables
+    return ctg.__dict__[key]
+
+
+def line_minimum(ev, next_ctg: LineCostToGo, tables):
+    """Bellman minimum of one block on a boundary-line map: ``(argmin, minimum, q)``.
+
+    The numbers of :func:`hevopt.dp.backward._plain_minimum` with the map's
+    landing rule (and its cubic), bit for bit.
+
+    Parameters
+    ----------
+    ev : StageEval
+        The block's model outputs (stored or fresh).
+    next_ctg : LineCostToGo
+        Cost-to-go of the next stage.
+    tables : tuple
+        :func:`line_tables` of ``next_ctg``.
+
+    Returns
+    -------
+    best : numpy.ndarray of int
+        First minimising control of each row.
+    best_q : numpy.ndarray
+        The minimum (``+inf`` where no control is feasible).
+    q : numpy.ndarray
+        Full costs ``(rows, n_u)``, ``+inf`` where infeasible.
+    """
+    shape = ev.shape
+    rows, n_u = shape
+    y = ev.next_cont[0]
+    slot = np.broadcast_to(np.asarray(ev.next_slot, dtype=np.int64), shape)
+    cost = np.broadcast_to(ev.cost, shape)
+    feasible = np.broadcast_to(ev.feasible, shape)
+    q = np.empty(shape)
+    slow = np.zeros(shape, dtype=bool)
+    row_slow = np.zeros(rows, dtype=bool)
+    best = np.zeros(rows, dtype=np.int64)
+    best_q = np.empty(rows)
+    table, rule = tables
+    out = (q, slow, row_slow, best, best_q)
+    line_kernels.line_rows((y, slot, feasible, cost), table, rule, 0, rows, out)
+    fix = np.flatnonzero(row_slow)
+    if fix.size:
+        # row-major order, as np.nonzero(slow) (searched on the flagged rows only)
+        sub_r, c_idx = np.nonzero(slow[fix])
+        r_idx = fix[sub_r]
+        LANDINGS["general"] += r_idx.size
+        # the general rule where the interior one does not apply, as _landing_regular does
+        ys, slots = y[r_idx, c_idx], slot[r_idx, c_idx]
+        value = next_ctg._landing_general(ys, slots)
+        if rule[-1]:
+            value = next_ctg.cubic_on(ys, slots, value)
+        with np.errstate(invalid="ignore"):
+            q[r_idx, c_idx] = np.where(np.isfinite(value), cost[r_idx, c_idx] + value, np.inf)
+        b = np.argmin(q[fix], axis=1)
+        best[fix] = b
+        best_q[fix] = q[fix, b]
+    return best, best_q, q
