@@ -63,6 +63,7 @@ from hevopt.dp.tabled_forward import MAX_BACKTRACKS, policy_forward, value_forwa
 from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import evaluate
+from hevopt.model.feasibility import first_infeasible_stage
 from hevopt.model.powertrain import (
     battery_power_for_current_W,
     battery_step,
@@ -469,15 +470,20 @@ def solve(
             problem, formulation, grid, forward, progress, pareto_pruning, threads, timings
         )
     except DPInfeasibleError as error:
+        # the backward pass meets the latest stage that empties the feasible set; the
+        # pre-check names the first stage no control can drive, if there is one
+        found = first_infeasible_stage(problem)
+        message = str(error) if found is None else f"{found['message']} ({error})"
         timings["total"] = time.perf_counter() - t0
         return Solution(
             solver="dp",
             success=False,
             status="infeasible",
-            message=str(error),
+            message=message,
             time_s=problem.cycle.time_s.copy(),
             timings_s=timings,
             settings=settings,
+            diagnostics={} if found is None else {"first_infeasible_stage": found["stage"]},
         )
     replay = evaluate(problem, ratio, split=split, solver="dp", label=f"DP {formulation}")
     timings["total"] = time.perf_counter() - t0

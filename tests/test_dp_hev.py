@@ -127,6 +127,21 @@ def test_unreachable_terminal_set_names_the_stage():
     assert "stage" in sol.message and "0.6" in sol.message
 
 
+def test_infeasible_cycle_names_its_first_impossible_stage():
+    """Two impossible accelerations (0 -> 40 km/h in 1 s, at stages 2 and 6): the DP's
+    backward pass meets stage 6 first, the message and diagnostics name stage 2, the
+    first one (the pre-check of :mod:`hevopt.model.feasibility`, tested on its own in
+    ``tests/test_validation_cli.py``)."""
+    from hevopt.cycles import from_arrays
+
+    kmh = np.array([0, 0, 0, 40, 0, 0, 0, 40, 0, 0, 0], dtype=float)
+    cycle = from_arrays(np.arange(kmh.size, dtype=float), kmh / 3.6, "two-jumps")
+    sol = solve(EMSProblem(cycle), "basic", COARSE, progress=False)
+    assert not sol.success and sol.status == "infeasible"
+    assert sol.message.startswith("stage 2 "), sol.message
+    assert sol.diagnostics["first_infeasible_stage"] == 2
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="formulation"):
         solve(_problem(), "fancy", COARSE)
