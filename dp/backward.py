@@ -114,8 +114,9 @@ def bellman_stage(
     level = np.full(space.n_nodes, np.inf) if is_level else None
     stored = cache.get("blocks", key) if reusing else None
     fresh: dict[int, StageEval] = {}
-    # reused line stages: the grid minimum in one compiled pass (hevopt.dp.line_reuse)
-    line_tables = line_reuse.line_tables(next_ctg, cubic) if reusing and options.compiled else None
+    # line stages: the grid minimum in one compiled pass (hevopt.dp.line_reuse), on the
+    # stored evaluation or on a fresh one
+    line_tables = line_reuse.line_tables(next_ctg, cubic) if options.compiled else None
 
     def block(start: int):
         # one block of nodes; blocks write disjoint rows, so they may run in threads

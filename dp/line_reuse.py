@@ -1,19 +1,20 @@
 # SPDX-License-Identifier: MIT
-"""Boundary-line stages over reused stage evaluations: the grid minimum in one compiled pass.
+"""Boundary-line stages: the grid minimum in one compiled pass over a block's evaluation.
 
-With ``DPOptions.reuse_evaluations`` a boundary-line stage (``boundary="line"``)
-reads the checked model outputs of each block stored by an earlier stage with
-the same inputs (:mod:`hevopt.dp.reuse`). Its Bellman minimum at the grid nodes
-is then one compiled pass per block (:func:`hevopt.dp.line_kernels.line_rows`)
-instead of the landing rule, the cubic and the minimum in numpy: the landings
-strictly between the two lines of the next stage and away from infinite nodes
-(the "fast" ones of :meth:`hevopt.dp.line_costtogo.LineCostToGo._landing_regular`)
-are interpolated there, the cubic of :func:`hevopt.dp.cubic.catmull_rom` on top
-when ``DPOptions.interpolation="cubic"``, the stage cost added and the first
-minimum kept. The landings next to a line or an infinite node (a few per row at
-most) take the general rule of :func:`hevopt.dp.interp.boundary_line_1d` in
-numpy, and the rows that hold one take numpy's minimum again. Every operation is
-the numpy path's, so the cost-to-go, policy and lines are the same bit for bit
+A boundary-line stage (``boundary="line"``) evaluates the model on each block,
+or, with ``DPOptions.reuse_evaluations``, reads the checked model outputs stored
+by an earlier stage with the same inputs (:mod:`hevopt.dp.reuse`). Either way
+its Bellman minimum at the grid nodes is one compiled pass per block
+(:func:`hevopt.dp.line_kernels.line_rows`) instead of the landing rule, the
+cubic and the minimum in numpy: the landings strictly between the two lines of
+the next stage and away from infinite nodes (the "fast" ones of
+:meth:`hevopt.dp.line_costtogo.LineCostToGo._landing_regular`) are interpolated
+there, the cubic of :func:`hevopt.dp.cubic.catmull_rom` on top when
+``DPOptions.interpolation="cubic"``, the stage cost added and the first minimum
+kept. The landings next to a line or an infinite node (a few per row at most)
+take the general rule of :func:`hevopt.dp.interp.boundary_line_1d` in numpy, and
+the rows that hold one take numpy's minimum again. Every operation is the numpy
+path's, so the cost-to-go, policy and lines are the same bit for bit
 (``tests/test_dp_engine_lines.py``).
 
 A one-state landing is located in the pass itself (two floating-point

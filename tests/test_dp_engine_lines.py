@@ -113,8 +113,10 @@ def test_line_stages_over_stored_landings_are_bit_identical(rule, case):
     assert on.reused_stages == problem.n_stages - (2 if case == "wall" else 1)
     assert ran >= on.reused_stages
     off = _maps(problem, interpolation=rule, reuse_evaluations=False)
+    # fresh evaluations take the same compiled pass, block for block
+    assert line_kernels.CALLS["line_rows"] - before == 2 * ran
     numpy_path = _maps(problem, interpolation=rule, compiled=False)
-    assert line_kernels.CALLS["line_rows"] - before == ran  # the references do not use it
+    assert line_kernels.CALLS["line_rows"] - before == 2 * ran  # the numpy reference does not
     _assert_maps_equal(off, on)
     _assert_maps_equal(numpy_path, on)
     # the pass met both kinds of landing: interior ones and ones left to the general rule
