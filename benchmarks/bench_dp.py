@@ -20,7 +20,10 @@ error of each formulation on each requested cycle, and fails (exit 1) when the
 UDDS optima differ from :data:`REFERENCE_OPTIMA_G` by more than 1e-9. Run::
 
     python benchmarks/bench_dp.py [--cycles udds] [--repeat 3] [--baseline-duration S]
-        [--numpy] [--no-baseline]
+        [--numpy] [--no-baseline] [--warm]
+
+``--warm`` also times a second solve in each process: the solve without numba's
+import and kernel loading.
 
 ``--baseline-duration`` runs the baseline on the first S seconds only and
 scales its time by the stage count (stated in the output) when the full run is
@@ -64,18 +67,23 @@ if kind == "baseline":
 else:
     sol = solve(problem, kind, grid, progress=False)
 elapsed = time.perf_counter() - t
+warm = None
+if sys.argv[5] == "1" and kind != "baseline":  # a second solve: numba already loaded
+    t = time.perf_counter()
+    solve(problem, kind, grid, progress=False)
+    warm = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"time_s": elapsed, "peak_bytes": peak, "success": sol.success,
+print(json.dumps({"time_s": elapsed, "warm_s": warm, "peak_bytes": peak, "success": sol.success,
                   "cost": sol.cost, "soc_error": sol.metrics.get("soc_error"),
                   "n_stages": cycle.n_stages}))
 """
 
 
-def run(kind: str, cycle: str, duration: float, numpy_path: bool = False) -> dict:
+def run(kind: str, cycle: str, duration: float, numpy_path: bool = False, warm=False) -> dict:
     # HEVOPT_DP_NUMBA=0: the engine's numpy path (no compiled kernels), the "before"
     env = dict(os.environ, HEVOPT_DP_NUMBA="0") if numpy_path else None
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, kind, cycle, str(duration), TESTS_DIR],
+        [sys.executable, "-c", CHILD, kind, cycle, str(duration), TESTS_DIR, "1" if warm else "0"],
         check=True,
         capture_output=True,
         text=True,
@@ -93,6 +101,11 @@ def main() -> None:
     parser.add_argument("--no-baseline", action="store_true")
     parser.add_argument("--json", help="write the figures here")
     parser.add_argument(
+        "--warm",
+        action="store_true",
+        help="also time a second solve in each process (numba's start-up already paid)",
+    )
+    parser.add_argument(
         "--numpy",
         action="store_true",
         help="also run each formulation on the numpy path (HEVOPT_DP_NUMBA=0) in the same run",
@@ -105,10 +118,11 @@ def main() -> None:
         if args.numpy:
             variants += [(kind, True) for kind in args.formulations.split(",")]
         for kind, numpy_path in variants:
-            runs = [run(kind, cycle, 0.0, numpy_path) for _ in range(args.repeat)]
+            runs = [run(kind, cycle, 0.0, numpy_path, args.warm) for _ in range(args.repeat)]
             label = f"{kind}-numpy" if numpy_path else kind
             rows[label] = {
                 "time_s": statistics.median(r["time_s"] for r in runs),
+                "warm_s": statistics.median(r["warm_s"] for r in runs) if args.warm else None,
                 "peak_MB": max(r["peak_bytes"] for r in runs) / 1e6,
                 "soc_error": runs[0]["soc_error"],
                 "cost": runs[0]["cost"],
@@ -141,6 +155,8 @@ def main() -> None:
                 )
             err = r.get("soc_error")
             err_text = f"{err:+.2e}" if isinstance(err, float) else "-"
+            if r.get("warm_s") is not None:
+                note += f"  (second solve in the same process: {r['warm_s']:.2f} s)"
             print(
                 f"{kind:>10} {r['time_s']:9.2f} {r['peak_MB']:9.0f} {err_text:>10} "
                 f"{r['cost']:10.3f} {r['success']}{note}"

@@ -35,16 +35,28 @@ from __future__ import annotations
 
 import numpy as np
 
+from hevopt.dp import kernels
 from hevopt.dp.jit import KernelRegistry
 from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
-from hevopt.model.powertrain import battery_step_scalar
+from hevopt.model.powertrain import battery_current_ok_scalar, battery_step_scalar
 
 # the model's scalar functions first: the kernels call them (see _compiled)
 PREIMAGE_ITERATIONS = 4  # dI/ds is tiny: four fixed-point steps reach round-off
 
 
+# the plain source of the shared landing rule (its compiled twin may exist already)
+_line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
+
 _REGISTRY = KernelRegistry(
-    globals(), ["battery_ocv_scalar_V", "battery_resistance_scalar_ohm", "battery_step_scalar"]
+    globals(),
+    [
+        "battery_ocv_scalar_V",
+        "battery_resistance_scalar_ohm",
+        "battery_step_scalar",
+        "battery_current_ok_scalar",
+        "_line_interior",
+    ],
+    inline=["battery_current_ok_scalar", "_line_interior"],
 )
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
@@ -270,15 +282,12 @@ def _front_minimum(
         s = x[r]
         v = battery_ocv_scalar_V(params, s)
         res = battery_resistance_scalar_ohm(params, s)
-        vv = v * v
         # first the step of the whole row, without branches, then the landings
         for m in range(counts[g]):
             d, current, y = battery_step_scalar(s, v, res, power_f[g, m], dt, capacity)
             landing[m] = y
             ok[m] = (
-                (d / vv >= 0)
-                & (current_max - current >= 0)
-                & (current - current_min >= 0)
+                battery_current_ok_scalar(d, v, current, current_max, current_min)
                 & (y >= lower - tol)
                 & (y <= upper + tol)
             )
@@ -288,15 +297,11 @@ def _front_minimum(
             value = np.inf
             if ok[m]:
                 y = landing[m]
-                pos = (y - origin) * inv_step
-                j = int(pos)
-                j = min(max(j, 0), n - 2)
-                t = pos - j
-                base = j + slot_f[g, m] * n if multi else j
-                va = values[base]
-                vb = values[base + 1]
-                landed = va + t * (vb - va)
-                if j < first_in or j >= last_in or not np.isfinite(landed):
+                slot_base = slot_f[g, m] * n if multi else 0
+                landed, interior = _line_interior(
+                    y, slot_base, values, n, origin, inv_step, first_in, last_in
+                )
+                if not interior:
                     slow_out[r, m] = True
                     redo[r] = True
                     cost_out[r, m] = y

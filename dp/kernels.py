@@ -37,7 +37,7 @@ AVAILABLE = os.environ.get("HEVOPT_DP_NUMBA", "1") != "0" and (
 )
 
 
-_REGISTRY = KernelRegistry(globals(), ())
+_REGISTRY = KernelRegistry(globals(), ["_line_interior"], inline=["_line_interior"])
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
 
@@ -281,6 +281,25 @@ def _bellman_rows(
     return best, best_q, lmin
 
 
+def _line_interior(y, slot_base, values, n, origin, inv_step, first_in, last_in):
+    """The boundary-line interior rule at one landing ``y``: ``(value, interior)``.
+
+    The linear interpolation between the two nodes of ``y``'s cell of the table
+    row starting at ``slot_base``; ``interior`` is False where that cell is not
+    strictly between the lines (nodes ``first_in`` .. ``last_in``) or a node is
+    infinite, the landings the callers finish by the general rule. Every kernel
+    that lands on a boundary-line map inlines this one source.
+    """
+    pos = (y - origin) * inv_step
+    j = int(pos)
+    j = min(max(j, 0), n - 2)
+    t = pos - j
+    va = values[slot_base + j]
+    vb = values[slot_base + j + 1]
+    value = va + t * (vb - va)
+    return value, not (j < first_in or j >= last_in or not np.isfinite(value))
+
+
 @_kernel
 def _line_landing(y, slot, values, n, origin, inv_step, lower, upper, tol, first_in, last_in):
     """The interior rule of :meth:`hevopt.dp.line_costtogo.LineCostToGo._landing_regular`.
@@ -315,15 +334,11 @@ def _line_landing(y, slot, values, n, origin, inv_step, lower, upper, tol, first
             if not (v >= lower - tol and v <= upper + tol):
                 out[r, c] = np.inf
                 continue
-            pos = (v - origin) * inv_step
-            j = int(pos)
-            j = min(max(j, 0), n - 2)
-            t = pos - j
-            base = j + slot[r, c] * n if multi else j
-            va = values[base]
-            vb = values[base + 1]
-            value = va + t * (vb - va)
-            if j < first_in or j >= last_in or not np.isfinite(value):
+            slot_base = slot[r, c] * n if multi else 0
+            value, interior = _line_interior(
+                v, slot_base, values, n, origin, inv_step, first_in, last_in
+            )
+            if not interior:
                 slow[r, c] = True
                 out[r, c] = np.inf
             else:

@@ -308,8 +308,12 @@ def slot_line_candidates(grid, y, q, feasible, slot, lower, upper, tol) -> dict[
 _locate = getattr(kernels._locate, "py_func", kernels._locate)
 _weights = getattr(kernels._weights, "py_func", kernels._weights)
 _cubic_1d = getattr(kernels._cubic_1d, "py_func", kernels._cubic_1d)
+_line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
 _REGISTRY = KernelRegistry(
-    globals(), ["_locate", "_weights", "_cubic_1d"], inline={"_locate"}, before=(kernels._compiled,)
+    globals(),
+    ["_locate", "_weights", "_cubic_1d", "_line_interior"],
+    inline={"_locate", "_line_interior"},
+    before=(kernels._compiled,),
 )
 
 
@@ -333,15 +337,11 @@ def _line_rows(landing, table, rule, first, last, out):
             qv = np.inf
             v = y[r, c]
             if feasible[r, c] and v >= lower - tol and v <= upper + tol:
-                pos = (v - origin) * inv_step
-                j = int(pos)
-                j = min(max(j, 0), n - 2)
-                t = pos - j
                 base = slot[r, c] * n if multi else 0
-                va = values[base + j]
-                vb = values[base + j + 1]
-                value = va + t * (vb - va)
-                if j < first_in or j >= last_in or not np.isfinite(value):
+                value, interior = _line_interior(
+                    v, base, values, n, origin, inv_step, first_in, last_in
+                )
+                if not interior:
                     slow[r, c] = True  # next to a line or an infinite node: the general rule
                     row_slow[r] = True
                 else:

@@ -6,7 +6,19 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+from hevopt.model.validation import INF, NON_NEGATIVE, Range, check_number
 from hevopt.problem import StageOutput
+
+# the integer fields of DPOptions and their least allowed value
+_COUNTS = {
+    "max_block_elements": 1,
+    "threads": 1,
+    "kernel_threads": 0,  # 0: every core
+    "reuse_max_bytes": 0,
+    "refine_tail": 0,
+    "line_max_iter": 0,
+}
+_SWITCHES = ("store_cost_to_go", "progress", "compiled", "reuse_evaluations", "bridge_holes")
 
 FORWARD_MODES = ("value", "policy")
 BOUNDARY_METHODS = ("auto", "line", "levelset", "none")
@@ -167,18 +179,15 @@ class DPOptions:
             )
         if self.boundary not in BOUNDARY_METHODS:
             raise ValueError(f"boundary must be one of {BOUNDARY_METHODS}, got {self.boundary!r}")
-        if int(self.max_block_elements) < 1:
-            raise ValueError("max_block_elements must be >= 1")
-        if int(self.threads) < 1:
-            raise ValueError("threads must be >= 1")
-        if int(self.kernel_threads) < 0:
-            raise ValueError("kernel_threads must be >= 0 (0: every core)")
-        if int(self.reuse_max_bytes) < 0:
-            raise ValueError("reuse_max_bytes must be >= 0")
-        if int(self.refine_tail) < 0:
-            raise ValueError("refine_tail must be >= 0")
-        if int(self.line_max_iter) < 0 or not self.line_root_tol >= 0.0:
-            raise ValueError("line_max_iter and line_root_tol must be >= 0")
+        # counts and switches refused at the door with one line naming the field
+        # (int(nan) or a truthy string would otherwise pass or fail obscurely)
+        for name, low in _COUNTS.items():
+            check_number(f"DPOptions.{name}", getattr(self, name), Range(low, INF, integer=True))
+        check_number("DPOptions.line_root_tol", self.line_root_tol, NON_NEGATIVE)
+        for name in _SWITCHES:
+            value = getattr(self, name)
+            if type(value).__name__ not in ("bool", "bool_"):  # numpy's bool too
+                raise ValueError(f"DPOptions.{name} = {value!r}: must be True or False")
         object.__setattr__(self, "nearest_controls", tuple(self.nearest_controls))
         object.__setattr__(self, "cost_parts", tuple(self.cost_parts))
 

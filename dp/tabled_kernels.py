@@ -15,10 +15,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from hevopt.dp import kernels
 from hevopt.dp.jit import KernelRegistry
-from hevopt.model.powertrain import battery_step_scalar
+from hevopt.model.powertrain import battery_current_ok_scalar, battery_step_scalar
 
-_REGISTRY = KernelRegistry(globals(), ["battery_step_scalar"])
+# the plain source of the shared landing rule (its compiled twin may exist already)
+_line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
+
+_REGISTRY = KernelRegistry(
+    globals(),
+    ["battery_step_scalar", "battery_current_ok_scalar", "_line_interior"],
+    inline=["battery_current_ok_scalar", "_line_interior"],
+)
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
 
@@ -76,16 +84,13 @@ def _battery_line_costs(
     ok = np.empty(cols, dtype=np.bool_)
     for r in range(rows):
         v, res, s = v_oc[r], resistance[r], x[r]
-        vv = v * v
         # first the step of the whole row, without branches (the loop vectorises:
         # square roots and divisions dominate)
         for c in range(cols):
             d, current, y = battery_step_scalar(s, v, res, power[c], dt, capacity)
             nxt[r, c] = y
             ok[c] = (
-                (d / vv >= 0)
-                & (current_max - current >= 0)
-                & (current - current_min >= 0)
+                battery_current_ok_scalar(d, v, current, current_max, current_min)
                 & (y >= lower - tol)
                 & (y <= upper + tol)
             )
@@ -93,16 +98,11 @@ def _battery_line_costs(
             if not ok[c]:
                 cost[r, c] = np.inf
                 continue
-            y = nxt[r, c]
-            pos = (y - origin) * inv_step
-            j = int(pos)
-            j = min(max(j, 0), n - 2)
-            t = pos - j
-            base = j + slot[c] * n if multi else j
-            va = values[base]
-            vb = values[base + 1]
-            value = va + t * (vb - va)
-            if j < first_in or j >= last_in or not np.isfinite(value):
+            slot_base = slot[c] * n if multi else 0
+            value, interior = _line_interior(
+                nxt[r, c], slot_base, values, n, origin, inv_step, first_in, last_in
+            )
+            if not interior:
                 slow[r, c] = True
                 cost[r, c] = np.inf
             else:

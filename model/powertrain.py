@@ -278,6 +278,26 @@ def battery_step_scalar(
     return discriminant, current, soc_next
 
 
+def battery_current_ok_scalar(
+    discriminant_V2: float,
+    v_oc: float,
+    current_A: float,
+    current_max_A: float,
+    current_min_A: float,
+) -> bool:
+    """Every margin of :meth:`BatteryStep.current_margins` ``>= 0`` at one operating point.
+
+    Those margins' expressions on floats (a battery without tables: no envelope
+    margins), for the compiled DP kernels; ``tests/test_dp_hev.py`` checks it
+    against the array margins.
+    """
+    return (
+        (discriminant_V2 / (v_oc * v_oc) >= 0)
+        & (current_max_A - current_A >= 0)
+        & (current_A - current_min_A >= 0)
+    )
+
+
 def input_shaft_demand(
     vehicle: Vehicle,
     speed_mps,

@@ -184,6 +184,12 @@ def test_invalid_reuse_options_are_refused():
         DPOptions(kernel_threads=-1)
     with pytest.raises(ValueError, match="reuse_max_bytes"):
         DPOptions(reuse_max_bytes=-1)
+    # one line naming the field, not int()'s own error, and no truthy stand-in for a bool
+    with pytest.raises(ValueError, match=r"DPOptions.reuse_max_bytes = nan: must be an integer"):
+        DPOptions(reuse_max_bytes=float("nan"))
+    with pytest.raises(ValueError, match=r"DPOptions.reuse_evaluations = 'yes'"):
+        DPOptions(reuse_evaluations="yes")
+    assert DPOptions(reuse_evaluations=np.bool_(False)).reuse_evaluations == np.False_
 
 
 def _random_map(rng, sizes, n_slots, level_set):

@@ -247,6 +247,17 @@ def test_battery_step_scalar_is_battery_step():
     np.testing.assert_array_equal(scalar[:, 0], step.discriminant_V2)
     np.testing.assert_array_equal(scalar[:, 1], step.current_A)
     np.testing.assert_array_equal(scalar[:, 2], step.soc_next)
+    # the kernels' current-limit test is the model's current margins, all >= 0
+    from hevopt.model.powertrain import battery_current_ok_scalar
+
+    margins = step.current_margins(battery)
+    every = np.all([np.asarray(m) >= 0 for m in margins.values()], axis=0)
+    ok = [
+        battery_current_ok_scalar(d, v, i, battery.current_max_A, battery.current_min_A)
+        for (d, i, _), v in zip(scalar, v_oc, strict=True)
+    ]
+    np.testing.assert_array_equal(ok, every)
+    assert every.any() and not every.all()  # both outcomes are exercised
 
 
 def test_compiled_preimages_are_the_numpy_iteration(monkeypatch):
