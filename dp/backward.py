@@ -117,6 +117,9 @@ def bellman_stage(
     # line stages: the grid minimum in one compiled pass (hevopt.dp.line_reuse), on the
     # stored evaluation or on a fresh one
     line_tables = line_reuse.line_tables(next_ctg, cubic) if options.compiled else None
+    # threads of those compiled passes: within a block, unless the blocks run in threads
+    block_threads = options.threads > 1 and len(starts) > 1
+    threads = 1 if block_threads else reuse.kernel_threads(options.kernel_threads)
 
     def block(start: int):
         # one block of nodes; blocks write disjoint rows, so they may run in threads
@@ -127,8 +130,13 @@ def bellman_stage(
             ev = fresh[start] = evaluate(rows)
         q = None
         fast = compiled_minimum(ev, next_ctg, cubic) if compiled else None
+        found = None
         if line_tables is not None:
-            best, best_q, q = line_reuse.line_minimum(ev, next_ctg, line_tables)
+            # with the compiled line search, step 1 from the same pass (codes per landing)
+            search = (space.grids[0], line_tol) if compiled_lines else None
+            best, best_q, q, found = line_reuse.line_minimum(
+                ev, next_ctg, line_tables, threads, search
+            )
         elif fast is not None:
             best, best_q, lmin = fast
             if is_level:
@@ -139,10 +147,9 @@ def bellman_stage(
             best, best_q, q = _plain_minimum(ev, next_ctg, cubic)
         values[rows] = best_q
         policy[rows] = np.where(np.isfinite(best_q), best, -1)
-        found = {}
-        if is_line:
+        if is_line and found is None:
             found = _block_line_candidates(space, ev, q, next_ctg, line_tol, compiled_lines)
-        return (0 if stored is not None else int(np.prod(ev.shape))), found
+        return (0 if stored is not None else int(np.prod(ev.shape))), found or {}
 
     pool = _pool(options.threads) if len(starts) > 1 else None
     # map keeps the block order: the line candidates are concatenated in node order
@@ -163,7 +170,10 @@ def bellman_stage(
         return bnd.LevelSetCostToGo(values, level, space.grids, next_ctg.tol, policy), info
     if not is_line:
         return bnd.NaiveCostToGo(values, space.grids, policy), info
-    found = {key: np.concatenate(parts, axis=0) for key, parts in candidates.items()}
+    found = {
+        key: parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
+        for key, parts in candidates.items()
+    }
     return line_stage(
         space, controls, model_k, k, next_ctg, values, policy, found, options, info, label=label
     )

@@ -106,7 +106,14 @@ def evaluate_stage(
         )
 
     def full(value) -> np.ndarray:
-        return np.broadcast_to(np.asarray(value, dtype=float), shape)
+        array = np.asarray(value, dtype=float)
+        if array.shape != shape:
+            return np.broadcast_to(array, shape)
+        # already full: a read-only view, as broadcast_to gives (the same array type for
+        # the kernels) at a tenth of its cost
+        view = array.view()
+        view.flags.writeable = False
+        return view
 
     feasible = np.ones(shape, dtype=bool)
     for name, margin in out.margins.items():
@@ -118,21 +125,27 @@ def evaluate_stage(
     if out.infeasible is not None:
         feasible &= ~np.broadcast_to(np.asarray(out.infeasible, dtype=bool), shape)
     cost = full(out.cost)
-    bad = feasible & (np.isnan(cost) | (cost == -np.inf))
-    if bad.any():
-        fail("a NaN or -inf stage cost", bad)
-    feasible &= np.isfinite(cost)
+    finite = np.isfinite(cost)
+    if not finite.all():
+        bad = feasible & (np.isnan(cost) | (cost == -np.inf))
+        if bad.any():
+            fail("a NaN or -inf stage cost", bad)
+        feasible &= finite
     next_cont, next_raw = [], []
     for s, grid, step in zip(space.continuous, space.grids, space.steps, strict=True):
         raw = full(out.next_state[s.name])
-        bad = feasible & np.isnan(raw)
-        if bad.any():
-            fail(f"NaN as next {s.name!r}", bad)
+        nan = np.isnan(raw)
+        if nan.any():
+            bad = feasible & nan
+            if bad.any():
+                fail(f"NaN as next {s.name!r}", bad)
         slack = 1e-9 * step  # round-off at the grid ends
-        with np.errstate(invalid="ignore", over="ignore"):  # a grid end near the float max
-            feasible &= (raw >= grid[0] - slack) & (raw <= grid[-1] + slack)
+        # Python floats: a grid end near the float max overflows to inf without a warning
+        first, last = float(grid[0]), float(grid[-1])
+        feasible &= (raw >= first - float(slack)) & (raw <= last + float(slack))
         next_raw.append(raw)
-        next_cont.append(np.clip(np.where(feasible, raw, grid[0]), grid[0], grid[-1]))
+        # clip as np.clip does (no NaN is left: infeasible landings are the first node)
+        next_cont.append(np.minimum(np.maximum(np.where(feasible, raw, first), first), last))
     slot = np.zeros(shape, dtype=np.intp)
     if space.discrete:
         index = []

@@ -6,7 +6,8 @@ CVT ratio ``i`` on grids. All physics and every rule come from
 :mod:`hevopt.model` (operating points, margins, the engine-on indicator, the
 battery step and its current limits, the drivability penalty of
 :mod:`hevopt.model.rules`); this module poses the problem to the DP engine as a
-tabled problem (:class:`HEVStages`, hooks of :class:`hevopt.dp.tabled.TabledStages`),
+tabled problem (:class:`~hevopt.dp.hev_stages.HEVStages`, hooks of
+:class:`hevopt.dp.tabled_stages.TabledStages`),
 and the engine's features do the rest: precomputation per stage and control,
 DPM's boundary lines with hole bridging, the separable penalty pass and exact
 Pareto pruning. The method is the paper's: dynamic programming with drivability
@@ -21,8 +22,10 @@ Formulations (see ``docs/formulation.md``)
     power, the charge-current limit and the landing under the upper boundary
     line bound the power from below, so whenever the next cost-to-go is
     non-increasing in SOC the search at a node is the Pareto front of
-    (power, fuel) from that node's cut. ``pareto_pruning=False`` searches every
-    control (a test checks both agree).
+    (power, fuel) from that node's cut; where it rises a little towards lower
+    SOC, a control stays unless it costs more than that rise above one of lower
+    power (the full search's answer, ties included). ``pareto_pruning=False``
+    searches every control (a test checks both agree).
 ``single``
     The paper's single-state drivability DP *as far as its text shows*: state SOC
     only; the event and ratio-rate penalties of stage k are taken against the
@@ -54,23 +57,15 @@ import time
 
 import numpy as np
 
-from hevopt.dp import hev_limits, hev_report, hev_stage, kernels, tabled_kernels
-from hevopt.dp.hev_grid import HEVGrid, StageTables, _all_hold, stage_tables
+from hevopt.dp import hev_limits, hev_report
+from hevopt.dp.hev_grid import HEVGrid, StageTables, stage_tables
+from hevopt.dp.hev_stages import HEVStages
 from hevopt.dp.options import DPInfeasibleError
-from hevopt.dp.penalty import SeparablePenalty
-from hevopt.dp.tabled import TabledRecursion, TabledStages
+from hevopt.dp.tabled import TabledRecursion
 from hevopt.dp.tabled_forward import MAX_BACKTRACKS, policy_forward, value_forward
-from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import evaluate
 from hevopt.model.feasibility import first_infeasible_stage
-from hevopt.model.powertrain import (
-    battery_power_for_current_W,
-    battery_step,
-    input_shaft_demand,
-    powertrain_stage,
-    split_torques,
-)
 from hevopt.model.validation import check_solver_supports
 from hevopt.solution import Solution
 
@@ -86,289 +81,43 @@ __all__ = [
 ]
 
 FORMULATIONS = ("basic", "single", "exact")
-LANDING_TOL = 1e-12  # SOC units: round-off allowance at the boundary lines
-
-
-class HEVStages(TabledStages):
-    """The HEV formulations as a tabled problem (the hooks of the DP engine).
-
-    Parameters
-    ----------
-    problem : EMSProblem
-    grid : HEVGrid
-    formulation : {"basic", "single", "exact"}
-    tables : StageTables
-        From :func:`stage_tables`.
-    """
-
-    landing_tol = LANDING_TOL
-
-    def __init__(self, problem: EMSProblem, grid: HEVGrid, formulation: str, tables: StageTables):
-        self.problem, self.formulation, self.t = problem, formulation, tables
-        self.battery = problem.vehicle.battery
-        self.dt = problem.cycle.dt_s
-        self.grid = grid.soc_nodes(problem)
-        self.soc_step = grid.soc_step
-        self.n_stages = problem.cycle.n_stages
-        self.ratios = grid.ratios(problem)
-        self.n_ratio = grid.n_ratio
-        tol = problem.soc_tolerance
-        self.terminal_interval = (problem.soc_target - tol, problem.soc_target + tol)
-        self.slot_of_control = tables.engine_on.astype(np.intp) * self.n_ratio + tables.ratio_index
-        alpha, beta = problem.alpha_g, problem.beta_g_s2
-        if formulation == "exact":
-            e = np.arange(2.0)
-            event = rules.drivability_penalty_g(
-                alpha, beta, rules.engine_event_size(e[:, None], e[None, :]), 0.0
-            )
-            # ratio factor beta (di/dt)^2, +inf beyond a hard rate limit (control restriction)
-            self.penalty = SeparablePenalty([event, hev_limits.ratio_factor(problem, self.ratios)])
-        self.map_engine = [None] * (self.n_stages + 1)  # single: next-stage maps
-        self.map_ratio = [None] * (self.n_stages + 1)
-
-    def _penalty(self, e_prev, i_prev, e_now, i_now):
-        event = rules.engine_event_size(e_prev, e_now)
-        rate = rules.ratio_rate_1ps(i_prev, i_now, self.dt)
-        return rules.drivability_penalty_g(
-            self.problem.alpha_g, self.problem.beta_g_s2, event, rate
-        )
-
-    def stage_label(self, k: int) -> str:
-        return f"stage {k} (t = {self.problem.cycle.time_s[k]:g} s)"
-
-    # -- tables and the battery step ----------------------------------------------------
-    def candidates(self, k):
-        cand = np.flatnonzero(self.t.feasible[k])
-        if cand.size == 0:
-            raise DPInfeasibleError(
-                f"{self.stage_label(k)}: no (split, ratio) on the grid meets the engine, EM "
-                "and CVT limits"
-            )
-        return cand
-
-    def stage_cost(self, k, cand):
-        return self.t.fuel_g[k, cand]
-
-    def transition(self, k, cand, x):
-        step = battery_step(self.battery, x, self.t.power_W[k, cand][None, :], self.dt)
-        return step.soc_next, _all_hold(step.current_margins(self.battery))
-
-    def preimage(self, k, cand, target):
-        """Invert the battery step: ``s = target + I(s, P) dt / 3600 Q``.
-
-        ``dI/ds`` is tiny, so four fixed-point iterations reach round-off.
-        """
-        power = self.t.power_W[k, cand]
-        cap = self.dt / (3600.0 * self.battery.capacity_Ah)
-        start = np.full(cand.size, target)
-        for _ in range(hev_stage.PREIMAGE_ITERATIONS):
-            start = target + battery_step(self.battery, start, power, self.dt).current_A * cap
-        step = battery_step(self.battery, start, power, self.dt)
-        return start, _all_hold(step.current_margins(self.battery))
-
-    def line_extremes(self, k, cand, lower, upper):
-        # both lines' preimages, extremes and ties in one compiled call
-        if not self._compiled_steps():
-            return None
-        return hev_stage.line_extremes(self.battery, self.t.power_W[k], cand, lower, upper, self.dt)
-
-    def _compiled_steps(self) -> bool:
-        # numba, and no battery tables (their envelope margins stay in numpy)
-        battery = self.battery
-        return kernels.AVAILABLE and battery.ocv_table is None and battery.resistance_table is None
-
-    def control_slot(self, k, cand):
-        return self.slot_of_control[k, cand]
-
-    def fused_costs(self, k, cand, x, next_ctg):
-        """Battery step, current limits and landing in one compiled pass (same numbers).
-
-        Applies with numba, without battery tables (their envelope margins stay in
-        numpy), to the formulations without extra costs, on maps with common lines.
-        """
-        battery = self.battery
-        if self.formulation == "single" or not kernels.AVAILABLE:
-            return None
-        if battery.ocv_table is not None or battery.resistance_table is not None:
-            return None
-        arguments = next_ctg.kernel_arguments()
-        if arguments is None:
-            return None
-        cost, x_next, slow = tabled_kernels.battery_line_costs(
-            x,
-            battery.open_circuit_voltage_V(x),
-            battery.internal_resistance_ohm(x),
-            self.t.power_W[k, cand],
-            self.t.fuel_g[k, cand],
-            self.slot_of_control[k, cand].astype(np.int64),
-            float(self.dt),
-            float(battery.capacity_Ah),
-            float(battery.current_max_A),
-            float(battery.current_min_A),
-            *arguments,
-        )
-        if slow.any():  # next to a line or an infinite node: the general rule
-            rows, cols = np.nonzero(slow)
-            slot = self.slot_of_control[k, cand[cols]]
-            landing = next_ctg._landing_general(x_next[rows, cols], slot)
-            cost[rows, cols] = self.t.fuel_g[k, cand[cols]] + landing
-        return cost, x_next
-
-    # -- basic: Pareto pruning on the battery power -------------------------------------
-    def resource(self, k, cand):
-        return self.t.power_W[k, cand] if self.formulation == "basic" else None
-
-    def resource_threshold(self, k, x, upper):
-        # the power at which the current reaches the larger of the charge limit and
-        # the current that lands on the upper line (the two lower bounds on the power)
-        battery = self.battery
-        cap = self.dt / (3600.0 * battery.capacity_Ah)
-        current = np.maximum(battery.current_min_A, (x - upper) / cap)
-        power = battery_power_for_current_W(battery, x, current)
-        # beyond V_oc / 2R no power draws that current: nothing qualifies
-        reachable = current <= 0.5 * battery.open_circuit_voltage_V(x) / (
-            battery.internal_resistance_ohm(x)
-        )
-        return np.where(reachable, power, np.inf)
-
-    def pruned_minimum(self, k, cand, x, upper, next_ctg):
-        # the basic stage in compiled passes (no battery tables, common lines)
-        if self.formulation != "basic" or not self._compiled_steps():
-            return None
-        if next_ctg.kernel_arguments() is None:
-            return None
-        return hev_stage.pruned_minimum(
-            self.battery, x, *self._rows(k), cand, self.dt, upper, next_ctg
-        )
-
-    def full_minimum(self, k, cand, x, next_ctg):
-        # every candidate in compiled passes, where no extra cost applies
-        if self.formulation == "single" or not self._compiled_steps():
-            return None
-        if next_ctg.kernel_arguments() is None:
-            return None
-        return hev_stage.full_minimum(self.battery, x, *self._rows(k), cand, self.dt, next_ctg)
-
-    def _rows(self, k):
-        # stage k's tables as the compiled passes read them (views, no copies)
-        return self.t.power_W[k], self.t.fuel_g[k], self.slot_of_control[k]
-
-    def resource_qualifies(self, k, x, resource, upper):
-        step = battery_step(self.battery, x, resource, self.dt)
-        charge = step.current_margins(self.battery)["battery_current_min"]
-        return (charge >= 0) & (step.soc_next <= upper)
-
-    # -- single: penalties against the next stage's stored control map ------------------
-    def after_stage(self, k, policy, feasible):
-        if self.formulation != "single":
-            return
-        safe = np.where(policy >= 0, policy, 0)
-        e = self.t.engine_on[k, safe].astype(float)
-        i = self.t.ratio[safe].astype(float)
-        if feasible.any() and not feasible.all():
-            idx = np.flatnonzero(feasible)
-            nearest = idx[np.clip(np.searchsorted(idx, np.arange(feasible.size)), 0, idx.size - 1)]
-            e, i = e[nearest], i[nearest]
-        self.map_engine[k], self.map_ratio[k] = e, i
-
-    def extra_cost(self, k, cand, x_next):
-        if self.formulation != "single" or k + 1 >= self.n_stages:
-            return 0.0
-        e_map, i_map = self.map_engine[k + 1], self.map_ratio[k + 1]
-        pos = np.clip((x_next - self.grid[0]) / self.soc_step, 0, self.grid.size - 1)
-        e_next = e_map[np.rint(pos).astype(np.intp)]
-        i_next = np.interp(x_next, self.grid, i_map)
-        e = self.t.engine_on[k, cand][None, :]
-        return self._penalty(e, self.t.ratio[cand][None, :], e_next, i_next)
-
-    # -- forward pass -----------------------------------------------------------------------
-    def forward_penalty(self, k, cand, previous):
-        if self.formulation != "single":
-            return 0.0
-        e_prev, i_prev = previous
-        return self._penalty(e_prev, i_prev, self.t.engine_on[k, cand], self.t.ratio[cand])
-
-    def tie_distance(self, k, cand, previous):
-        e_prev, i_prev = previous
-        return np.abs(self.t.engine_on[k, cand] - e_prev) + np.abs(self.t.ratio[cand] - i_prev)
-
-    def previous_of(self, k, control):
-        return int(self.t.engine_on[k, control]), float(self.t.ratio[control])
-
-    def control_values(self):
-        return {"split": self.t.split, "ratio": self.t.ratio}
-
-    def advance(self, k, x, control):
-        cycle, vehicle = self.problem.cycle, self.problem.vehicle
-        demand = input_shaft_demand(
-            vehicle,
-            cycle.stage_mean_speed_mps[k],
-            cycle.stage_acceleration_mps2[k],
-            control["ratio"],
-        )
-        te, tm = split_torques(demand, control["split"])
-        res = powertrain_stage(vehicle, demand, te, tm, x, self.dt)
-        slot = 0
-        if self.penalty is not None:
-            r = int(np.argmin(np.abs(self.ratios - control["ratio"])))
-            slot = int(np.asarray(res.engine_on, dtype=bool)) * self.n_ratio + r
-        return float(res.soc_next), slot
-
-    def initial_slot(self) -> int:
-        """Slot of the initial (engine state, ratio); the ratio must be a grid node."""
-        if self.penalty is None:
-            return 0
-        i_prev = self.problem.ratio_previous
-        r = int(np.argmin(np.abs(self.ratios - i_prev)))
-        if abs(self.ratios[r] - i_prev) > 1e-9:
-            raise ValueError(
-                f"exact formulation: the initial ratio {i_prev} is not on the ratio grid"
-            )
-        return self.problem.engine_on_initial * self.n_ratio + r
-
-    def first_unreachable_stage(self, maps, s0: float) -> int:
-        """First stage whose feasible interval the initial SOC cannot reach."""
-        low = high = s0
-        cap = self.dt / (3600.0 * self.battery.capacity_Ah)
-        for k, ctg in enumerate(maps):
-            if high < ctg.lower[0] or low > ctg.upper[0]:
-                return k
-            if k < self.n_stages:
-                ok = self.t.feasible[k]
-                if not ok.any():
-                    return k
-                p = self.t.power_W[k, ok]
-                i_max = battery_step(self.battery, low, p.max(), self.dt).current_A
-                i_min = battery_step(self.battery, high, p.min(), self.dt).current_A
-                low, high = low - i_max * cap, high - i_min * cap
-        return len(maps) - 1
 
 
 def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads, timings):
     """Tables, backward and forward pass; returns ``(rec, ctg0, split, ratio, backtracks)``."""
     if threads is None:
         threads = min(os.cpu_count() or 1, 2)
-    t0 = time.perf_counter()
-    tables = stage_tables(problem, grid, threads=threads)
-    timings["precompute"] = time.perf_counter() - t0
     from hevopt.dp import hev_inertia  # it subclasses HEVStages
 
     inertia = hev_inertia.has_inertia(problem)
-    stages = (hev_inertia.InertiaStages if inertia else HEVStages)(
-        problem, grid, formulation, tables
-    )
-    slot0 = stages.initial_slot()
-    # limits: forbidden transitions, per stage for the jerk bound (dp/hev_limits.py);
-    # inertia: tables per previous ratio, lines per slot (dp/hev_inertia.py)
-    if inertia:
-        recursion = hev_inertia.InertiaRecursion
-    else:
-        recursion = hev_limits.LimitedRecursion if problem.has_limits else TabledRecursion
-    rec = recursion(stages, pruning=pareto_pruning, threads=threads, bridge_holes=True)
-    t1 = time.perf_counter()
-    label = hev_inertia.progress_label(grid) if inertia else f"DP {formulation} backward"
-    rec.backward(progress, label)
-    timings["backward"] = time.perf_counter() - t1
+    t0 = time.perf_counter()
+    # with a second thread, the tables are computed while the backward pass runs on the
+    # blocks already done (last stage first): the same tables, one core otherwise idle
+    tables = stage_tables(problem, grid, threads=threads, background=threads > 1 and not inertia)
+    timings["precompute"] = time.perf_counter() - t0
+    try:
+        stages = (hev_inertia.InertiaStages if inertia else HEVStages)(
+            problem, grid, formulation, tables
+        )
+        slot0 = stages.initial_slot()
+        # limits: forbidden transitions, per stage for the jerk bound (dp/hev_limits.py);
+        # inertia: tables per previous ratio, lines per slot (dp/hev_inertia.py)
+        if inertia:
+            recursion = hev_inertia.InertiaRecursion
+        else:
+            recursion = hev_limits.LimitedRecursion if problem.has_limits else TabledRecursion
+        rec = recursion(stages, pruning=pareto_pruning, threads=threads, bridge_holes=True)
+        t1 = time.perf_counter()
+        label = hev_inertia.progress_label(grid) if inertia else f"DP {formulation} backward"
+        try:
+            rec.backward(progress, label)
+        except DPInfeasibleError:
+            tables.finish()  # a NaN in the tables is reported first, as without the pipeline
+            raise
+        tables.finish()
+        timings["backward"] = time.perf_counter() - t1
+    finally:
+        tables.close()  # after a failure: stop the background rows
     s0 = problem.soc_initial
     ctg0 = float(rec.landing(0, np.array([s0]), np.array([slot0]))[0])
     if not np.isfinite(ctg0):

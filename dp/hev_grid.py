@@ -4,13 +4,16 @@
 :class:`HEVGrid` (the SOC, split and ratio grids; the reference grid by default)
 and :func:`stage_tables`, which evaluates the model once per (stage, split,
 ratio) outside the recursion: every SOC-independent quantity the formulations of
-:mod:`hevopt.dp.hev` need.
+:mod:`hevopt.dp.hev` need, on the calling threads or on one background thread
+while the backward pass runs (:meth:`StageTables.wait`).
 """
 
 from __future__ import annotations
 
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -80,10 +83,89 @@ class StageTables:
     power_W: np.ndarray  # (N, C) battery power
     engine_on: np.ndarray  # (N, C) bool
     feasible: np.ndarray  # (N, C) bool: every SOC-independent margin holds
+    slot: np.ndarray | None = None  # (N, C) engine state * n_ratio + ratio index
+    pipeline: _Pipeline | None = field(default=None, repr=False, compare=False)
+
+    def wait(self, k: int) -> None:
+        """Block until stage ``k``'s rows are computed (tables made in the background).
+
+        Raises what :func:`stage_tables` raises, for the first stage at fault.
+        """
+        if self.pipeline is not None:
+            self.pipeline.wait(k)
+
+    def finish(self) -> None:
+        """Wait for every row and check them, as :func:`stage_tables` does (no-op if done)."""
+        if self.pipeline is not None:
+            pipeline, self.pipeline = self.pipeline, None
+            pipeline.join()
+            if pipeline.bad:
+                _check_finite(self)
+
+    def close(self) -> None:
+        """Stop computing rows in the background (after a failed solve)."""
+        if self.pipeline is not None:
+            self.pipeline.cancel()
+            self.pipeline = None
+
+
+class _Pipeline:
+    """Blocks of the stage tables computed by one background thread, last stage first.
+
+    The backward pass starts on the last block while the thread computes the
+    next ones (the blocks are independent, so the tables do not depend on the
+    order). :meth:`wait` blocks until a stage's block is done.
+    """
+
+    def __init__(self, block, starts: list[int], chunk: int, tables: StageTables):
+        self.chunk, self.tables, self.error = chunk, tables, None
+        self.done = {start: threading.Event() for start in starts}
+        self.bad: set[int] = set()  # blocks with a NaN or inf (checked by the thread)
+        self.cancelled = False
+        self.elapsed_s = 0.0
+        self.thread = threading.Thread(
+            target=self._work, args=(block, starts), name="hev-stage-tables", daemon=True
+        )
+        self.thread.start()
+
+    def _work(self, block, starts) -> None:
+        t0 = time.perf_counter()
+        try:
+            for start in starts:
+                if self.cancelled:
+                    break
+                block(start)
+                if _first_nonfinite(self.tables, slice(start, start + self.chunk)) is not None:
+                    self.bad.add(start)
+                self.done[start].set()
+        except BaseException as error:  # re-raised in the waiting thread
+            self.error = error
+        finally:
+            for event in self.done.values():
+                event.set()
+            self.elapsed_s = time.perf_counter() - t0
+
+    def wait(self, k: int) -> None:
+        start = k - k % self.chunk
+        self.done[start].wait()
+        if self.error is not None:
+            raise self.error
+        if start in self.bad:
+            self.join()  # every block: the message names the first stage at fault
+            _check_finite(self.tables)
+
+    def join(self) -> None:
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+
+    def cancel(self) -> None:
+        self.cancelled = True
+        self.thread.join()
 
 
 def stage_tables(
-    problem: EMSProblem, grid: HEVGrid, chunk: int = 32, threads: int = 1
+    problem: EMSProblem, grid: HEVGrid, chunk: int = 32, threads: int = 1, background: bool = False
 ) -> StageTables:
     """Evaluate the model at every (stage, split, ratio) once, outside the recursion.
 
@@ -92,7 +174,10 @@ def stage_tables(
     SOC-dependent ones, which the recursion evaluates per node. Blocks of
     ``chunk`` stages (their temporaries stay in cache: 32 stages run 1.3x faster
     than 128) go to ``threads`` threads (numpy releases the GIL); the tables do
-    not depend on either.
+    not depend on either. With ``background`` one thread computes the blocks
+    from the last stage backwards and the call returns at once: the backward
+    pass reads stage ``k`` after :meth:`StageTables.wait` and the whole tables
+    after :meth:`StageTables.finish` (which raises what this function raises).
     """
     vehicle, cycle = problem.vehicle, problem.cycle
     u, r_index = np.meshgrid(np.arange(grid.n_split), np.arange(grid.n_ratio), indexing="ij")
@@ -102,7 +187,9 @@ def stage_tables(
     n, c = cycle.n_stages, split.size
     fuel, power = np.empty((n, c)), np.empty((n, c))
     on, feasible = np.empty((n, c), dtype=bool), np.empty((n, c), dtype=bool)
+    slot = np.empty((n, c), dtype=np.intp)
     v, a, dt = cycle.stage_mean_speed_mps, cycle.stage_acceleration_mps2, cycle.dt_s
+    tables = StageTables(split, ratio, ratio_index, fuel, power, on, feasible, slot)
 
     def block(start: int) -> None:
         rows = slice(start, min(start + chunk, n))
@@ -118,19 +205,36 @@ def stage_tables(
         fuel[rows] = res.fuel_rate_gps * dt
         power[rows] = np.broadcast_to(res.battery_power_W, te.shape)
         on[rows] = np.broadcast_to(np.asarray(res.engine_on, dtype=bool), te.shape)
+        slot[rows] = on[rows].astype(np.intp) * grid.n_ratio + ratio_index[None, :]
         feasible[rows] = ok
 
     starts = range(0, n, chunk)
+    if background:
+        tables.pipeline = _Pipeline(block, list(starts)[::-1], chunk, tables)
+        return tables
     if threads > 1 and len(starts) > 1:
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(block, starts))  # disjoint rows of the tables
     else:
         for start in starts:
             block(start)
-    if not np.all(np.isfinite(fuel[feasible])) or not np.all(np.isfinite(power[feasible])):
-        k = int(np.argwhere(feasible & ~(np.isfinite(fuel) & np.isfinite(power)))[0, 0])
+    _check_finite(tables)
+    return tables
+
+
+def _first_nonfinite(t: StageTables, rows: slice = slice(None)) -> int | None:
+    # the first stage of `rows` with a feasible control whose fuel or power is not finite
+    ok = t.feasible[rows]
+    if np.all(np.isfinite(t.fuel_g[rows][ok])) and np.all(np.isfinite(t.power_W[rows][ok])):
+        return None
+    bad = ok & ~(np.isfinite(t.fuel_g[rows]) & np.isfinite(t.power_W[rows]))
+    return int(np.argwhere(bad)[0, 0]) + (rows.start or 0)
+
+
+def _check_finite(t: StageTables) -> None:
+    k = _first_nonfinite(t)
+    if k is not None:
         raise DPInfeasibleError(f"the model returned NaN or inf at stage {k}")
-    return StageTables(split, ratio, ratio_index, fuel, power, on, feasible)
 
 
 def _all_hold(margins: dict) -> np.ndarray:

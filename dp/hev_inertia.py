@@ -43,9 +43,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from hevopt.dp.hev import HEVStages
 from hevopt.dp.hev_grid import HEVGrid, StageTables
 from hevopt.dp.hev_limits import LimitedRecursion
+from hevopt.dp.hev_stages import HEVStages
 from hevopt.dp.line_costtogo import LineCostToGo
 from hevopt.dp.options import DPInfeasibleError
 from hevopt.model.ems import EMSProblem
@@ -162,7 +162,7 @@ class _SelectedRows:
     """``table[k, cand]`` read from stage ``k``'s row of the selected previous ratio.
 
     :class:`InertiaStages` puts these in place of the ``N x C`` tables, so every
-    hook of :class:`~hevopt.dp.hev.HEVStages` (including its compiled fused
+    hook of :class:`~hevopt.dp.hev_stages.HEVStages` (including its compiled fused
     pass) reads the inertia's values without a second copy of the hook.
     """
 

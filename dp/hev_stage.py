@@ -2,12 +2,8 @@
 """The stage of the basic HEV formulation in compiled passes (numba).
 
 What :class:`hevopt.dp.tabled.TabledRecursion` does per stage in numpy with the
-hooks of :class:`hevopt.dp.hev.HEVStages`, in a few kernels:
+hooks of :class:`hevopt.dp.hev_stages.HEVStages`, in a few kernels:
 
-* :func:`_line_extremes`: the boundary lines, i.e. the fixed-point inversion of
-  the battery step on both lines for every candidate (:func:`_preimages`, the
-  iteration of :meth:`~hevopt.dp.hev.HEVStages.preimage`), the extreme starts and
-  their ties (:meth:`~hevopt.dp.tabled.TabledRecursion._line_extremes`);
 * :func:`_resource_order`: the candidates by power, then cost (``numpy.lexsort``);
 * :func:`_pareto_fronts`: the exact Pareto cut per node (bisection on the
   charge-current limit and the upper line, both monotone in the power) and the
@@ -16,10 +12,13 @@ hooks of :class:`hevopt.dp.hev.HEVStages`, in a few kernels:
 * :func:`_front_minimum`: battery step, current limits, line landing and stage
   cost of every (node, front candidate) pair and the first minimum per node,
   the per-pair arithmetic of
-  :func:`hevopt.dp.tabled_kernels._battery_line_costs`. Rows with a landing
+  :func:`hevopt.dp.hev_costs._node_costs`. Rows with a landing
   next to a line or an infinite node come back flagged; the caller finishes
   them by the general rule, as the numpy path does. Without pruning the front
-  is every candidate (:func:`full_minimum`).
+  is every candidate (:func:`full_minimum`);
+* :func:`_pruned_stage`: the three above in one call per stage, with the rise
+  allowance of :func:`pruned_minimum` where the next cost-to-go is not
+  non-increasing.
 
 The battery's open-circuit voltage and resistance come from the model's
 compilable accessors (:func:`hevopt.model.components.battery_ocv_scalar_V`,
@@ -40,10 +39,6 @@ from hevopt.dp.jit import KernelRegistry
 from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
 from hevopt.model.powertrain import battery_current_ok_scalar, battery_step_scalar
 
-# the model's scalar functions first: the kernels call them (see _compiled)
-PREIMAGE_ITERATIONS = 4  # dI/ds is tiny: four fixed-point steps reach round-off
-
-
 # the plain source of the shared landing rule (its compiled twin may exist already)
 _line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
 
@@ -58,81 +53,8 @@ _REGISTRY = KernelRegistry(
     ],
     inline=["battery_current_ok_scalar", "_line_interior"],
 )
-_kernel = _REGISTRY.kernel
+_kernel = _REGISTRY.kernel  # the model's scalar functions first: the kernels call them
 _compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
-
-
-@_kernel
-def _preimages(params, power, target, dt, capacity, current_max, current_min):
-    """Per pair, the SOC from which ``power[j]`` lands on ``target[j]``, and its feasibility.
-
-    The iterations outermost: the pairs are independent, and the loops over them
-    run 3x faster than one pair's whole iteration at a time.
-    """
-    cap = dt / (3600.0 * capacity)
-    size = power.size
-    start = target.copy()
-    current = np.empty(size)
-    for _ in range(PREIMAGE_ITERATIONS):
-        for j in range(size):
-            s = start[j]
-            v = battery_ocv_scalar_V(params, s)
-            res = battery_resistance_scalar_ohm(params, s)
-            current[j] = battery_step_scalar(s, v, res, power[j], dt, capacity)[1]
-        for j in range(size):
-            start[j] = target[j] + current[j] * cap
-    ok = np.empty(size, dtype=np.bool_)
-    for j in range(size):
-        s = start[j]
-        v = battery_ocv_scalar_V(params, s)
-        res = battery_resistance_scalar_ohm(params, s)
-        d, i, _y = battery_step_scalar(s, v, res, power[j], dt, capacity)
-        ok[j] = (d / (v * v) >= 0) & (current_max - i >= 0) & (i - current_min >= 0)
-    return start, ok
-
-
-@_kernel
-def _line_extremes(params, power, cand, lower, upper, dt, capacity, current_max, current_min):
-    """Both lines' extreme preimages over the feasible candidates and their ties.
-
-    :meth:`hevopt.dp.tabled.TabledRecursion._line_extremes` on the preimages of
-    :func:`_preimages`: the lowest start on the lower line, the highest on the
-    upper one, and the feasible candidates (indices into ``cand``) within 1e-12.
-    Returns ``(extremes, ties_lower, ties_upper)``; no feasible candidate: an
-    empty tie list.
-    """
-    n = cand.size
-    both = np.empty(2 * n)
-    targets = np.empty(2 * n)
-    for j in range(n):
-        both[j] = both[n + j] = power[cand[j]]
-        targets[j] = lower
-        targets[n + j] = upper
-    start, ok = _preimages(params, both, targets, dt, capacity, current_max, current_min)
-    extremes = np.full(2, np.nan)
-    for side in range(2):
-        for j in range(n):
-            if ok[side * n + j]:
-                s = start[side * n + j]
-                e = extremes[side]
-                if np.isnan(e) or (s < e if side == 0 else s > e):
-                    extremes[side] = s
-    ties = []
-    for side in range(2):
-        count = 0
-        mark = np.zeros(n, dtype=np.bool_)
-        for j in range(n):
-            if ok[side * n + j] and abs(start[side * n + j] - extremes[side]) <= 1e-12:
-                mark[j] = True
-                count += 1
-        found = np.empty(count, dtype=np.int64)
-        count = 0
-        for j in range(n):
-            if mark[j]:
-                found[count] = j
-                count += 1
-        ties.append(found)
-    return extremes, ties[0], ties[1]
 
 
 @_kernel
@@ -166,14 +88,24 @@ def _resource_order(p, cost, cand, order):
 
 
 @_kernel
-def _pareto_fronts(params, x, power, cost, controls, dt, capacity, current_min, upper):
+def _qualifies(params, s, v, res, power, dt, capacity, current_min, upper):
+    """The Pareto cut's predicate at one (node, power): charge limit and the upper line."""
+    _d, current, y = battery_step_scalar(s, v, res, power, dt, capacity)
+    return (current - current_min >= 0) and (y <= upper)
+
+
+@_kernel
+def _pareto_fronts(params, x, power, cost, controls, dt, capacity, current_min, upper, rise):
     """Pareto cut per node and the fronts of the two node groups.
 
     ``power[controls]`` and ``cost[controls]`` are in resource order (power
     ascending); positions below index ``controls``. The cut of a
     node is the first candidate with ``I - I_min >= 0`` and ``s+ <= upper``
-    (:meth:`hevopt.dp.hev.HEVStages.resource_qualifies`; monotone in the power,
-    so the bisection finds the unique cut). Group 0: cut 0; group 1: a cut inside;
+    (:meth:`hevopt.dp.hev_stages.HEVStages.resource_qualifies`; monotone in the power,
+    so the bisection finds the unique cut). With ``rise >= 0`` (a cost-to-go that
+    rises by at most ``rise`` towards lower SOC, see :func:`tolerant_minimum`) a
+    candidate stays unless its cost exceeds the suffix's running minimum by more
+    than ``rise``. Group 0: cut 0; group 1: a cut inside;
     -1: none qualifies. ``fronts[g, :counts[g]]`` are the positions on the
     union of the suffix fronts of the group's cuts, ascending.
     """
@@ -181,18 +113,45 @@ def _pareto_fronts(params, x, power, cost, controls, dt, capacity, current_min, 
     group = np.full(nodes, -1, dtype=np.int64)
     keep = np.zeros((2, size), dtype=np.bool_)
     seen = np.zeros(size, dtype=np.bool_)
+    previous = -1
     for r in range(nodes):
         s = x[r]
         v = battery_ocv_scalar_V(params, s)
         res = battery_resistance_scalar_ohm(params, s)
-        low, high = 0, size
-        while low < high:
-            mid = (low + high) // 2
-            _d, current, y = battery_step_scalar(s, v, res, power[controls[mid]], dt, capacity)
-            if (current - current_min >= 0) and (y <= upper):
-                high = mid
+        # the previous node's cut first: the predicate is monotone in the power bit
+        # for bit (every operation of the step is), so a cut whose own candidate
+        # qualifies and whose predecessor does not is the bisection's unique answer
+        low = size
+        if 0 <= previous <= size:
+            here = previous == size or _qualifies(
+                params,
+                s,
+                v,
+                res,
+                power[controls[min(previous, size - 1)]],
+                dt,
+                capacity,
+                current_min,
+                upper,
+            )
+            before = previous > 0 and _qualifies(
+                params, s, v, res, power[controls[previous - 1]], dt, capacity, current_min, upper
+            )
+            if here and not before:
+                low = previous
             else:
-                low = mid + 1
+                previous = -1
+        if previous < 0:
+            low, high = 0, size
+            while low < high:
+                mid = (low + high) // 2
+                if _qualifies(
+                    params, s, v, res, power[controls[mid]], dt, capacity, current_min, upper
+                ):
+                    high = mid
+                else:
+                    low = mid + 1
+        previous = low
         if low == size:
             continue
         g = 0 if low == 0 else 1
@@ -203,9 +162,14 @@ def _pareto_fronts(params, x, power, cost, controls, dt, capacity, current_min, 
         keep[g, low] = True  # the front of the suffix from `low` (pareto.suffix_fronts)
         running = cost[controls[low]]
         for p in range(low + 1, size):
-            if cost[controls[p]] < running:
+            c = cost[controls[p]]
+            if rise < 0:  # a non-increasing cost-to-go: the strict front
+                if c < running:
+                    keep[g, p] = True
+                    running = c
+            elif c <= running + rise:  # beyond: worse than a lower power by more than any rise
                 keep[g, p] = True
-                running = cost[controls[p]]
+                running = min(running, c)
     fronts = np.zeros((2, size), dtype=np.int64)
     counts = np.zeros(2, dtype=np.int64)
     for g in range(2):
@@ -253,12 +217,12 @@ def _front_minimum(
     """Costs of every (node, front candidate) pair and the first minimum per node.
 
     Rows ``row_start:row_stop``; the pair arithmetic of
-    :func:`hevopt.dp.tabled_kernels._battery_line_costs`, candidate
+    :func:`hevopt.dp.hev_costs._node_costs`, candidate
     ``controls[fronts[g, m]]`` of the tables at front position ``m`` of the node's
-    group ``g``. Writes ``cost_out[r, m]`` (``+inf`` where
-    infeasible; the landing SOC where ``slow_out``: next to a line or an
-    infinite node), ``best[r]`` and ``arg[r]`` (the first minimum over the
-    front, as ``numpy.argmin``) and ``redo[r]`` (a slow pair in the row).
+    group ``g``. Writes ``best[r]`` and ``arg[r]`` (the first minimum over the
+    front, as ``numpy.argmin``) and ``redo[r]`` (a slow pair in the row); on the
+    rows with ``redo`` only, ``cost_out[r, m]`` (``+inf`` where infeasible; the
+    landing SOC where ``slow_out``: next to a line or an infinite node).
     """
     multi = values.size > n
     width = fronts.shape[1]
@@ -291,66 +255,121 @@ def _front_minimum(
                 & (y >= lower - tol)
                 & (y <= upper + tol)
             )
+        # the first minimum without storing the costs; a row with a slow pair is done
+        # again, stored for the general rule (few rows: the stores cost 15% otherwise)
         low = np.inf
         at = 0
+        slow = False
         for m in range(counts[g]):
-            value = np.inf
             if ok[m]:
-                y = landing[m]
                 slot_base = slot_f[g, m] * n if multi else 0
                 landed, interior = _line_interior(
-                    y, slot_base, values, n, origin, inv_step, first_in, last_in
+                    landing[m], slot_base, values, n, origin, inv_step, first_in, last_in
                 )
                 if not interior:
-                    slow_out[r, m] = True
-                    redo[r] = True
-                    cost_out[r, m] = y
-                    continue
+                    slow = True
+                    break
                 value = cost_f[g, m] + landed
-            cost_out[r, m] = value
-            if value < low:  # the first minimum; all infinite: 0, as numpy.argmin
-                low = value
-                at = m
+                if value < low:  # the first minimum; all infinite: 0, as numpy.argmin
+                    low = value
+                    at = m
+        if slow:
+            redo[r] = True
+            low = np.inf
+            at = 0
+            for m in range(counts[g]):
+                value = np.inf
+                if ok[m]:
+                    y = landing[m]
+                    slot_base = slot_f[g, m] * n if multi else 0
+                    landed, interior = _line_interior(
+                        y, slot_base, values, n, origin, inv_step, first_in, last_in
+                    )
+                    if not interior:
+                        slow_out[r, m] = True
+                        cost_out[r, m] = y
+                        continue
+                    value = cost_f[g, m] + landed
+                cost_out[r, m] = value
+                if value < low:
+                    low = value
+                    at = m
         best[r] = low
         arg[r] = at
 
 
-def line_extremes(battery, power_W, cand, lower, upper, dt_s: float):
-    """Compiled :meth:`hevopt.dp.tabled.TabledRecursion._line_extremes` for the HEV.
+@_kernel
+def _pruned_stage(
+    params, x, power, cost, slot, cand, order, dt, capacity, i_max, i_min, cut, line, rise
+):
+    """A pruned basic stage in one call: order, Pareto fronts, front minimum and policy.
 
-    Parameters
-    ----------
-    battery : hevopt.model.components.Battery
-        Without tables (the caller checks).
-    power_W : numpy.ndarray
-        Battery power of every control of the stage.
-    cand : numpy.ndarray of int
-        The candidates.
-    lower, upper : float
-        The next stage's lines.
-    dt_s : float
-
-    Returns
-    -------
-    list of (float, numpy.ndarray)
-        Per line, the extreme start (``nan`` without a feasible candidate) and the ties.
+    :func:`_resource_order`, :func:`_pareto_fronts` (``cut``: the upper line with
+    its tolerance; ``rise``: see there) and :func:`_front_minimum` over every
+    node (``line``: the next map's ``kernel_arguments()``), then the policy of
+    the rows without a slow pair. With ``rise >= 0`` the fronts are positions
+    in ``cand`` (ascending) and ``controls`` is ``cand``. Returns ``(controls,
+    group, fronts, counts, cost_out, slow_out, best, arg, redo, policy)``.
     """
-    _compiled()
-    extremes, ties_lower, ties_upper = _line_extremes(
-        battery.scalar_parameters(),
-        power_W,
-        cand,
-        float(lower),
-        float(upper),
-        float(dt_s),
-        float(battery.capacity_Ah),
-        float(battery.current_max_A),
-        float(battery.current_min_A),
+    p = np.empty(cand.size)
+    for j in range(cand.size):
+        p[j] = power[cand[j]]
+    controls = _resource_order(p, cost, cand, order)
+    group, fronts, counts = _pareto_fronts(
+        params, x, power, cost, controls, dt, capacity, i_min, cut, rise
     )
-    return [(float(extremes[0]), ties_lower), (float(extremes[1]), ties_upper)]
+    if rise >= 0:  # the kept candidates in the order of cand: the full search's ties
+        for g in range(2):
+            fronts[g, : counts[g]] = np.sort(order[fronts[g, : counts[g]]])
+        controls = cand.astype(np.int64)
+    nodes, width = x.size, max(counts.max(), 1)
+    cost_out = np.empty((nodes, width))
+    slow_out = np.zeros((nodes, width), dtype=np.bool_)
+    best = np.empty(nodes)
+    arg = np.empty(nodes, dtype=np.int64)
+    redo = np.empty(nodes, dtype=np.bool_)
+    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
+    _front_minimum(
+        params,
+        x,
+        group,
+        fronts,
+        counts,
+        power,
+        cost,
+        slot,
+        controls,
+        dt,
+        capacity,
+        i_max,
+        i_min,
+        values,
+        n,
+        origin,
+        inv_step,
+        lower,
+        upper,
+        tol,
+        first_in,
+        last_in,
+        cost_out,
+        slow_out,
+        best,
+        arg,
+        redo,
+        0,
+        nodes,
+    )
+    policy = np.zeros(nodes, dtype=np.intp)
+    for r in range(nodes):
+        if group[r] >= 0:
+            policy[r] = controls[fronts[group[r], arg[r]]]
+    return controls, group, fronts, counts, cost_out, slow_out, best, arg, redo, policy
 
 
-def pruned_minimum(battery, x, power_W, cost_g, slot, cand, dt_s, upper, next_ctg):
+def pruned_minimum(
+    battery, x, power_W, cost_g, slot, cand, dt_s, upper, next_ctg, order=None, rise=-1.0
+):
     """The pruned Bellman minimum of a basic stage: ``(best, policy, full_search_nodes)``.
 
     Parameters
@@ -369,6 +388,16 @@ def pruned_minimum(battery, x, power_W, cost_g, slot, cand, dt_s, upper, next_ct
         The next stage's upper line with its tolerance (the Pareto cut's bound).
     next_ctg : hevopt.dp.boundary.LineCostToGo
         With ``kernel_arguments()`` (the caller checks).
+    order : numpy.ndarray of int, optional
+        Positions in ``cand`` by ascending power (``numpy.argsort``), if known;
+        rewritten in place (it stays a sort by power).
+    rise : float, optional
+        Negative (default): the next cost-to-go is non-increasing, the strict
+        Pareto fronts in resource order. Otherwise a bound on its rise towards
+        lower SOC: a candidate stays unless it costs more than ``rise`` above
+        one of lower power (which then beats it at every node, the round-off
+        included in the bound), and the kept ones are searched in the order of
+        ``cand``: the full minimum's answer, ties included.
 
     Returns
     -------
@@ -378,23 +407,31 @@ def pruned_minimum(battery, x, power_W, cost_g, slot, cand, dt_s, upper, next_ct
         Nodes whose cut lies inside the candidates.
     """
     _compiled()
-    params = battery.scalar_parameters()
-    p = power_W[cand]
-    controls = _resource_order(p, cost_g, cand, np.argsort(p))
-    group, fronts, counts = _pareto_fronts(
-        params,
+    if order is None:
+        order = np.argsort(power_W[cand])
+    out = _pruned_stage(
+        battery.scalar_parameters(),
         x,
         power_W,
         cost_g,
-        controls,
+        slot,
+        cand,
+        order,
         float(dt_s),
         float(battery.capacity_Ah),
+        float(battery.current_max_A),
         float(battery.current_min_A),
         float(upper),
+        next_ctg.kernel_arguments(),
+        float(rise),
     )
-    best, policy = _search(
-        battery, x, group, fronts, counts, power_W, cost_g, slot, controls, dt_s, next_ctg
-    )
+    controls, group, fronts, counts, cost_out, slow_out, best, arg, redo, policy = out
+    if redo.any():  # rows with a slow pair: the general rule, then their policy again
+        _finish_slow_rows(
+            group, fronts, counts, cost_g, slot, controls, cost_out, slow_out, best, arg, next_ctg
+        )
+        rows = np.flatnonzero(redo & (group >= 0))
+        policy[rows] = controls[fronts[group[rows], arg[rows]]]
     return best, policy, int(np.count_nonzero(group == 1))
 
 

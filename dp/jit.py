@@ -8,7 +8,9 @@ on the first call of a kernel. So numba is imported only by a solve that uses a
 kernel, a fresh environment pays the compilation once (the cache is on disk),
 and the kernels release the GIL for the worker threads. Kernels call each other
 by module-global name: numba resolves those names when it compiles a caller, so
-the registry compiles in registration order (helpers first).
+the registry compiles in registration order (helpers first). A kernel may ask
+for its own numba options (``@registry.kernel(error_model="numpy")``: numpy's
+error model, where 0/0 is NaN instead of an exception).
 """
 
 from __future__ import annotations
@@ -45,12 +47,21 @@ class KernelRegistry:
         self.names = list(names)
         self.inline = set(inline)
         self.before = tuple(before)
+        self.options: dict[str, dict[str, Any]] = {}
         self.ready = False
         self._lock = threading.Lock()
 
-    def kernel(self, function):
-        """Decorator: register ``function``; until compiled it is the plain Python function."""
+    def kernel(self, function=None, **options):
+        """Decorator: register ``function``; until compiled it is the plain Python function.
+
+        Used bare (``@registry.kernel``) or with extra ``numba.njit`` options
+        for this kernel (``@registry.kernel(error_model="numpy")``).
+        """
+        if function is None:
+            return lambda f: self.kernel(f, **options)
         self.names.append(function.__name__)
+        if options:
+            self.options[function.__name__] = dict(options)
         return function
 
     def compile(self) -> None:
@@ -66,5 +77,6 @@ class KernelRegistry:
 
             for name in self.names:
                 extra = {"inline": "always"} if name in self.inline else {}
+                extra.update(self.options.get(name, {}))
                 self.namespace[name] = njit(cache=True, nogil=True, **extra)(self.namespace[name])
             self.ready = True

@@ -12,8 +12,27 @@ from hevopt.dp import interp, kernels, line_kernels
 from hevopt.dp.costtogo import CostToGo
 from hevopt.dp.cubic import _is_regular, catmull_rom
 
-# smaller blocks stay in numpy, where the kernel's gain is below its call overhead
-KERNEL_MIN_LANDINGS = 4096
+# smaller blocks stay in numpy, where the kernel's gain is below its call overhead (measured:
+# 5 us against 12 us at 2 x 21 landings, the lines of a stage)
+KERNEL_MIN_LANDINGS = 16
+
+
+# (grid, step, regular) by id of the grid: every stage's map shares the state grid, so
+# its regularity is checked once, not per stage (the grid is kept: its id stays unique)
+_REGULAR: dict[int, tuple] = {}
+
+
+def _regular_step(grid: np.ndarray) -> tuple[float, bool]:
+    """The mean step of a grid and whether every step is within 1e-12 of it."""
+    known = _REGULAR.get(id(grid))
+    if known is not None and known[0] is grid:
+        return known[1], known[2]
+    step = (grid[-1] - grid[0]) / (grid.size - 1)
+    regular = bool(np.all(np.abs(np.diff(grid) - step) <= 1e-12 * step))
+    if len(_REGULAR) > 64:
+        _REGULAR.clear()  # grids of finished solves
+    _REGULAR[id(grid)] = (grid, step, regular)
+    return step, regular
 
 
 class LineCostToGo(CostToGo):
@@ -104,7 +123,7 @@ class LineCostToGo(CostToGo):
             return self._landing_compiled(y, slot, arguments)
         pos = (y - origin) * inv_step
         j = pos.astype(np.intp)
-        np.clip(j, 0, n - 2, out=j)
+        np.minimum(np.maximum(j, 0, out=j), n - 2, out=j)  # np.clip, without its overhead
         t = pos - j
         base = j + slot * n if self.values.shape[0] > 1 else j
         va = flat.take(base)
@@ -157,9 +176,8 @@ class LineCostToGo(CostToGo):
         """
         if "_kernel_arguments" not in self.__dict__:
             grid = self.grids[0]
-            step = (grid[-1] - grid[0]) / (grid.size - 1)
+            step, regular = _regular_step(grid)
             common = np.all(self.lower == self.lower[0]) and np.all(self.upper == self.upper[0])
-            regular = np.all(np.abs(np.diff(grid) - step) <= 1e-12 * step)
             lines = np.isfinite(self.lower[0]) and np.isfinite(self.upper[0])
             arguments = None
             if common and regular and lines:

@@ -13,20 +13,18 @@ same interpolation of the crossing, first minimum or maximum as ``argmin`` /
 first use and cached on disk like :mod:`hevopt.dp.kernels`, whose
 :data:`~hevopt.dp.kernels.AVAILABLE` switch applies. ``CALLS`` counts its calls.
 :func:`slot_line_candidates` is the same search with the bands and the usable
-mask formed inside the pass (what the engine calls).
+mask formed inside the pass (what the engine calls where the slots have different lines).
 
-The boundary-line stages also have here :func:`line_rows`, the grid minimum over
-reused evaluations (:mod:`hevopt.dp.line_reuse`), and :func:`general_one_slot`,
-the general landing rule of :func:`hevopt.dp.interp.boundary_line_1d` for one
-slot (the landings next to a line). Those go through the project's registry
-(:mod:`hevopt.dp.jit`); the two candidate searches keep their own compilation
-because they need numpy's error model (0/0 is NaN there, as in the numpy rule),
-which the registry does not pass to numba.
+The boundary-line stages also have here :func:`general_one_slot`, the general
+landing rule of :func:`hevopt.dp.interp.boundary_line_1d` for one slot (the
+landings next to a line), and :func:`cubic_points`; the grid pass of a line
+stage is :mod:`hevopt.dp.line_pass`. Everything goes through the project's
+registry (:mod:`hevopt.dp.jit`), the candidate searches with numpy's error
+model (0/0 is NaN there, as in the numpy rule).
 """
 
 from __future__ import annotations
 
-import threading
 from collections import Counter
 
 import numpy as np
@@ -34,14 +32,76 @@ import numpy as np
 from hevopt.dp import kernels
 from hevopt.dp.jit import KernelRegistry
 
-_LOCK = threading.Lock()
-_COMPILED = None
 CALLS: Counter = Counter()
 
 SIDES = ("low", "high")
 FIELDS = ("", "_cell", "_target", "_ya", "_yb")
 
+# the helpers are kernels.py's, compiled here from their Python source by the project's
+# registry on first use
+_locate = getattr(kernels._locate, "py_func", kernels._locate)
+_weights = getattr(kernels._weights, "py_func", kernels._weights)
+_cubic_1d = getattr(kernels._cubic_1d, "py_func", kernels._cubic_1d)
+_line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
+# the crossing rules of the candidate searches (here and in line_pass.py), inlined
+CROSSING_RULES = ("_crossing", "_cell_estimate", "_keep_crossing", "_extreme_point")
+_REGISTRY = KernelRegistry(
+    globals(),
+    ["_locate", "_weights", "_cubic_1d", "_line_interior"],
+    inline={"_locate", "_line_interior", *CROSSING_RULES},
+    before=(kernels._compiled,),
+)
 
+
+@_REGISTRY.kernel
+def _crossing(sa, sb, side):
+    """``(to_low, to_high)``: does the landing cross a line inside the cell?
+
+    ``sa``, ``sb``: the codes of the cell's two nodes (-1 unusable, 0 below,
+    1 inside, 2 above the lines). Side 0 (the lowest state): rising through the
+    lower line or falling through the upper one; side 1 the reverse.
+    """
+    if side == 0:
+        return sa == 0 and sb >= 1, sa == 2 and sb <= 1
+    return sb == 0 and sa >= 1, sb == 2 and sa <= 1
+
+
+@_REGISTRY.kernel(error_model="numpy")
+def _cell_estimate(aim, y_a, y_b, x_a, x_b):
+    """Where the landing reaches ``aim`` in the cell ``[x_a, x_b]``, by linear interpolation."""
+    fraction = (aim - y_a) / (y_b - y_a)
+    if not np.isnan(fraction):
+        fraction = min(max(fraction, 0.0), 1.0)
+    return x_a + (x_b - x_a) * fraction
+
+
+@_REGISTRY.kernel
+def _keep_crossing(side, j, cell_index, estimate, pick, best, nan_seen):
+    # the extreme crossing of column j so far, as numpy's argmin/argmax over the cells
+    # would pick it (they stop at the first NaN)
+    if np.isnan(estimate):
+        nan_seen[side, j] = True
+        pick[side, j], best[side, j] = cell_index, estimate
+    elif (side == 0 and estimate < best[0, j]) or (side == 1 and estimate > best[1, j]):
+        pick[side, j], best[side, j] = cell_index, estimate
+
+
+@_REGISTRY.kernel
+def _extreme_point(side, si, j, node_low, node_high, best, pick, point, cell):
+    """Write the extreme of column ``j``: the best crossing or the outermost usable node.
+
+    Returns the picked cell (0 when none crossed), whose landings the caller records.
+    """
+    node = node_low if side == 0 else node_high
+    b = best[side, j]
+    is_cell = b < node if side == 0 else b > node
+    at = pick[side, j]
+    point[side, si, j] = b if is_cell else node
+    cell[side, si, j] = at if is_cell else -1
+    return at
+
+
+@_REGISTRY.kernel(error_model="numpy")
 def _columns(grid, y, usable, feasible, band_low, band_high, tol, point, cell, target, ya, yb):
     # point/target/ya/yb: (2, s, n_u) float, cell: (2, s, n_u) int; side 0 low, 1 high
     s, n, n_u = y.shape
@@ -71,20 +131,13 @@ def _columns(grid, y, usable, feasible, band_low, band_high, tol, point, cell, t
                     lo_a, lo_b = band_low[si, i, j], band_low[si, i + 1, j]
                     hi_a, hi_b = band_high[si, i, j], band_high[si, i + 1, j]
                     both = sa >= 0 and sb >= 0 and lo_a == lo_b and hi_a == hi_b
-                    if side == 0:
-                        to_low = both and sa == 0 and sb >= 1
-                        to_high = both and sa == 2 and sb <= 1
-                    else:
-                        to_low = both and sb == 0 and sa >= 1
-                        to_high = both and sb == 2 and sa <= 1
-                    if not (to_low or to_high):
+                    to_low, to_high = _crossing(sa, sb, side)
+                    if not (both and (to_low or to_high)):
                         continue
                     aim = lo_a if to_low else hi_a
-                    y_a, y_b = y[si, i, j], y[si, i + 1, j]
-                    fraction = (aim - y_a) / (y_b - y_a)
-                    if not np.isnan(fraction):
-                        fraction = min(max(fraction, 0.0), 1.0)
-                    estimate = grid[i] + (grid[i + 1] - grid[i]) * fraction
+                    estimate = _cell_estimate(
+                        aim, y[si, i, j], y[si, i + 1, j], grid[i], grid[i + 1]
+                    )
                     if nan_seen:
                         continue
                     if np.isnan(estimate):
@@ -101,15 +154,12 @@ def _columns(grid, y, usable, feasible, band_low, band_high, tol, point, cell, t
                 lo_a, lo_b = band_low[si, pick, j], band_low[si, pick + 1, j]
                 hi_a, hi_b = band_high[si, pick, j], band_high[si, pick + 1, j]
                 both = sa >= 0 and sb >= 0 and lo_a == lo_b and hi_a == hi_b
-                if side == 0:
-                    to_low = both and sa == 0 and sb >= 1
-                else:
-                    to_low = both and sb == 0 and sa >= 1
-                target[side, si, j] = lo_a if to_low else hi_a
+                target[side, si, j] = lo_a if both and _crossing(sa, sb, side)[0] else hi_a
                 ya[side, si, j] = y[si, pick, j]
                 yb[side, si, j] = y[si, pick + 1, j]
 
 
+@_REGISTRY.kernel(error_model="numpy")
 def _slot_columns(grid, y, q, feasible, slot, lower, upper, tol, point, cell, target, ya, yb):
     # _columns with usable = isfinite(q) and the bands looked up per slot where they are
     # read (band_low = lower[slot] where feasible, NaN elsewhere: no band arrays), traversed
@@ -159,35 +209,17 @@ def _slot_columns(grid, y, q, feasible, slot, lower, upper, tol, point, cell, ta
                 if not (lo_a == lower[at_b] and hi_a == upper[at_b]):
                     continue
                 for side in range(2):
-                    if side == 0:
-                        to_low = sa == 0 and sb >= 1
-                        to_high = sa == 2 and sb <= 1
-                    else:
-                        to_low = sb == 0 and sa >= 1
-                        to_high = sb == 2 and sa <= 1
+                    to_low, to_high = _crossing(sa, sb, side)
                     if not (to_low or to_high) or nan_seen[side, j]:
                         continue
                     aim = lo_a if to_low else hi_a
-                    y_a, y_b = y[si, i, j], y[si, i + 1, j]
-                    fraction = (aim - y_a) / (y_b - y_a)
-                    if not np.isnan(fraction):
-                        fraction = min(max(fraction, 0.0), 1.0)
-                    estimate = grid[i] + (grid[i + 1] - grid[i]) * fraction
-                    if np.isnan(estimate):
-                        nan_seen[side, j] = True  # argmin/argmax stop at the first NaN
-                        pick[side, j], best[side, j] = i, estimate
-                    elif (side == 0 and estimate < best[0, j]) or (
-                        side == 1 and estimate > best[1, j]
-                    ):
-                        pick[side, j], best[side, j] = i, estimate
+                    estimate = _cell_estimate(
+                        aim, y[si, i, j], y[si, i + 1, j], grid[i], grid[i + 1]
+                    )
+                    _keep_crossing(side, j, i, estimate, pick, best, nan_seen)
         for j in range(n_u):
             for side in range(2):
-                node = node_low[j] if side == 0 else node_high[j]
-                b = best[side, j]
-                is_cell = b < node if side == 0 else b > node
-                at = pick[side, j]
-                point[side, si, j] = b if is_cell else node
-                cell[side, si, j] = at if is_cell else -1
+                at = _extreme_point(side, si, j, node_low[j], node_high[j], best, pick, point, cell)
                 # the line value and landings at the picked cell (cell 0 when none crossed)
                 sa, sb = status[at, j], status[at + 1, j]
                 lo_a, lo_b, hi_a, hi_b = np.nan, np.nan, np.nan, np.nan
@@ -198,26 +230,9 @@ def _slot_columns(grid, y, q, feasible, slot, lower, upper, tol, point, cell, ta
                     at_b = slot[si, at + 1, j] if multi else 0
                     lo_b, hi_b = lower[at_b], upper[at_b]
                 both = sa >= 0 and sb >= 0 and lo_a == lo_b and hi_a == hi_b
-                if side == 0:
-                    to_low = both and sa == 0 and sb >= 1
-                else:
-                    to_low = both and sb == 0 and sa >= 1
-                target[side, si, j] = lo_a if to_low else hi_a
+                target[side, si, j] = lo_a if both and _crossing(sa, sb, side)[0] else hi_a
                 ya[side, si, j] = y[si, at, j]
                 yb[side, si, j] = y[si, at + 1, j]
-
-
-def _kernel(name="_columns"):
-    global _COMPILED
-    if _COMPILED is None:
-        with _LOCK:
-            if _COMPILED is None:
-                from numba import njit
-
-                # numpy's error model: 0/0 is NaN here as in the numpy rule, not an exception
-                jit = njit(cache=True, nogil=True, error_model="numpy")
-                _COMPILED = {"_columns": jit(_columns), "_slot_columns": jit(_slot_columns)}
-    return _COMPILED[name]
 
 
 def line_candidates(grid, y, usable, feasible, band_low, band_high, tol) -> dict[str, np.ndarray]:
@@ -225,9 +240,10 @@ def line_candidates(grid, y, usable, feasible, band_low, band_high, tol) -> dict
 
     Needs ``grid.size >= 2``.
     """
+    _REGISTRY.compile()
     CALLS["line_candidates"] += 1
     point, cell, target, ya, yb = _outputs(y.shape)
-    _kernel("_columns")(
+    _columns(
         np.ascontiguousarray(grid, dtype=float),
         y,
         usable,
@@ -283,9 +299,10 @@ def slot_line_candidates(grid, y, q, feasible, slot, lower, upper, tol) -> dict[
     tol : float
         Absolute landing tolerance on the lines.
     """
+    _REGISTRY.compile()
     CALLS["slot_line_candidates"] += 1
     point, cell, target, ya, yb = _outputs(y.shape)
-    _kernel("_slot_columns")(
+    _slot_columns(
         np.ascontiguousarray(grid, dtype=float),
         y,
         q,
@@ -301,88 +318,6 @@ def slot_line_candidates(grid, y, q, feasible, slot, lower, upper, tol) -> dict[
         yb,
     )
     return _as_dict(point, cell, target, ya, yb)
-
-
-# the landing rule of the boundary lines over stored landings: compiled on first use by the
-# project's registry (the helpers are kernels.py's, compiled here from their Python source)
-_locate = getattr(kernels._locate, "py_func", kernels._locate)
-_weights = getattr(kernels._weights, "py_func", kernels._weights)
-_cubic_1d = getattr(kernels._cubic_1d, "py_func", kernels._cubic_1d)
-_line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
-_REGISTRY = KernelRegistry(
-    globals(),
-    ["_locate", "_weights", "_cubic_1d", "_line_interior"],
-    inline={"_locate", "_line_interior"},
-    before=(kernels._compiled,),
-)
-
-
-@_REGISTRY.kernel
-def _line_rows(landing, table, rule, first, last, out):
-    # rows first..last-1: kernels._line_landing's interior rule, the cubic of cubic.catmull_rom
-    # there (kernels._cubic_1d, located by kernels._locate as interp.locate), the stage cost
-    # added and the first minimum kept, as backward._plain_minimum does in numpy
-    y, slot, feasible, cost = landing
-    values, usable = table
-    n, origin, inv_step, lower, upper, tol, first_in, last_in, cubic = rule
-    q, slow, row_slow, best, best_q = out
-    n_u = y.shape[1]
-    multi = values.size > n
-    index = np.empty(1, dtype=np.int64)
-    frac = np.empty(1)
-    w = np.empty((2, 4))
-    for r in range(first, last):
-        row_best, row_q = 0, np.inf
-        for c in range(n_u):
-            qv = np.inf
-            v = y[r, c]
-            if feasible[r, c] and v >= lower - tol and v <= upper + tol:
-                base = slot[r, c] * n if multi else 0
-                value, interior = _line_interior(
-                    v, base, values, n, origin, inv_step, first_in, last_in
-                )
-                if not interior:
-                    slow[r, c] = True  # next to a line or an infinite node: the general rule
-                    row_slow[r] = True
-                else:
-                    if cubic:
-                        _locate(v, origin, inv_step, n, index, frac, 0)
-                        value = _cubic_1d(values, usable, base, index[0], frac[0], n, 1, value, w)
-                    qv = cost[r, c] + value
-            q[r, c] = qv
-            if qv < row_q:
-                row_q = qv
-                row_best = c
-        best[r] = row_best
-        best_q[r] = row_q
-
-
-def line_rows(landing, table, rule, first, last, out) -> None:
-    """Bellman minimum of the rows from ``first`` to ``last`` (excluded) over a line map's interior.
-
-    Parameters
-    ----------
-    landing : tuple
-        ``(y, slot, feasible, cost)``, each ``(rows, n_u)``: the clamped landing
-        state, its slot (int64), the path feasibility and the stage cost.
-    table : tuple
-        ``(values, usable)``: the flat table of the next map and the nodes its
-        cubic may use (finite and between the lines).
-    rule : tuple
-        ``(n, origin, inv_step, lower, upper, tol, first_in, last_in, cubic)``:
-        :meth:`hevopt.dp.line_costtogo.LineCostToGo.kernel_arguments` without its
-        table, and whether the cubic applies.
-    first, last : int
-        Row range.
-    out : tuple
-        ``(q, slow, row_slow, best, best_q)``: full costs ``(rows, n_u)``
-        (``+inf`` where infeasible or slow), the landings left to the general
-        rule and the rows holding one (set to True there, never cleared), argmin
-        and minimum per row (valid on rows without a slow landing).
-    """
-    _REGISTRY.compile()
-    CALLS["line_rows"] += 1
-    _line_rows(landing, table, rule, first, last, out)
 
 
 @_REGISTRY.kernel

@@ -5,7 +5,7 @@ A boundary-line stage (``boundary="line"``) evaluates the model on each block,
 or, with ``DPOptions.reuse_evaluations``, reads the checked model outputs stored
 by an earlier stage with the same inputs (:mod:`hevopt.dp.reuse`). Either way
 its Bellman minimum at the grid nodes is one compiled pass per block
-(:func:`hevopt.dp.line_kernels.line_rows`) instead of the landing rule, the
+(:func:`hevopt.dp.line_pass.line_rows`) instead of the landing rule, the
 cubic and the minimum in numpy: the landings strictly between the two lines of
 the next stage and away from infinite nodes (the "fast" ones of
 :meth:`hevopt.dp.line_costtogo.LineCostToGo._landing_regular`) are interpolated
@@ -16,6 +16,12 @@ take the general rule of :func:`hevopt.dp.interp.boundary_line_1d` in numpy, and
 the rows that hold one take numpy's minimum again. Every operation is the numpy
 path's, so the cost-to-go, policy and lines are the same bit for bit
 (``tests/test_dp_engine_lines.py``).
+
+With the compiled line search, the same pass classifies every landing for step 1
+of the search (:func:`hevopt.dp.line_pass.status_line_candidates` then reads
+one byte per landing instead of the landings, their costs and feasibility: one
+pass over the stored evaluation per stage), and it runs on row chunks in
+``DPOptions.kernel_threads`` threads on large blocks.
 
 A one-state landing is located in the pass itself (two floating-point
 operations: storing its cell and fraction would cost more memory traffic than it
@@ -29,7 +35,7 @@ from collections import Counter
 
 import numpy as np
 
-from hevopt.dp import kernels, line_kernels
+from hevopt.dp import kernels, line_pass
 from hevopt.dp.line_costtogo import LineCostToGo
 
 # landings finished by the general rule (tests check that both branches ran)
@@ -37,7 +43,7 @@ LANDINGS: Counter = Counter()
 
 
 def line_tables(ctg, cubic: bool):
-    """``(table, rule)`` of :func:`~hevopt.dp.line_kernels.line_rows` for a map, or None.
+    """``(table, rule)`` of :func:`~hevopt.dp.line_pass.line_rows` for a map, or None.
 
     None when numba is missing or disabled, the map is not a
     :class:`LineCostToGo` or its regular rule does not apply. Computed once per
@@ -52,30 +58,58 @@ def line_tables(ctg, cubic: bool):
         if arguments is not None:
             values, n, origin, inv_step, lower, upper, tol, first_in, last_in = arguments
             smooth = bool(cubic and n >= 3)  # catmull_rom keeps the linear value below 3 nodes
-            usable = np.zeros(1, dtype=bool)
+            usable = usable4 = np.zeros(1, dtype=bool)
             if smooth:
-                usable = (np.isfinite(ctg.values) & ctg._usable_nodes()).reshape(-1)
-            table = (np.ascontiguousarray(values, dtype=float), usable)
+                nodes = np.isfinite(ctg.values) & ctg._usable_nodes()  # (slots, n)
+                usable = nodes.reshape(-1)
+                four = np.zeros(nodes.shape, dtype=bool)
+                four[:, 1:-2] = nodes[:, :-3] & nodes[:, 1:-2] & nodes[:, 2:-1] & nodes[:, 3:]
+                usable4 = four.reshape(-1)
+            table = (np.ascontiguousarray(values, dtype=float), usable, usable4)
             rule = (int(n), origin, inv_step, lower, upper, tol, first_in, last_in, smooth)
             tables = (table, rule)
         ctg.__dict__[key] = tables
     return ctg.__dict__[key]
 
 
-def line_minimum(ev, next_ctg: LineCostToGo, tables):
-    """Bellman minimum of one block on a boundary-line map: ``(argmin, minimum, q)``.
+def _read_only(array: np.ndarray, shape) -> np.ndarray:
+    """``np.broadcast_to(array, shape)``, a read-only view of a full array made directly.
+
+    The same array type for the kernels either way, at a fraction of
+    ``broadcast_to``'s cost (which counts on the small stages).
+    """
+    if array.shape != shape:
+        return np.broadcast_to(array, shape)
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
+def line_minimum(ev, next_ctg: LineCostToGo, tables, threads: int = 1, search=None):
+    """Bellman minimum of one block on a boundary-line map: ``(argmin, minimum, q, found)``.
 
     The numbers of :func:`hevopt.dp.backward._plain_minimum` with the map's
-    landing rule (and its cubic), bit for bit.
+    landing rule (and its cubic), bit for bit. With ``search``, the same pass
+    also classifies every landing for step 1 of the line search (one byte per
+    landing), and ``found`` is
+    :func:`hevopt.dp.line_kernels.slot_line_candidates` of the block read from
+    those codes (:func:`~hevopt.dp.line_pass.status_line_candidates`): the
+    stored landings are read once per stage.
 
     Parameters
     ----------
     ev : StageEval
-        The block's model outputs (stored or fresh).
+        The block's model outputs (stored or fresh), whole slots.
     next_ctg : LineCostToGo
         Cost-to-go of the next stage.
     tables : tuple
         :func:`line_tables` of ``next_ctg``.
+    threads : int
+        Threads of the compiled pass, on row chunks (rows are independent); one
+        below :data:`~hevopt.dp.line_pass.THREADED_MIN_POINTS` pairs.
+    search : tuple, optional
+        ``(grid, tol)``: the continuous grid (two nodes or more) and the landing
+        tolerance of the line search.
 
     Returns
     -------
@@ -85,13 +119,15 @@ def line_minimum(ev, next_ctg: LineCostToGo, tables):
         The minimum (``+inf`` where no control is feasible).
     q : numpy.ndarray
         Full costs ``(rows, n_u)``, ``+inf`` where infeasible.
+    found : dict or None
+        The line candidates of the block (None without ``search``).
     """
     shape = ev.shape
     rows, n_u = shape
     y = ev.next_cont[0]
-    slot = np.broadcast_to(np.asarray(ev.next_slot, dtype=np.int64), shape)
-    cost = np.broadcast_to(ev.cost, shape)
-    feasible = np.broadcast_to(ev.feasible, shape)
+    slot = _read_only(np.asarray(ev.next_slot, dtype=np.int64), shape)
+    cost = _read_only(ev.cost, shape)
+    feasible = _read_only(ev.feasible, shape)
     q = np.empty(shape)
     slow = np.zeros(shape, dtype=bool)
     row_slow = np.zeros(rows, dtype=bool)
@@ -99,7 +135,16 @@ def line_minimum(ev, next_ctg: LineCostToGo, tables):
     best_q = np.empty(rows)
     table, rule = tables
     out = (q, slow, row_slow, best, best_q)
-    line_kernels.line_rows((y, slot, feasible, cost), table, rule, 0, rows, out)
+    lines = status = None
+    low, high, tol = rule[3], rule[4], rule[5]  # the lines common to the slots
+    if search is not None and float(search[1]) != tol:
+        search = None  # the search's tolerance is not the map's: slot_line_candidates
+    if search is not None:
+        grid = search[0]
+        raw = _read_only(ev.next_raw[0], shape)
+        status = np.empty(shape, dtype=np.int8)
+        lines = (raw, status, float(grid[0]), float(grid[-1]))
+    line_pass.line_rows((y, slot, feasible, cost), table, rule, 0, rows, out, threads, lines)
     fix = np.flatnonzero(row_slow)
     if fix.size:
         # row-major order, as np.nonzero(slow) (searched on the flagged rows only)
@@ -116,4 +161,13 @@ def line_minimum(ev, next_ctg: LineCostToGo, tables):
         b = np.argmin(q[fix], axis=1)
         best[fix] = b
         best_q[fix] = q[fix, b]
-    return best, best_q, q
+        if status is not None:
+            # their codes, now that their cost is known (path-feasible landings: the
+            # order of slot_line_candidates' tests, below, usable, above)
+            v = raw[r_idx, c_idx]
+            code = np.where(np.isfinite(q[r_idx, c_idx]), 1, np.where(v < low - tol, 0, -1))
+            status[r_idx, c_idx] = np.where(v > high + tol, 2, code)
+    found = None
+    if search is not None:
+        found = line_pass.status_line_candidates(grid, raw, status, feasible, (low, high))
+    return best, best_q, q, found

@@ -298,21 +298,21 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
     space = ctx.space
     grid, step = space.grids[0], space.steps[0]
     tol = ctx.options.boundary_tol * step
-    reach = 2.0 * np.max(np.diff(grid))
+    reach = 2.0 * _max_step(grid)
     points, picked = {}, []
-    for side in ("low", "high"):
-        point = points[side] = found[side].copy()
-        cell = found[f"{side}_cell"]
-        extreme = point.min(axis=1) if side == "low" else point.max(axis=1)
-        with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # inf - inf where a slot has no candidate
+        for side in ("low", "high"):
+            point = points[side] = found[side].copy()
+            cell = found[f"{side}_cell"]
+            extreme = point.min(axis=1) if side == "low" else point.max(axis=1)
             # only crossings within two cells of the slot's extreme can become the extreme
             near = (cell >= 0) & (np.abs(point - extreme[:, None]) <= reach)
-        d_idx, j_idx = np.nonzero(near)
-        c = cell[d_idx, j_idx]
-        target = found[f"{side}_target"][d_idx, j_idx]
-        fa = found[f"{side}_ya"][d_idx, j_idx] - target
-        fb = found[f"{side}_yb"][d_idx, j_idx] - target
-        picked.append((side, d_idx, j_idx, c, target, fa, fb))
+            d_idx, j_idx = np.nonzero(near)
+            c = cell[d_idx, j_idx]
+            target = found[f"{side}_target"][d_idx, j_idx]
+            fa = found[f"{side}_ya"][d_idx, j_idx] - target
+            fb = found[f"{side}_yb"][d_idx, j_idx] - target
+            picked.append((side, d_idx, j_idx, c, target, fa, fb))
     d_idx, j_idx, c, target, fa, fb = (np.concatenate([p[i] for p in picked]) for i in range(1, 7))
     if d_idx.size:
         xa, xb = grid[c], grid[c + 1]
@@ -348,18 +348,34 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
             masked=True,
         )
         ctx.info.refinement_calls += calls
-        root = np.clip(root, xa, xb)
+        root = np.minimum(np.maximum(root, xa), xb)  # np.clip (NaN stays), without its overhead
         first = 0
         for side, d, j, *_ in picked:
             points[side][d, j] = root[first : first + d.size]
             first += d.size
     lines = {}
-    for side in ("low", "high"):
-        with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):
+        for side in ("low", "high"):
             point = points[side]
             line = point.min(axis=1) if side == "low" else point.max(axis=1)
-        lines[side] = np.where(np.isfinite(line), line, np.nan)
+            lines[side] = np.where(np.isfinite(line), line, np.nan)
     return lines
+
+
+# (grid, largest step) by id of the grid: every stage asks for the same state grid
+_MAX_STEP: dict[int, tuple] = {}
+
+
+def _max_step(grid: np.ndarray) -> float:
+    """The largest step of a grid, computed once per grid."""
+    known = _MAX_STEP.get(id(grid))
+    if known is not None and known[0] is grid:
+        return known[1]
+    largest = np.max(np.diff(grid))
+    if len(_MAX_STEP) > 64:
+        _MAX_STEP.clear()  # grids of finished solves
+    _MAX_STEP[id(grid)] = (grid, largest)
+    return largest
 
 
 def _lines_values(ctx: _LineContext, next_ctg, lines, values, policy):

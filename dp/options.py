@@ -100,9 +100,12 @@ class DPOptions:
         per (state, control) pair and stage input for the compiled path with
         two continuous states); above it a stage is evaluated anew.
     kernel_threads : int
-        Threads of the compiled pass over reused landings (default 0: every
-        core). Only the compiled kernel runs in them, never the model, so no
-        thread safety is asked of the model (unlike ``threads``).
+        Threads of the compiled passes over a stage's landings (the pass over
+        reused landings and the grid pass of a boundary-line stage; default 0:
+        every core). Only the compiled kernel runs in them, never the model, so
+        no thread safety is asked of the model (unlike ``threads``). The grid
+        pass of a line stage below :data:`~hevopt.dp.line_pass.THREADED_MIN_POINTS`
+        pairs runs in the calling thread (a second thread measured no faster there).
     boundary_tol : float
         Landing tolerance on the boundary lines, in grid steps.
     line_max_iter : int

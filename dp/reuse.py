@@ -151,25 +151,38 @@ class StageCache:
         return key is not None and key not in self.refused
 
 
+_CORES = max(os.cpu_count() or 1, 1)  # asked once: os.cpu_count costs 10 us a call
+
+
 def kernel_threads(requested: int) -> int:
     """Threads of the compiled passes: ``requested``, or every core for 0."""
-    return int(requested) if int(requested) > 0 else max(os.cpu_count() or 1, 1)
+    return int(requested) if int(requested) > 0 else _CORES
 
 
-def run_chunks(function, n_rows: int, threads: int) -> None:
-    """``function(first, last)`` over ``threads`` contiguous row chunks (GIL released)."""
+def run_chunks(function, n_rows: int, threads: int) -> int:
+    """``function(first, last)`` over ``threads`` contiguous row chunks (GIL released).
+
+    The calling thread runs the first chunk itself (one hand-off fewer: waking a
+    worker costs tens of microseconds). Returns the number of chunks run (one
+    when there are fewer than two rows per thread).
+    """
     if threads <= 1 or n_rows < 2 * threads:
         function(0, n_rows)
-        return
-    if threads not in _POOLS:
-        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="hevopt-dp-kernel")
+        return 1
+    workers = threads - 1
+    if workers not in _POOLS:
+        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="hevopt-dp-kernel")
     edges = np.linspace(0, n_rows, threads + 1).astype(int)
     futures = [
-        _POOLS[threads].submit(function, int(a), int(b))
-        for a, b in zip(edges[:-1], edges[1:], strict=True)
+        _POOLS[workers].submit(function, int(a), int(b))
+        for a, b in zip(edges[1:-1], edges[2:], strict=True)
     ]
-    for future in futures:
-        future.result()
+    try:
+        function(int(edges[0]), int(edges[1]))
+    finally:
+        for future in futures:
+            future.result()
+    return threads
 
 
 class LocatedStage:

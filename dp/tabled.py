@@ -6,28 +6,30 @@ The generic engine (:mod:`hevopt.dp.engine`) evaluates the model on every
 that does not depend on the continuous state is known per stage and control
 before the recursion (operating points, stage costs, most constraints), and
 the state moves by a cheap transition of those tables. A *tabled problem*
-describes that structure through the hooks of :class:`TabledStages`, and
+describes that structure through the hooks of :class:`~hevopt.dp.tabled_stages.TabledStages`, and
 :class:`TabledRecursion` runs the recursion on them with the engine's features:
 
 * **precomputation per stage**: the hooks return state-independent tables
-  (:meth:`TabledStages.candidates`, :meth:`TabledStages.stage_cost`); only the
+  (``candidates``, ``stage_cost``); only the
   transition is evaluated per node;
 * **boundary lines** (:class:`hevopt.dp.boundary.LineCostToGo`, the engine's one
   implementation of DPM's method, with hole bridging, see
   :func:`hevopt.dp.boundary.bridge_holes`); the lines are found by the
-  :meth:`TabledStages.preimage` hook (the state from which a control lands on
+  ``preimage`` hook (the state from which a control lands on
   a given state: the closed form of the generic engine's root finding), and
   only nodes between the lines are evaluated;
 * **separable penalty pass** (:class:`hevopt.dp.penalty.SeparablePenalty`) for
   discrete states set by the control;
 * **exact Pareto pruning** (:mod:`hevopt.dp.pareto`) when the hooks name a
-  monotone resource (with :meth:`TabledStages.resource_threshold`, the cut is
-  a checked closed-form guess instead of a bisection);
-* **a fused pass** where the problem offers one (:meth:`TabledStages.fused_costs`:
+  monotone resource (with ``resource_threshold``, the cut is
+  a checked closed-form guess instead of a bisection); where the next
+  cost-to-go rises a little, the same cut with a rise allowance
+  (``tolerant_minimum``, the full search's answer);
+* **a fused pass** where the problem offers one (``fused_costs``:
   transition, feasibility, landing and stage cost of every pair in one compiled
-  loop, the HEV's :func:`hevopt.dp.tabled_kernels.battery_line_costs`), the penalty
+  loop, the HEV's :func:`hevopt.dp.hev_costs.node_costs`), the penalty
   pass on row chunks that stay in cache, and compiled lines and minima where the
-  problem offers them (:meth:`TabledStages.line_extremes`, ``pruned_minimum``,
+  problem offers them (``line_extremes``, ``pruned_minimum``,
   ``full_minimum``: the HEV's :mod:`hevopt.dp.hev_stage`);
 * large blocks split over a thread pool (numpy and the kernels release the GIL).
 
@@ -43,10 +45,12 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from hevopt.dp import boundary as bnd
-from hevopt.dp import pareto
+from hevopt.dp import kernels, pareto, tabled_kernels
 from hevopt.dp.options import DPInfeasibleError
-from hevopt.dp.penalty import SeparablePenalty
+from hevopt.dp.tabled_stages import TabledStages
 from hevopt.progress import Progress
+
+__all__ = ["TabledRecursion", "TabledStages"]
 
 PARALLEL_MIN_ELEMENTS = 100_000  # (node, control) pairs above which a block is threaded
 # (node, control) pairs per chunk of the penalty pass: a chunk's temporaries (a few
@@ -54,145 +58,8 @@ PARALLEL_MIN_ELEMENTS = 100_000  # (node, control) pairs above which a block is 
 PENALTY_CHUNK_ELEMENTS = 65_536
 
 
-class TabledStages:
-    """The hooks of a tabled problem (subclass and implement).
-
-    Attributes
-    ----------
-    grid : numpy.ndarray
-        Regular grid of the continuous state (its ends are the state bounds).
-    n_stages : int
-    terminal_interval : tuple of float
-        Terminal set ``[low, high]`` of the state (clipped to the grid).
-    penalty : SeparablePenalty or None
-        Discrete states set by the control (then :meth:`control_slot` is needed).
-    landing_tol : float
-        Absolute tolerance on the boundary lines (state units; round-off only).
-    """
-
-    grid: np.ndarray
-    n_stages: int
-    terminal_interval: tuple[float, float]
-    penalty: SeparablePenalty | None = None
-    landing_tol: float = 1e-12
-
-    def stage_label(self, k: int) -> str:
-        """How messages name stage ``k``."""
-        return f"stage {k}"
-
-    def candidates(self, k: int) -> np.ndarray:
-        """Flat indices of the controls feasible at stage ``k`` for some state.
-
-        Raise :class:`~hevopt.dp.options.DPInfeasibleError` when there is none.
-        """
-        raise NotImplementedError
-
-    def stage_cost(self, k: int, cand: np.ndarray) -> np.ndarray:
-        """State-independent stage cost of each candidate (finite)."""
-        raise NotImplementedError
-
-    def transition(self, k: int, cand: np.ndarray, x: np.ndarray):
-        """Next state and state-dependent feasibility: ``(x_next, ok)``.
-
-        ``x`` has shape ``(nodes, 1)`` (or is a scalar); the results broadcast
-        to ``(nodes, len(cand))``. The state bounds are enforced by the engine.
-        """
-        raise NotImplementedError
-
-    def preimage(self, k: int, cand: np.ndarray, target):
-        """The state from which each candidate lands exactly on ``target``: ``(x, ok)``.
-
-        ``target`` is one state or one per candidate (``cand`` may repeat: the
-        engine asks for both lines in one call). ``ok`` is the state-dependent
-        feasibility of the candidate there.
-        """
-        raise NotImplementedError
-
-    def line_extremes(self, k: int, cand: np.ndarray, lower: float, upper: float):
-        """Optional: :meth:`TabledRecursion._line_extremes` in one compiled pass, or None."""
-        return None
-
-    def control_slot(self, k: int, cand: np.ndarray) -> np.ndarray:
-        """Slot of the next stage reached by each candidate (with a penalty)."""
-        raise NotImplementedError
-
-    def fused_costs(self, k: int, cand: np.ndarray, x: np.ndarray, next_ctg):
-        """Optional: the costs and landings of :meth:`TabledRecursion._stage_costs` in one pass.
-
-        ``(cost, x_next)`` of every (node, candidate) pair, exactly what the
-        transition, the landing on ``next_ctg`` and the stage cost give, by a
-        compiled kernel; None (the default) when there is none or it does not apply.
-        """
-        return None
-
-    def extra_cost(self, k: int, cand: np.ndarray, x_next: np.ndarray):
-        """Additional state-dependent stage cost (default 0); see ``single`` in the HEV."""
-        return 0.0
-
-    def after_stage(self, k: int, policy: np.ndarray, feasible: np.ndarray) -> None:
-        """Called with the stage's policy row (slot 0) and feasible nodes after each stage."""
-
-    def forward_penalty(self, k: int, cand: np.ndarray, previous):
-        """Stage cost the forward pass adds against the actual previous decision (default 0).
-
-        The separable penalty of :attr:`penalty` is added by the engine itself.
-        """
-        return 0.0
-
-    def tie_distance(self, k: int, cand: np.ndarray, previous) -> np.ndarray:
-        """Among exactly tied candidates the forward pass takes the smallest distance."""
-        return np.zeros(cand.size)
-
-    def previous_of(self, k: int, control: int):
-        """The decision record the forward pass keeps after taking ``control`` at ``k``."""
-        return None
-
-    def control_values(self) -> dict[str, np.ndarray]:
-        """Value of each named control at every flat control index (policy forward)."""
-        raise NotImplementedError
-
-    def advance(self, k: int, x: float, control: dict[str, float]):
-        """The model's step for off-grid controls (policy forward): ``(x_next, slot)``."""
-        raise NotImplementedError
-
-    def resource(self, k: int, cand: np.ndarray):
-        """The monotone resource of each candidate for Pareto pruning, or None (no pruning)."""
-        return None
-
-    def resource_threshold(self, k: int, x: np.ndarray, upper: float):
-        """Optional: per node, about the smallest resource meeting the lower bounds.
-
-        An estimate (round-off is fine) that spares the bisection of the Pareto
-        cut; the engine checks it with :meth:`resource_qualifies`. None: bisect.
-        """
-        return None
-
-    def full_minimum(self, k: int, cand: np.ndarray, x: np.ndarray, next_ctg):
-        """Optional: :meth:`TabledRecursion._minimise` without penalty or pruning, or None.
-
-        ``(best, policy)`` per node, compiled.
-        """
-        return None
-
-    def pruned_minimum(self, k: int, cand: np.ndarray, x: np.ndarray, upper, next_ctg):
-        """Optional: :meth:`TabledRecursion._pruned_minimum` compiled, or None (the default).
-
-        ``(best, policy, full_search_nodes)`` from the cut's bound ``upper`` and
-        the next stage's cost-to-go.
-        """
-        return None
-
-    def resource_qualifies(self, k: int, x: np.ndarray, resource: np.ndarray, upper: float):
-        """Do candidates with ``resource`` (per node) meet the lower bounds at nodes ``x``?
-
-        The lower bounds on the resource are the constraints monotone in it, and
-        the landing under the next stage's upper line ``upper``.
-        """
-        raise NotImplementedError
-
-
 class TabledRecursion:
-    """Backward recursion of a :class:`TabledStages` problem.
+    """Backward recursion of a :class:`~hevopt.dp.tabled_stages.TabledStages` problem.
 
     The attributes below are set by :meth:`backward`.
 
@@ -200,7 +67,7 @@ class TabledRecursion:
     ----------
     stages : TabledStages
     pruning : bool
-        Use exact Pareto pruning where :meth:`TabledStages.resource` gives a resource.
+        Use exact Pareto pruning where ``resource`` gives a resource.
     threads : int
         Threads for large blocks (results do not depend on it).
     bridge_holes : bool
@@ -299,6 +166,8 @@ class TabledRecursion:
         return ctg
 
     def _feasible_row(self, values):
+        if self.compiled and kernels.AVAILABLE:  # the same figures, no temporaries
+            return tabled_kernels.feasible_summary(values, self.grid)
         finite = np.isfinite(values).any(axis=0)
         if not finite.any():
             return 0.0, math.nan, math.nan
@@ -346,10 +215,19 @@ class TabledRecursion:
         """Bellman minimum at nodes ``x``: ``(value[slot, node], policy[slot, node])``."""
         if self.penalty is not None:
             return self._penalty_minimum(k, cand, x)
-        resource = self.stages.resource(k, cand) if self.pruning else None
-        if resource is not None and self._prunable(k + 1):
-            best, arg = self._pruned_minimum(k, cand, x, resource)
-            return best[None, :], arg[None, :]
+        # the resource itself only where the numpy path needs it (a gather per stage)
+        prune = self.pruning and self.stages.has_resource(k)
+        if prune and self._prunable(k + 1):
+            pruned = self._pruned_minimum(k, cand, x)
+            if pruned is not None:
+                return pruned[0][None, :], pruned[1][None, :]
+        elif prune and self.compiled and kernels.AVAILABLE:
+            ctg = self.maps[k + 1]
+            rise = tabled_kernels.rise(ctg.values[0], ctg.value_lower[0], ctg.value_upper[0])
+            upper = float(ctg.upper[0]) + self.stages.landing_tol
+            fast = self.stages.tolerant_minimum(k, cand, x, upper, ctg, rise) if rise >= 0 else None
+            if fast is not None:
+                return fast[0][None, :], fast[1][None, :]
         if self.compiled:
             fast = self.stages.full_minimum(k, cand, x, self.maps[k + 1])
             if fast is not None:
@@ -387,10 +265,17 @@ class TabledRecursion:
 
     def _prunable(self, k: int) -> bool:
         ctg = self.maps[k]
-        return pareto.is_nonincreasing(ctg.values[0], ctg.value_lower[0], ctg.value_upper[0])
+        if self.compiled and kernels.AVAILABLE:  # the same answer in one pass
+            check = tabled_kernels.is_nonincreasing
+        else:
+            check = pareto.is_nonincreasing
+        return check(ctg.values[0], ctg.value_lower[0], ctg.value_upper[0])
 
-    def _pruned_minimum(self, k: int, cand: np.ndarray, x: np.ndarray, resource: np.ndarray):
-        """Search only the Pareto front of the suffix from each node's cut (exact)."""
+    def _pruned_minimum(self, k: int, cand: np.ndarray, x: np.ndarray, resource=None):
+        """Search only the Pareto front of the suffix from each node's cut (exact).
+
+        ``resource`` defaults to the hook's; None when there is none (no pruning).
+        """
         upper = float(self.maps[k + 1].upper[0]) + self.stages.landing_tol
         if self.compiled:
             fast = self.stages.pruned_minimum(k, cand, x, upper, self.maps[k + 1])
@@ -399,6 +284,10 @@ class TabledRecursion:
                 self.full_search_nodes += full
                 self.pruned_stages += 1
                 return best, policy
+        if resource is None:
+            resource = self.stages.resource(k, cand)
+            if resource is None:
+                return None
         cost = self.stages.stage_cost(k, cand)
         order = np.lexsort((cost, resource))
         sorted_resource = resource[order]

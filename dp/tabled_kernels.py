@@ -1,10 +1,10 @@
 # SPDX-License-Identifier: MIT
 """Compiled passes of the tabled recursion (numba), with the numpy rules as the reference.
 
-For :mod:`hevopt.dp.tabled`: the HEV stage in one pass (:func:`battery_line_costs`:
-the model's battery step :func:`hevopt.model.powertrain.battery_step_scalar`, its
-current margins and the boundary-line landing), the group minimum and the
-second pass of the separable penalty (:func:`separable_reduce`). Each repeats the
+For :mod:`hevopt.dp.tabled`: the group minimum and the second pass of the
+separable penalty (:func:`separable_reduce`), the monotonicity check, rise bound
+and feasible-set summary of a cost-to-go row (:func:`is_nonincreasing`,
+:func:`rise`, :func:`feasible_summary`). Each repeats the
 numpy operations in order; ``tests/test_dp_hev.py`` and ``tests/test_dp_tabled.py``
 check them against the numpy path bit for bit. Compiled on first use and cached
 on disk like :mod:`hevopt.dp.kernels`, whose :data:`~hevopt.dp.kernels.AVAILABLE`
@@ -15,99 +15,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from hevopt.dp import kernels
 from hevopt.dp.jit import KernelRegistry
-from hevopt.model.powertrain import battery_current_ok_scalar, battery_step_scalar
 
-# the plain source of the shared landing rule (its compiled twin may exist already)
-_line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
-
-_REGISTRY = KernelRegistry(
-    globals(),
-    ["battery_step_scalar", "battery_current_ok_scalar", "_line_interior"],
-    inline=["battery_current_ok_scalar", "_line_interior"],
-)
+_REGISTRY = KernelRegistry(globals())
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
-
-
-@_kernel
-def _battery_line_costs(
-    x,
-    v_oc,
-    resistance,
-    power,
-    stage_cost,
-    slot,
-    dt,
-    capacity,
-    current_max,
-    current_min,
-    values,
-    n,
-    origin,
-    inv_step,
-    lower,
-    upper,
-    tol,
-    first_in,
-    last_in,
-):
-    """Battery step, feasibility and boundary-line landing of every (node, control) pair.
-
-    What :meth:`hevopt.dp.tabled.TabledRecursion._stage_costs` computes for the
-    HEV in numpy (:func:`hevopt.model.powertrain.battery_step` with its current
-    margins, then :func:`_line_landing`), in one pass: the step is the model's
-    :func:`~hevopt.model.powertrain.battery_step_scalar`, the margins its
-    expressions. Returns ``(cost, x_next, slow)``: ``stage_cost + landing`` where
-    the pair is feasible and lands by the interior rule, ``+inf`` elsewhere;
-    ``slow`` marks the feasible pairs the caller finishes by the general rule.
-
-    Parameters
-    ----------
-    x, v_oc, resistance : numpy.ndarray
-        Nodes and the battery's open-circuit voltage and resistance there.
-    power, stage_cost : numpy.ndarray
-        Battery power and stage cost of each control.
-    slot : numpy.ndarray of int
-        Next-stage slot of each control.
-    dt, capacity, current_max, current_min : float
-        Stage length, capacity (A h) and current limits.
-    values ... last_in
-        As :func:`_line_landing`.
-    """
-    rows, cols = x.size, power.size
-    cost = np.empty((rows, cols))
-    nxt = np.empty((rows, cols))
-    slow = np.zeros((rows, cols), dtype=np.bool_)
-    multi = values.size > n
-    ok = np.empty(cols, dtype=np.bool_)
-    for r in range(rows):
-        v, res, s = v_oc[r], resistance[r], x[r]
-        # first the step of the whole row, without branches (the loop vectorises:
-        # square roots and divisions dominate)
-        for c in range(cols):
-            d, current, y = battery_step_scalar(s, v, res, power[c], dt, capacity)
-            nxt[r, c] = y
-            ok[c] = (
-                battery_current_ok_scalar(d, v, current, current_max, current_min)
-                & (y >= lower - tol)
-                & (y <= upper + tol)
-            )
-        for c in range(cols):
-            if not ok[c]:
-                cost[r, c] = np.inf
-                continue
-            slot_base = slot[c] * n if multi else 0
-            value, interior = _line_interior(
-                nxt[r, c], slot_base, values, n, origin, inv_step, first_in, last_in
-            )
-            if not interior:
-                slow[r, c] = True
-                cost[r, c] = np.inf
-            else:
-                cost[r, c] = stage_cost[c] + value
-    return cost, nxt, slow
 
 
 @_kernel
@@ -201,7 +113,81 @@ def separable_reduce(best, column, outer, inner):
     return _separable_reduce(best, column, outer, inner)
 
 
-def battery_line_costs(*args):
-    """Compiled ``_battery_line_costs``: HEV stage costs with boundary-line landings."""
+@_kernel
+def _row_shape(values, value_lower, value_upper):
+    """A cost-to-go row's monotonicity and rise: ``(nonincreasing, rise)``, one pass.
+
+    ``nonincreasing``: :func:`hevopt.dp.pareto.is_nonincreasing` (the same
+    comparisons). ``rise``: a bound on how much the row rises towards lower
+    states, the sum of the increases of ``[value_lower, finite values,
+    value_upper]`` (the landing rule's piecewise-linear function rises by no
+    more between any two states) with 1e-9 relative of room for round-off; -1
+    without contiguous finite nodes or with an infinite line value. One kernel
+    for both: one cache load in a fresh process.
+    """
+    n = values.size
+    first, last, count = -1, -1, 0
+    for i in range(n):
+        if np.isfinite(values[i]):
+            if first < 0:
+                first = i
+            last = i
+            count += 1
+    if count == 0 or last - first + 1 != count:
+        return False, -1.0
+    if not (np.isfinite(value_lower) and np.isfinite(value_upper)):
+        return False, -1.0
+    nonincreasing = True
+    total, scale = 0.0, abs(value_lower)
+    previous = value_lower
+    for i in range(first, last + 2):
+        current = values[i] if i <= last else value_upper
+        if not current - previous <= 1e-12 * (1.0 + abs(previous)):
+            nonincreasing = False
+        total += max(current - previous, 0.0)
+        scale = max(scale, abs(current))
+        previous = current
+    return nonincreasing, total * (1.0 + 1e-9) + 1e-9 * (1.0 + scale)
+
+
+@_kernel
+def _feasible_summary(values, grid):
+    """:meth:`hevopt.dp.tabled.TabledRecursion._feasible_row` without temporaries.
+
+    ``(count, lowest, highest)`` of the nodes finite in some slot.
+    """
+    n_slots, n = values.shape
+    count = 0
+    low, high = np.inf, -np.inf
+    for i in range(n):
+        finite = False
+        for q in range(n_slots):
+            if np.isfinite(values[q, i]):
+                finite = True
+                break
+        if finite:
+            count += 1
+            low = min(low, grid[i])
+            high = max(high, grid[i])
+    return count, low, high
+
+
+def is_nonincreasing(values, value_lower, value_upper) -> bool:
+    """Compiled :func:`hevopt.dp.pareto.is_nonincreasing` (the same answer)."""
     _compiled()
-    return _battery_line_costs(*args)
+    return bool(_row_shape(values, float(value_lower), float(value_upper))[0])
+
+
+def rise(values, value_lower, value_upper) -> float:
+    """The bound on a row's rise towards lower states (``_row_shape``), -1 if none."""
+    _compiled()
+    return float(_row_shape(values, float(value_lower), float(value_upper))[1])
+
+
+def feasible_summary(values, grid):
+    """Compiled ``_feasible_row``: ``(fraction, lowest, highest)`` of the feasible nodes."""
+    _compiled()
+    count, low, high = _feasible_summary(values, grid)
+    if count == 0:
+        return 0.0, float("nan"), float("nan")
+    return count / grid.size, float(low), float(high)

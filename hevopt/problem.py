@@ -52,6 +52,14 @@ class StageOutput:
     outputs: Mapping[str, Any] = field(default_factory=dict)
 
 
+def _frozen(values) -> np.ndarray:
+    # a read-only copy: the engine caches facts about a grid (its regularity, the stage
+    # evaluations on it) by identity, so the caller's array must not change under it
+    array = np.array(values, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
 @dataclass(frozen=True)
 class ContinuousState:
     """A continuous state on a regular grid; the cost-to-go is interpolated in it.
@@ -63,7 +71,7 @@ class ContinuousState:
     grid: np.ndarray
 
     def __post_init__(self):
-        grid = np.asarray(self.grid, dtype=float)
+        grid = _frozen(self.grid)
         if grid.ndim != 1 or grid.size < 2 or not np.all(np.isfinite(grid)):
             raise ValueError(f"state {self.name!r}: grid must be 1-D, finite, >= 2 points")
         if np.any(np.diff(grid) <= 0):
@@ -83,7 +91,7 @@ class DiscreteState:
     values: np.ndarray
 
     def __post_init__(self):
-        values = np.asarray(self.values, dtype=float)
+        values = _frozen(self.values)
         if values.ndim != 1 or values.size < 1:
             raise ValueError(f"discrete state {self.name!r}: values must be a non-empty 1-D array")
         object.__setattr__(self, "values", values)
@@ -97,7 +105,7 @@ class Control:
     grid: np.ndarray
 
     def __post_init__(self):
-        grid = np.asarray(self.grid, dtype=float)
+        grid = _frozen(self.grid)
         if grid.ndim != 1 or grid.size < 1 or not np.all(np.isfinite(grid)):
             raise ValueError(f"control {self.name!r}: grid must be 1-D, finite, non-empty")
         if np.any(np.diff(grid) <= 0):

@@ -569,3 +569,19 @@ def test_grid_end_at_the_float_maximum_raises_no_overflow_warning():
     )
     sol = solve(problem, progress=False)
     assert sol.success and np.isfinite(sol.cost) and sol.cost >= 0.0
+
+
+def test_grids_are_read_only_copies_of_the_callers_arrays():
+    # the engine caches facts about a grid by identity (its regularity, the stage
+    # evaluations on it): a grid changed in place later would make them stale
+    nodes = np.linspace(0.0, 1.0, 5)
+    values = np.array([0.0, 1.0])
+    state = ContinuousState("x", nodes)
+    control = Control("u", nodes)
+    slot = DiscreteState("d", values)
+    nodes[2] = 0.3
+    values[0] = -1.0
+    assert state.grid[2] == 0.5 and control.grid[2] == 0.5 and slot.values[0] == 0.0
+    for array in (state.grid, control.grid, slot.values):
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 7.0

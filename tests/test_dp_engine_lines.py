@@ -101,22 +101,27 @@ def _assert_maps_equal(a, b):
 @pytest.mark.parametrize("rule", ["linear", "cubic"])
 @pytest.mark.parametrize("case", ["transfer", "wall", "rate"])
 def test_line_stages_over_stored_landings_are_bit_identical(rule, case):
-    from hevopt.dp import line_kernels, line_reuse
+    from hevopt.dp import line_kernels, line_pass, line_reuse
 
     problem = {"transfer": _transfer(), "wall": _transfer(wall=True), "rate": _rate()}[case]
-    before = line_kernels.CALLS["line_rows"]
+    before = line_pass.CALLS["line_rows"]
     general = line_reuse.LANDINGS["general"]
+    searches = line_pass.CALLS["status_line_candidates"]
+    old_search = line_kernels.CALLS["slot_line_candidates"]
     on = _maps(problem, interpolation=rule)
-    ran = line_kernels.CALLS["line_rows"] - before
+    ran = line_pass.CALLS["line_rows"] - before
+    # step 1 of the line search came from the codes of the same pass, block for block
+    assert line_pass.CALLS["status_line_candidates"] - searches == ran
+    assert line_kernels.CALLS["slot_line_candidates"] == old_search
     # every stage but the last (whose map is the terminal box) reads stored outputs, but
     # for the wall's stage (its own inputs)
     assert on.reused_stages == problem.n_stages - (2 if case == "wall" else 1)
     assert ran >= on.reused_stages
     off = _maps(problem, interpolation=rule, reuse_evaluations=False)
     # fresh evaluations take the same compiled pass, block for block
-    assert line_kernels.CALLS["line_rows"] - before == 2 * ran
+    assert line_pass.CALLS["line_rows"] - before == 2 * ran
     numpy_path = _maps(problem, interpolation=rule, compiled=False)
-    assert line_kernels.CALLS["line_rows"] - before == 2 * ran  # the numpy reference does not
+    assert line_pass.CALLS["line_rows"] - before == 2 * ran  # the numpy reference does not
     _assert_maps_equal(off, on)
     _assert_maps_equal(numpy_path, on)
     # the pass met both kinds of landing: interior ones and ones left to the general rule

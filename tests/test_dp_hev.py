@@ -269,7 +269,7 @@ def test_compiled_preimages_are_the_numpy_iteration(monkeypatch):
     discharge beyond both current limits and beyond the deliverable power.
     """
     pytest.importorskip("numba")
-    from hevopt.dp import hev_stage, kernels
+    from hevopt.dp import hev_lines, kernels
     from hevopt.dp.hev import HEVStages, stage_tables
 
     p = _problem(cycle=SHORT.head(20))
@@ -278,8 +278,8 @@ def test_compiled_preimages_are_the_numpy_iteration(monkeypatch):
     power = np.concatenate([rng.uniform(-80e3, 80e3, 299), [1e7]])
     target = rng.uniform(0.4, 0.8, power.size)
     battery = stages.battery
-    hev_stage._compiled()
-    start, ok = hev_stage._preimages(
+    hev_lines._compiled()
+    start, ok = hev_lines._preimages(
         battery.scalar_parameters(),
         power,
         target,
@@ -329,6 +329,7 @@ def test_compiled_pareto_fronts_are_the_bisection_and_suffix_fronts():
         battery.capacity_Ah,
         battery.current_min_A,
         upper,
+        -1.0,  # the strict fronts (a non-increasing cost-to-go)
     )
     cut = pareto.monotone_cutoff(
         lambda i: stages.resource_qualifies(0, x, power[controls][i], upper), x.size, power.size
@@ -352,11 +353,7 @@ def test_compiled_kernels_and_numpy_path_agree(monkeypatch, formulation):
     from hevopt.dp import kernels, tabled_kernels
 
     p = _problem(cycle=SHORT.head(120))
-    calls = (
-        {"battery_line_costs": 0, "group_minimum": 0, "separable_reduce": 0}
-        if formulation == "exact"
-        else {"battery_line_costs": 0}
-    )
+    calls = {"group_minimum": 0, "separable_reduce": 0} if formulation == "exact" else {}
     for name in calls:
         original = getattr(tabled_kernels, name)
 
@@ -365,21 +362,24 @@ def test_compiled_kernels_and_numpy_path_agree(monkeypatch, formulation):
             return _original(*args)
 
         monkeypatch.setattr(tabled_kernels, name, counted)
-    from hevopt.dp import hev_stage
+    from hevopt.dp import hev_costs, hev_lines, hev_stage
 
-    # the compiled HEV passes (the lines everywhere, the pruned and full minima in basic)
-    stage_passes = ["line_extremes"] + (
-        ["pruned_minimum", "full_minimum"] if formulation == "basic" else []
+    # the compiled HEV passes (the lines everywhere, from a few preimages with the default
+    # battery; the pruned and full minima in basic)
+    stage_passes = [(hev_lines, "line_extremes"), (hev_costs, "node_costs")] + (
+        [(hev_stage, "pruned_minimum"), (hev_stage, "full_minimum")]
+        if formulation == "basic"
+        else []
     )
-    for name in stage_passes:
+    for module, name in stage_passes:
         calls[name] = 0
-        original = getattr(hev_stage, name)
+        original = getattr(module, name)
 
         def counted(*args, _name=name, _original=original):
             calls[_name] += 1
             return _original(*args)
 
-        monkeypatch.setattr(hev_stage, name, counted)
+        monkeypatch.setattr(module, name, counted)
     # basic also searches every control at every stage (the full minimum)
     searches = (True, False) if formulation == "basic" else (True,)
     for pruning in searches:
