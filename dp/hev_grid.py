@@ -164,17 +164,28 @@ class _Pipeline:
         self.thread.join()
 
 
+# Bytes of one float temporary of a block of the stage tables. Small enough for the
+# allocator to reuse (glibc serves larger blocks by mmap and returns them on free: at
+# 32 stages of the reference grid, 430 KB temporaries, a first call page-faulted 140,000
+# times, 0.2-0.4 s, against 4,800 at 9 stages) and for a core's L2 cache.
+BLOCK_BYTES = 128 * 1024
+
+
 def stage_tables(
-    problem: EMSProblem, grid: HEVGrid, chunk: int = 32, threads: int = 1, background: bool = False
+    problem: EMSProblem,
+    grid: HEVGrid,
+    chunk: int | None = None,
+    threads: int = 1,
+    background: bool = False,
 ) -> StageTables:
     """Evaluate the model at every (stage, split, ratio) once, outside the recursion.
 
     Every margin the model returns counts, with the model's engine-on rule
     (:meth:`~hevopt.model.powertrain.StageResult.effective_margins`), except the
     SOC-dependent ones, which the recursion evaluates per node. Blocks of
-    ``chunk`` stages (their temporaries stay in cache: 32 stages run 1.3x faster
-    than 128) go to ``threads`` threads (numpy releases the GIL); the tables do
-    not depend on either. With ``background`` one thread computes the blocks
+    ``chunk`` stages (default: as many as keep one float temporary within
+    :data:`BLOCK_BYTES`) go to ``threads`` threads (numpy releases the GIL); the
+    tables do not depend on either. With ``background`` one thread computes the blocks
     from the last stage backwards and the call returns at once: the backward
     pass reads stage ``k`` after :meth:`StageTables.wait` and the whole tables
     after :meth:`StageTables.finish` (which raises what this function raises).
@@ -185,6 +196,7 @@ def stage_tables(
     ratio_index = r_index.ravel()
     ratio = grid.ratios(problem)[ratio_index]
     n, c = cycle.n_stages, split.size
+    chunk = chunk or max(1, BLOCK_BYTES // (8 * c))
     fuel, power = np.empty((n, c)), np.empty((n, c))
     on, feasible = np.empty((n, c), dtype=bool), np.empty((n, c), dtype=bool)
     slot = np.empty((n, c), dtype=np.intp)

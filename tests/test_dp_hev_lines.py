@@ -212,6 +212,18 @@ def test_background_tables_equal_the_sequential_ones():
         np.testing.assert_array_equal(getattr(back, name), getattr(one, name))
 
 
+def test_default_blocks_keep_temporaries_small_and_the_tables_unchanged():
+    """The default block size (a float temporary within BLOCK_BYTES) changes no entry."""
+    problem = EMSProblem(cycles.load("udds").head(150))
+    n_controls = COARSE.n_split * COARSE.n_ratio
+    default_chunk = max(1, hev_grid.BLOCK_BYTES // (8 * n_controls))
+    assert default_chunk * n_controls * 8 <= hev_grid.BLOCK_BYTES and default_chunk != 32
+    default = stage_tables(problem, COARSE, threads=1)
+    blocks = stage_tables(problem, COARSE, chunk=32, threads=1)
+    for name in ("fuel_g", "power_W", "engine_on", "feasible", "slot"):
+        np.testing.assert_array_equal(getattr(default, name), getattr(blocks, name))
+
+
 def test_background_tables_raise_in_the_waiting_thread(monkeypatch):
     """A model error in a block reaches the backward pass (not lost on the thread)."""
     problem = EMSProblem(cycles.load("udds").head(150))
