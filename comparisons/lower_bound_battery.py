@@ -6,7 +6,7 @@ chemical energy a stage draws from the pack is
 
     D_k = 3600 Q (F(s_k) - F(s_k+1)),    s_k+1 = s_k - I dt / (3600 Q)
 
-(ampere-hour integration, the model's :func:`~hevopt.model.powertrain.battery_step`),
+(ampere-hour integration, the model's :func:`~hevopt.model.battery.battery_step`),
 so that ``sum_k D_k = 3600 Q (F(s_0) - F(s_N))`` telescopes to a terminal term.
 :func:`energy_drawn_lower_J` bounds ``D_k`` from below by a function of the
 battery's terminal power ``P`` alone, valid for every SOC in the window:
@@ -88,7 +88,7 @@ def battery_window(battery: Battery, n_samples: int = 4001) -> BatteryWindow:
 def frozen_battery(battery: Battery, voltage_V: float, resistance_ohm: float) -> Battery:
     """The pack with its open-circuit voltage and resistance held at given values.
 
-    Lets the model's own :func:`~hevopt.model.powertrain.battery_step` evaluate the
+    Lets the model's own :func:`~hevopt.model.battery.battery_step` evaluate the
     equivalent circuit at a corner of the window's ``(V, R)`` box.
     """
     n = battery.n_series

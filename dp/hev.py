@@ -95,6 +95,7 @@ def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads,
     # blocks already done (last stage first): the same tables, one core otherwise idle
     tables = stage_tables(problem, grid, threads=threads, background=threads > 1 and not inertia)
     timings["precompute"] = time.perf_counter() - t0
+    pipeline = tables.pipeline  # background tables: their own time, overlapping the backward pass
     try:
         stages = (hev_inertia.InertiaStages if inertia else HEVStages)(
             problem, grid, formulation, tables
@@ -116,6 +117,8 @@ def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads,
             raise
         tables.finish()
         timings["backward"] = time.perf_counter() - t1
+        if pipeline is not None:
+            timings["precompute"] = pipeline.elapsed_s
     finally:
         tables.close()  # after a failure: stop the background rows
     s0 = problem.soc_initial

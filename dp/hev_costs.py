@@ -41,11 +41,11 @@ def _node_costs(params, x, power, stage_cost, slot, cand, dt, capacity, i_max, i
     """Battery step, feasibility and boundary-line landing of every (node, candidate) pair.
 
     What :meth:`hevopt.dp.tabled.TabledRecursion._stage_costs` computes for the
-    HEV in numpy (:func:`hevopt.model.powertrain.battery_step` with its current
+    HEV in numpy (:func:`hevopt.model.battery.battery_step` with its current
     margins, then the landing on the next map), in one pass over the rows of
     the stage tables: the step is the model's
-    :func:`~hevopt.model.powertrain.battery_step_scalar`, the margins
-    :func:`~hevopt.model.powertrain.battery_current_ok_scalar`, the landing
+    :func:`~hevopt.model.battery.battery_step_scalar`, the margins
+    :func:`~hevopt.model.battery.battery_current_ok_scalar`, the landing
     :func:`hevopt.dp.kernels._line_interior` (``line``: the next map's
     ``kernel_arguments()``). Returns ``(cost, x_next, slow)``: ``stage_cost +
     landing`` where the pair is feasible and lands by the interior rule, ``+inf``

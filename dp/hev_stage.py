@@ -23,7 +23,7 @@ hooks of :class:`hevopt.dp.hev_stages.HEVStages`, in a few kernels:
 The battery's open-circuit voltage and resistance come from the model's
 compilable accessors (:func:`hevopt.model.components.battery_ocv_scalar_V`,
 :func:`~hevopt.model.components.battery_resistance_scalar_ohm`) and the step
-from :func:`hevopt.model.powertrain.battery_step_scalar`: the physics stays in
+from :func:`hevopt.model.battery.battery_step_scalar`: the physics stays in
 :mod:`hevopt.model`. Batteries with tables keep the numpy path.
 ``tests/test_dp_hev_stage.py`` checks every pass against the numpy path bit for
 bit. Compiled on first use and cached on disk like :mod:`hevopt.dp.kernels`,

@@ -40,7 +40,7 @@ BATTERY_MARGINS = (
 
 The envelope margins of battery tables (``battery_ocv_table_soc_low``, ...) depend
 on the SOC too; they are tagged ``soc_dependent`` and included in
-:meth:`hevopt.model.powertrain.BatteryStep.current_margins`.
+:meth:`hevopt.model.battery.BatteryStep.current_margins`.
 """
 
 VARIABLES = ("engine_torque_Nm", "em_torque_Nm", "ratio", "soc", "soc_next")

@@ -259,3 +259,5 @@ def test_solve_with_background_tables_equals_the_sequential_solve(monkeypatch):
     assert two.cost == one.cost
     for name in two.stages:
         np.testing.assert_array_equal(two.stages[name], one.stages[name])
+    # the background tables report their own time (they overlap the backward pass)
+    assert 0.0 < two.timings_s["precompute"] < two.timings_s["total"]
