@@ -29,6 +29,7 @@ class StateSpace:
         self.n_nodes = self.n_cont * self.n_slots
         self.table_shape = (self.n_slots, *self.cont_shape)
         self.steps = [float(np.min(np.diff(g))) for g in self.grids]
+        self.largest_steps = [float(np.max(np.diff(g))) for g in self.grids]
         self._sorted = []
         for s in self.discrete:
             order = np.argsort(s.values, kind="stable")

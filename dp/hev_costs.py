@@ -14,24 +14,15 @@ from __future__ import annotations
 import numpy as np
 
 from hevopt.dp import kernels
+from hevopt.dp.hev_stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
+from hevopt.model.battery import battery_current_ok_scalar, battery_step_scalar
 from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
-from hevopt.model.powertrain import battery_current_ok_scalar, battery_step_scalar
 
 # the plain source of the shared landing rule (its compiled twin may exist already)
 _line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
 
-_REGISTRY = KernelRegistry(
-    globals(),
-    [
-        "battery_ocv_scalar_V",
-        "battery_resistance_scalar_ohm",
-        "battery_step_scalar",
-        "battery_current_ok_scalar",
-        "_line_interior",
-    ],
-    inline=["battery_current_ok_scalar", "_line_interior"],
-)
+_REGISTRY = KernelRegistry(globals(), BATTERY_HELPERS, inline=BATTERY_INLINE)
 _kernel = _REGISTRY.kernel  # the model's scalar functions first: the kernels call them
 _compiled = _REGISTRY.compile
 

@@ -196,7 +196,10 @@ def stage_tables(
     ratio_index = r_index.ravel()
     ratio = grid.ratios(problem)[ratio_index]
     n, c = cycle.n_stages, split.size
-    chunk = chunk or max(1, BLOCK_BYTES // (8 * c))
+    if chunk is None:
+        chunk = max(1, BLOCK_BYTES // (8 * c))
+    elif int(chunk) != chunk or chunk < 1:
+        raise ValueError(f"stage_tables: chunk must be a whole number of stages >= 1, got {chunk}")
     fuel, power = np.empty((n, c)), np.empty((n, c))
     on, feasible = np.empty((n, c), dtype=bool), np.empty((n, c), dtype=bool)
     slot = np.empty((n, c), dtype=np.intp)

@@ -33,8 +33,8 @@ from __future__ import annotations
 import numpy as np
 
 from hevopt.dp.jit import KernelRegistry
+from hevopt.model.battery import battery_step_scalar
 from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
-from hevopt.model.powertrain import battery_step_scalar
 
 PREIMAGE_ITERATIONS = 4  # dI/ds is tiny: four fixed-point steps reach round-off
 # SOC: the exact window around the bisected limit. Round-off and the fixed point's

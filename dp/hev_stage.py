@@ -36,23 +36,23 @@ import numpy as np
 
 from hevopt.dp import kernels
 from hevopt.dp.jit import KernelRegistry
+from hevopt.model.battery import battery_current_ok_scalar, battery_step_scalar
 from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
-from hevopt.model.powertrain import battery_current_ok_scalar, battery_step_scalar
 
 # the plain source of the shared landing rule (its compiled twin may exist already)
 _line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
 
-_REGISTRY = KernelRegistry(
-    globals(),
-    [
-        "battery_ocv_scalar_V",
-        "battery_resistance_scalar_ohm",
-        "battery_step_scalar",
-        "battery_current_ok_scalar",
-        "_line_interior",
-    ],
-    inline=["battery_current_ok_scalar", "_line_interior"],
+# the model's scalar battery functions and the shared landing rule, compiled into each HEV
+# kernel module that imports them (hev_costs.py too), before its kernels
+BATTERY_HELPERS = (
+    "battery_ocv_scalar_V",
+    "battery_resistance_scalar_ohm",
+    "battery_step_scalar",
+    "battery_current_ok_scalar",
+    "_line_interior",
 )
+BATTERY_INLINE = ("battery_current_ok_scalar", "_line_interior")
+_REGISTRY = KernelRegistry(globals(), BATTERY_HELPERS, inline=BATTERY_INLINE)
 _kernel = _REGISTRY.kernel  # the model's scalar functions first: the kernels call them
 _compiled = _REGISTRY.compile  # compiles every kernel of this module on first use
 

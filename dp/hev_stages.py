@@ -52,6 +52,7 @@ class HEVStages(TabledStages):
         self.battery = problem.vehicle.battery
         self.dt = problem.cycle.dt_s
         self.grid = grid.soc_nodes(problem)
+        self.grid.setflags(write=False)  # the maps remember facts about it by identity
         self.soc_step = grid.soc_step
         self.n_stages = problem.cycle.n_stages
         self.ratios = grid.ratios(problem)

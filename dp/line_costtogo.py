@@ -17,8 +17,9 @@ from hevopt.dp.cubic import _is_regular, catmull_rom
 KERNEL_MIN_LANDINGS = 16
 
 
-# (grid, step, regular) by id of the grid: every stage's map shares the state grid, so
-# its regularity is checked once, not per stage (the grid is kept: its id stays unique)
+# (grid, step, regular) by id of a read-only grid: every stage's map shares the state grid,
+# so its regularity is checked once, not per stage (the grid is kept: its id stays unique;
+# read-only: it cannot change under the entry; the problem API freezes its grids)
 _REGULAR: dict[int, tuple] = {}
 
 
@@ -29,9 +30,10 @@ def _regular_step(grid: np.ndarray) -> tuple[float, bool]:
         return known[1], known[2]
     step = (grid[-1] - grid[0]) / (grid.size - 1)
     regular = bool(np.all(np.abs(np.diff(grid) - step) <= 1e-12 * step))
-    if len(_REGULAR) > 64:
-        _REGULAR.clear()  # grids of finished solves
-    _REGULAR[id(grid)] = (grid, step, regular)
+    if not grid.flags.writeable:
+        if len(_REGULAR) > 64:
+            _REGULAR.clear()  # grids of finished solves
+        _REGULAR[id(grid)] = (grid, step, regular)
     return step, regular
 
 

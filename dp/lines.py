@@ -298,7 +298,7 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
     space = ctx.space
     grid, step = space.grids[0], space.steps[0]
     tol = ctx.options.boundary_tol * step
-    reach = 2.0 * _max_step(grid)
+    reach = 2.0 * space.largest_steps[0]
     points, picked = {}, []
     with np.errstate(invalid="ignore"):  # inf - inf where a slot has no candidate
         for side in ("low", "high"):
@@ -360,22 +360,6 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
             line = point.min(axis=1) if side == "low" else point.max(axis=1)
             lines[side] = np.where(np.isfinite(line), line, np.nan)
     return lines
-
-
-# (grid, largest step) by id of the grid: every stage asks for the same state grid
-_MAX_STEP: dict[int, tuple] = {}
-
-
-def _max_step(grid: np.ndarray) -> float:
-    """The largest step of a grid, computed once per grid."""
-    known = _MAX_STEP.get(id(grid))
-    if known is not None and known[0] is grid:
-        return known[1]
-    largest = np.max(np.diff(grid))
-    if len(_MAX_STEP) > 64:
-        _MAX_STEP.clear()  # grids of finished solves
-    _MAX_STEP[id(grid)] = (grid, largest)
-    return largest
 
 
 def _lines_values(ctx: _LineContext, next_ctg, lines, values, policy):

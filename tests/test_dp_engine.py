@@ -585,3 +585,16 @@ def test_grids_are_read_only_copies_of_the_callers_arrays():
     for array in (state.grid, control.grid, slot.values):
         with pytest.raises(ValueError, match="read-only"):
             array[0] = 7.0
+
+
+def test_grid_regularity_is_remembered_only_for_read_only_grids():
+    # a writeable grid may change between two maps on it: its regularity is checked anew
+    from hevopt.dp import line_costtogo
+
+    nodes = np.linspace(0.0, 1.0, 5)
+    assert line_costtogo._regular_step(nodes)[1]
+    nodes[2] = 0.3
+    assert not line_costtogo._regular_step(nodes)[1]
+    frozen = ContinuousState("x", np.linspace(0.0, 1.0, 5)).grid
+    assert line_costtogo._regular_step(frozen) == line_costtogo._regular_step(frozen)
+    assert line_costtogo._REGULAR[id(frozen)][0] is frozen

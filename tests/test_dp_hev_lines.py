@@ -224,6 +224,13 @@ def test_default_blocks_keep_temporaries_small_and_the_tables_unchanged():
         np.testing.assert_array_equal(getattr(default, name), getattr(blocks, name))
 
 
+@pytest.mark.parametrize("chunk", [0, -3, 2.5])
+def test_stage_tables_refuse_a_block_that_is_not_a_positive_stage_count(chunk):
+    problem = EMSProblem(cycles.load("udds").head(20))
+    with pytest.raises(ValueError, match="chunk must be a whole number of stages >= 1"):
+        stage_tables(problem, COARSE, chunk=chunk)
+
+
 def test_background_tables_raise_in_the_waiting_thread(monkeypatch):
     """A model error in a block reaches the backward pass (not lost on the thread)."""
     problem = EMSProblem(cycles.load("udds").head(150))
