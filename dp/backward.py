@@ -12,7 +12,7 @@ import numpy as np
 
 from hevopt.dp import boundary as bnd
 from hevopt.dp import cached_kernels, kernels, line_kernels, line_reuse, reuse
-from hevopt.dp.cubic import _is_regular
+from hevopt.dp.cubic import _is_regular, stencil_codes
 from hevopt.dp.evaluation import StageEval, StageInfo, evaluate_stage
 from hevopt.dp.grids import ControlGrid, StateSpace
 from hevopt.dp.interp import _strides
@@ -222,7 +222,13 @@ def landing_values(next_ctg: bnd.CostToGo, points, slot, cubic: bool) -> np.ndar
 
 
 def _kernel_tables(ctg: bnd.CostToGo, cubic: bool):
-    """The arrays :func:`hevopt.dp.kernels.bellman_rows` reads, once per map (None: no kernel)."""
+    """The arrays the compiled Bellman minima read, once per map (None: no kernel).
+
+    The first ten are :func:`hevopt.dp.kernels.bellman_rows`' arguments after
+    the block's; the last, the cubic's stencil codes
+    (:func:`hevopt.dp.cubic.stencil_codes`), is read by
+    :func:`hevopt.dp.cached_kernels.cached_rows` only.
+    """
     key = "_kernel_cubic" if cubic else "_kernel_linear"
     if key in ctg.__dict__:
         return ctg.__dict__[key]
@@ -237,8 +243,11 @@ def _kernel_tables(ctg: bnd.CostToGo, cubic: bool):
             level = np.ascontiguousarray(ctg.level, dtype=float).ravel() if is_level else values
             smooth = cubic and all(g.size >= 3 for g in grids)
             usable = np.zeros(1, dtype=bool)
+            codes = np.zeros(1, dtype=np.int8)
             if smooth:
-                usable = (np.isfinite(ctg.values) & ctg._usable_nodes()).ravel()
+                usable = np.isfinite(ctg.values) & ctg._usable_nodes()
+                codes = stencil_codes(usable.reshape(ctg.values.shape)).ravel()
+                usable = usable.ravel()
             steps = [(g[-1] - g[0]) / (g.size - 1) for g in grids]
             tables = (
                 values,
@@ -251,6 +260,7 @@ def _kernel_tables(ctg: bnd.CostToGo, cubic: bool):
                 float(getattr(ctg, "tol", 0.0)),
                 1 if is_level else 0,
                 smooth,
+                codes,  # read by the pass over stored landings only (cached_kernels)
             )
     ctg.__dict__[key] = tables
     return tables
@@ -284,7 +294,7 @@ def compiled_minimum(ev, next_ctg: bnd.CostToGo, cubic: bool = False):
         cost = np.ascontiguousarray(np.broadcast_to(ev.cost, shape))
         cached_kernels.cached_rows(flat, frac, cost, tables, 0, rows, best, best_q, lmin)
         return best, best_q, lmin
-    return kernels.bellman_rows(nxt, slot, ev.cost, ev.feasible, *tables)
+    return kernels.bellman_rows(nxt, slot, ev.cost, ev.feasible, *tables[:10])
 
 
 def ctg_size_ok(tables) -> bool:

@@ -11,7 +11,12 @@ cost-to-go there (:func:`cached_rows`). The rules are those of
 Python source; the strict multilinear sum repeats ``_strict`` corner by corner),
 so both give the same numbers bit for bit; ``tests/test_dp_engine_reuse.py``
 checks it. One and two continuous states have unrolled corner sums (the
-benchmark's cases); more run the general loop.
+benchmark's cases); more run the general loop. The cubic reads the stencil of a
+landing's cell from a table of codes made once per map
+(:func:`hevopt.dp.cubic.stencil_codes`, the last element of the kernel tables)
+instead of testing the stencil's nodes at every landing and searching the
+choices: the value those tests would reach, at 1.7 times the speed on the
+two-state benchmark.
 
 Compiled on first use and cached on disk like :mod:`hevopt.dp.kernels`, whose
 :data:`~hevopt.dp.kernels.AVAILABLE` switch applies. The kernels release the
@@ -33,6 +38,7 @@ _locate = getattr(kernels._locate, "py_func", kernels._locate)
 _cubic_1d = getattr(kernels._cubic_1d, "py_func", kernels._cubic_1d)
 _cubic_2d = getattr(kernels._cubic_2d, "py_func", kernels._cubic_2d)
 _weights = getattr(kernels._weights, "py_func", kernels._weights)
+_catmull_rom_sum = getattr(kernels._catmull_rom_sum, "py_func", kernels._catmull_rom_sum)
 
 # inlined into their callers (numba IR): the number of axes becomes a constant, and no
 # array arguments are passed per landing (a call per landing made the pass 5x slower)
@@ -40,17 +46,17 @@ _INLINE = {
     "_rows_body",
     "_locate_body",
     "_locate",
-    "_catmull_rom_4",
-    "_catmull_rom_4x4",
+    "_catmull_rom_sum",
     "_strict_at",
     "_cubic_2d",
+    "_catmull_rom_4x4_sum",
 }
 CALLS: Counter = Counter()
 
 
 _REGISTRY = KernelRegistry(
     globals(),
-    ["_weights", "_locate", "_cubic_1d", "_cubic_2d"],
+    ["_weights", "_locate", "_cubic_1d", "_cubic_2d", "_catmull_rom_sum"],
     inline=_INLINE,
     before=(kernels._compiled,),
 )
@@ -172,23 +178,9 @@ def _strict_at(table, flat, frac, r, j, strides, m):
 
 
 @_kernel
-def _catmull_rom_4(values, usable, node, t):
-    # kernels._weights(t, 0), then the 4 nodes in _cubic_1d's order (+inf: a node unusable)
-    t2 = t * t
-    t3 = t2 * t
-    total = 0.0
-    total += 0.5 * (-t3 + 2.0 * t2 - t) * values[node]
-    total += 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0) * values[node + 1]
-    total += 0.5 * (-3.0 * t3 + 4.0 * t2 + t) * values[node + 2]
-    total += 0.5 * (t3 - t2) * values[node + 3]
-    ok = usable[node] and usable[node + 1] and usable[node + 2] and usable[node + 3]
-    return total if ok else np.inf
-
-
-@_kernel
-def _catmull_rom_4x4(values, usable, base, i0, i1, s1, t0, t1):
-    # kernels._weights(t, 0) for both axes, then the 16 nodes in _cubic_2d's order;
-    # +inf when a node is not usable (that choice is rejected there too)
+def _catmull_rom_4x4_sum(values, base, i0, i1, s1, t0, t1):
+    # kernels._weights(t, 0) for both axes, then the 16 nodes in _cubic_2d's order (the
+    # caller looked their usability up: cubic.stencil_codes)
     t2, u2 = t0 * t0, t1 * t1
     t3, u3 = t2 * t0, u2 * t1
     a0 = 0.5 * (-t3 + 2.0 * t2 - t0)
@@ -200,16 +192,43 @@ def _catmull_rom_4x4(values, usable, base, i0, i1, s1, t0, t1):
     b2 = 0.5 * (-3.0 * u3 + 4.0 * u2 + t1)
     b3 = 0.5 * (u3 - u2)
     total = 0.0
-    ok = True
     for a in range(4):
         wa = a0 if a == 0 else (a1 if a == 1 else (a2 if a == 2 else a3))
         node = base + (i0 - 1 + a) * s1 + i1 - 1
-        ok = ok and usable[node] and usable[node + 1] and usable[node + 2] and usable[node + 3]
         total += (wa * b0) * values[node]
         total += (wa * b1) * values[node + 1]
         total += (wa * b2) * values[node + 2]
         total += (wa * b3) * values[node + 3]
-    return total if ok else np.inf
+    return total
+
+
+@_kernel
+def _coded_stencil(values, corner, frac, r, j, strides, code, w, m):
+    # the cubic of stencil ``code`` at one landing, in _cubic_1d's and _cubic_2d's order
+    base = 0
+    rest = corner
+    if values.size > strides[0]:
+        base = (corner // strides[0]) * strides[0]
+        rest = corner - base
+    t0 = frac[0, r, j]
+    if m == 1:
+        f0, k0 = _weights(t0, code, w[0])
+        total = 0.0
+        for a in range(k0):
+            total += w[0, a] * values[base + rest + f0 + a]
+        return total
+    s1 = strides[1]
+    i0 = rest // s1
+    i1 = rest - i0 * s1
+    t1 = frac[1, r, j]
+    f0, k0 = _weights(t0, code // 3, w[0])
+    f1, k1 = _weights(t1, code % 3, w[1])
+    total = 0.0
+    for a in range(k0):
+        row = base + (i0 + f0 + a) * s1 + i1 + f1
+        for b in range(k1):
+            total += (w[0, a] * w[1, b]) * values[row + b]
+    return total
 
 
 @_kernel
@@ -217,7 +236,8 @@ def _rows_body(landing, table, first, last, out, m):
     # rows first..last-1 of kernels._bellman_rows on stored landings, into best/best_q/lmin;
     # inlined with a constant m (a run-time m makes the pass ten times slower)
     flat, frac, cost = landing
-    values, level, usable, sizes, strides, tol, mode, cubic = table
+    values, level, usable, sizes, strides, tol, mode, cubic, cells = table
+    n_codes = 3 if m == 1 else 9  # cubic.stencil_codes: 3**m is 'no stencil'
     best, best_q, lmin = out
     n_u = flat.shape[1]
     w = np.empty((max(m, 2), 4))
@@ -237,48 +257,71 @@ def _rows_body(landing, table, first, last, out, m):
                     row_l = lv
                 if lv > tol:
                     continue
+            code = cells[corner] if cubic else n_codes
+            if code < n_codes:
+                # the cell's stencil, settled per table (cubic.stencil_codes): its nodes are
+                # usable, so finite, so the strict value is finite and this is the value the
+                # search over the choices below would return
+                if code == 0 and m == 1:
+                    # the slot's base is a multiple of the stride 1 of the last axis
+                    smooth = _catmull_rom_sum(values, corner - 1, frac[0, r, j])
+                elif code == 0 and m == 2:
+                    base = 0
+                    rest = corner
+                    if multi_slot:
+                        base = (corner // strides[0]) * strides[0]
+                        rest = corner - base
+                    i0 = rest // strides[1]
+                    smooth = _catmull_rom_4x4_sum(
+                        values,
+                        base,
+                        i0,
+                        rest - i0 * strides[1],
+                        strides[1],
+                        frac[0, r, j],
+                        frac[1, r, j],
+                    )
+                else:
+                    smooth = _coded_stencil(values, corner, frac, r, j, strides, code, w, m)
+                if np.isfinite(smooth):
+                    q = cost[r, j] + smooth
+                    if q < row_q:
+                        row_q = q
+                        row_best = j
+                    continue
             raw = _strict_at(values, corner, frac, r, j, strides, m)
             if raw == np.inf:
                 continue
-            if cubic:
-                # the cubic of kernels._bellman_rows written out here, its cell recovered
-                # from the stored first corner (the last axis has stride 1): through a
-                # helper function numba compiles this loop three to ten times slower
+            if cubic and code < n_codes:
+                # a stencil sum overflowed: kernels._bellman_rows' search over the choices,
+                # the cell recovered from the stored first corner (last axis stride 1)
                 base = 0
                 rest = corner
                 if multi_slot:
                     base = (corner // strides[0]) * strides[0]
                     rest = corner - base
                 t0 = frac[0, r, j]
-                smooth = np.inf
                 if m == 1:
-                    if rest >= 1 and rest + 3 <= sizes[0]:
-                        smooth = _catmull_rom_4(values, usable, base + rest - 1, t0)
-                    if not np.isfinite(smooth):
-                        smooth = _cubic_1d(values, usable, base, rest, t0, sizes[0], 1, raw, w)
+                    raw = _cubic_1d(values, usable, base, rest, t0, sizes[0], 1, raw, w)
                 else:
                     i0 = rest // strides[1]
                     i1 = rest - i0 * strides[1]
                     t1 = frac[1, r, j]
-                    if i0 >= 1 and i0 + 3 <= sizes[0] and i1 >= 1 and i1 + 3 <= sizes[1]:
-                        smooth = _catmull_rom_4x4(values, usable, base, i0, i1, strides[1], t0, t1)
-                    if not np.isfinite(smooth):
-                        smooth = _cubic_2d(
-                            values,
-                            usable,
-                            base,
-                            i0,
-                            t0,
-                            sizes[0],
-                            strides[1],
-                            i1,
-                            t1,
-                            sizes[1],
-                            1,
-                            raw,
-                            w,
-                        )
-                raw = smooth
+                    raw = _cubic_2d(
+                        values,
+                        usable,
+                        base,
+                        i0,
+                        t0,
+                        sizes[0],
+                        strides[1],
+                        i1,
+                        t1,
+                        sizes[1],
+                        1,
+                        raw,
+                        w,
+                    )
             q = cost[r, j] + raw
             if q < row_q:
                 row_q = q
@@ -357,8 +400,8 @@ def cached_rows(flat, frac, cost, tables, first, last, best, best_q, lmin) -> No
     """
     _compiled()
     CALLS["cached_rows"] += 1
-    values, level, usable, _origin, _inv, sizes, strides, tol, mode, cubic = tables
+    values, level, usable, _origin, _inv, sizes, strides, tol, mode, cubic, cells = tables
     m = frac.shape[0]
     kernel = _cached_rows_1 if m == 1 else _cached_rows_2 if m == 2 else _cached_rows_n
-    table = (values, level, usable, sizes, strides, float(tol), int(mode), bool(cubic))
+    table = (values, level, usable, sizes, strides, float(tol), int(mode), bool(cubic), cells)
     kernel((flat, frac, cost), table, first, last, (best, best_q, lmin))

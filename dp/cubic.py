@@ -38,6 +38,53 @@ def _stencil_variant(t: np.ndarray, choice: int) -> tuple[int, list[np.ndarray]]
     ]
 
 
+def stencil_codes(usable: np.ndarray) -> np.ndarray:
+    """The stencil :func:`catmull_rom` takes in each cell, by the cell's first node.
+
+    Which variant of :func:`_stencil_variant` an axis takes depends only on which
+    nodes around the cell are usable, not on where in the cell a point lies, so
+    it can be settled once per table: ``code = c_1 * 3**(m-1) + ... + c_m`` for
+    the first choice in :func:`catmull_rom`'s order whose nodes all lie in the
+    grid and are usable, ``3**m`` where none is (the linear value is kept).
+
+    Parameters
+    ----------
+    usable : numpy.ndarray of bool
+        ``(slots, n_1, ..., n_m)``: nodes the cubic may use.
+
+    Returns
+    -------
+    numpy.ndarray of int8
+        Same shape; meaningful at the first node of a cell.
+    """
+    usable = np.asarray(usable, dtype=bool)
+    m = usable.ndim - 1
+    spans = [(first, len(w)) for first, w in (_stencil_variant(np.zeros(1), c) for c in range(3))]
+    # padded with unusable nodes, one before and two after, so that a stencil reaching
+    # past a grid end is refused like one touching an unusable node
+    padded = np.pad(usable, [(0, 0)] + [(1, 2)] * m, constant_values=False)
+    # a stencil is a box of nodes: all usable along the last axis, then along the others
+    boxes = {(): padded}
+    for axis in range(m, 0, -1):
+        n = usable.shape[axis]
+        grown = {}
+        for key, table in boxes.items():
+            for c, (first, length) in enumerate(spans):
+                window = [slice(None)] * (m + 1)
+                run = None
+                for o in range(length):
+                    window[axis] = slice(1 + first + o, 1 + first + o + n)
+                    run = table[tuple(window)] if run is None else run & table[tuple(window)]
+                grown[(c, *key)] = run
+        boxes = grown
+    none = 3**m
+    codes = np.full(usable.shape, none, dtype=np.int8)
+    # the first choice in catmull_rom's order wins: assign from the last to the first
+    for code, choice in reversed(list(enumerate(itertools.product(range(3), repeat=m)))):
+        codes[boxes[choice]] = code
+    return codes
+
+
 def _is_regular(grid: np.ndarray) -> bool:
     step = (grid[-1] - grid[0]) / (grid.size - 1)
     return bool(np.all(np.abs(np.diff(grid) - step) <= 1e-12 * step))

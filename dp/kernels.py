@@ -102,6 +102,21 @@ def _weights(t, choice, out):
 
 
 @_kernel
+def _catmull_rom_sum(values, node, t):
+    # _weights(t, 0) and the sum over the 4 nodes from ``node`` in _cubic_1d's order, for
+    # callers that know the nodes usable (inlined by the passes of cached_kernels and
+    # line_pass)
+    t2 = t * t
+    t3 = t2 * t
+    total = 0.0
+    total += 0.5 * (-t3 + 2.0 * t2 - t) * values[node]
+    total += 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0) * values[node + 1]
+    total += 0.5 * (-3.0 * t3 + 4.0 * t2 + t) * values[node + 2]
+    total += 0.5 * (t3 - t2) * values[node + 3]
+    return total
+
+
+@_kernel
 def _cubic_1d(table, usable, base, i0, t0, n0, s1, linear, w):
     # cubic.catmull_rom at one point of a 1-D table (choices 0, 1, 2 in order)
     for c0 in range(3):

@@ -32,12 +32,14 @@ CALLS: Counter = Counter()
 # costs 50 us to 0.3 ms on a shared 2-core machine, so two threads lost on the
 # 2001 x 101 benchmark (a 0.6 ms pass) and won 10 to 25 % at 4001 x 201
 THREADED_MIN_POINTS = 2**18
+CUBIC_POINT_WEIGHT = 4
 
 # the helpers are kernels.py's, compiled here from their Python source by the project's
 # registry on first use
 _locate = getattr(kernels._locate, "py_func", kernels._locate)
 _weights = getattr(kernels._weights, "py_func", kernels._weights)
 _cubic_1d = getattr(kernels._cubic_1d, "py_func", kernels._cubic_1d)
+_catmull_rom_sum = getattr(kernels._catmull_rom_sum, "py_func", kernels._catmull_rom_sum)
 _line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
 # and line_kernels.py's crossing rules, shared with the candidate searches there
 _crossing = getattr(line_kernels._crossing, "py_func", line_kernels._crossing)
@@ -46,24 +48,17 @@ _keep_crossing = getattr(line_kernels._keep_crossing, "py_func", line_kernels._k
 _extreme_point = getattr(line_kernels._extreme_point, "py_func", line_kernels._extreme_point)
 _REGISTRY = KernelRegistry(
     globals(),
-    ["_locate", "_weights", "_cubic_1d", "_line_interior", *line_kernels.CROSSING_RULES],
+    [
+        "_locate",
+        "_weights",
+        "_cubic_1d",
+        "_catmull_rom_sum",
+        "_line_interior",
+        *line_kernels.CROSSING_RULES,
+    ],
     inline={"_locate", "_line_interior", "_catmull_rom_sum", *line_kernels.CROSSING_RULES},
     before=(kernels._compiled,),
 )
-
-
-@_REGISTRY.kernel
-def _catmull_rom_sum(values, node, t):
-    # cached_kernels._catmull_rom_4 without its test of the nodes (the caller looked it up):
-    # kernels._weights(t, 0) and the sum over the 4 nodes in _cubic_1d's order
-    t2 = t * t
-    t3 = t2 * t
-    total = 0.0
-    total += 0.5 * (-t3 + 2.0 * t2 - t) * values[node]
-    total += 0.5 * (3.0 * t3 - 5.0 * t2 + 2.0) * values[node + 1]
-    total += 0.5 * (-3.0 * t3 + 4.0 * t2 + t) * values[node + 2]
-    total += 0.5 * (t3 - t2) * values[node + 3]
-    return total
 
 
 @_REGISTRY.kernel
@@ -254,7 +249,8 @@ def line_rows(landing, table, rule, first, last, out, threads: int = 1, lines=No
         and minimum per row (valid on rows without a slow landing).
     threads : int
         Threads over row chunks (rows are independent, so the split does not
-        change a number); one below :data:`THREADED_MIN_POINTS` pairs.
+        change a number); one below :data:`THREADED_MIN_POINTS` pairs (a cubic
+        pair counts :data:`CUBIC_POINT_WEIGHT`).
     lines : tuple, optional
         ``(raw, status, grid_first, grid_last)``: also write the status codes of
         :func:`status_line_candidates` into ``status`` (int8, ``(rows, n_u)``),
@@ -274,5 +270,7 @@ def line_rows(landing, table, rule, first, last, out, threads: int = 1, lines=No
         _line_rows(landing, table, rule, first + a, first + b, out, lines)
 
     n_rows = last - first
-    threads = threads if n_rows * landing[0].shape[1] >= THREADED_MIN_POINTS else 1
+    # a cubic landing costs about three linear ones (the stencil): threads pay sooner
+    weight = CUBIC_POINT_WEIGHT if rule[-1] else 1
+    threads = threads if weight * n_rows * landing[0].shape[1] >= THREADED_MIN_POINTS else 1
     CALLS["line_rows_chunks"] += reuse.run_chunks(chunk, n_rows, threads)

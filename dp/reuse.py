@@ -159,12 +159,20 @@ def kernel_threads(requested: int) -> int:
     return int(requested) if int(requested) > 0 else _CORES
 
 
-def run_chunks(function, n_rows: int, threads: int) -> int:
-    """``function(first, last)`` over ``threads`` contiguous row chunks (GIL released).
+PIECES_PER_THREAD = 8  # interleaved row pieces: the work per row is uneven (feasible regions)
 
-    The calling thread runs the first chunk itself (one hand-off fewer: waking a
-    worker costs tens of microseconds). Returns the number of chunks run (one
-    when there are fewer than two rows per thread).
+
+def run_chunks(function, n_rows: int, threads: int) -> int:
+    """``function(first, last)`` over row pieces shared by ``threads`` threads (GIL released).
+
+    The rows are cut into :data:`PIECES_PER_THREAD` pieces per thread, dealt out in
+    turn (thread ``t`` runs pieces ``t, t + threads, ...``): the work of a row
+    depends on how many of its landings are feasible, which is uneven along the
+    rows (a feasible region), and contiguous halves left one thread waiting for the
+    other. Rows are independent, so the split changes no number. The calling
+    thread runs its own pieces (one hand-off fewer: waking a worker costs tens of
+    microseconds). Returns the number of threads used (one when there are fewer
+    than two rows per thread).
     """
     if threads <= 1 or n_rows < 2 * threads:
         function(0, n_rows)
@@ -172,13 +180,17 @@ def run_chunks(function, n_rows: int, threads: int) -> int:
     workers = threads - 1
     if workers not in _POOLS:
         _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="hevopt-dp-kernel")
-    edges = np.linspace(0, n_rows, threads + 1).astype(int)
-    futures = [
-        _POOLS[workers].submit(function, int(a), int(b))
-        for a, b in zip(edges[1:-1], edges[2:], strict=True)
-    ]
+    pieces = PIECES_PER_THREAD if n_rows >= 2 * threads * PIECES_PER_THREAD else 1
+    edges = np.linspace(0, n_rows, threads * pieces + 1).astype(int).tolist()
+    spans = list(zip(edges[:-1], edges[1:], strict=True))
+
+    def run(thread: int) -> None:
+        for first, last in spans[thread::threads]:
+            function(first, last)
+
+    futures = [_POOLS[workers].submit(run, t) for t in range(1, threads)]
     try:
-        function(int(edges[0]), int(edges[1]))
+        run(0)
     finally:
         for future in futures:
             future.result()

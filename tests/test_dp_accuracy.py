@@ -102,6 +102,32 @@ def test_catmull_rom_two_dimensional_quadratic():
     assert np.max(np.abs(cubic - f(px, py))) < 1e-12
 
 
+@pytest.mark.parametrize("shape", [(2, 12), (2, 9, 7), (1, 3, 4)])
+def test_stencil_codes_are_the_first_usable_choice_of_catmull_rom(shape):
+    import itertools
+
+    from hevopt.dp.cubic import _stencil_variant, stencil_codes
+
+    rng = np.random.default_rng(sum(shape))
+    usable = rng.uniform(size=shape) < 0.75
+    codes = stencil_codes(usable)
+    m = len(shape) - 1
+    spans = [(first, len(w)) for first, w in (_stencil_variant(np.zeros(1), c) for c in range(3))]
+    for node in itertools.product(*map(range, shape)):
+        expected = 3**m  # no stencil of usable nodes inside the grid: the linear value
+        for code, choice in enumerate(itertools.product(range(3), repeat=m)):
+            boxes = [
+                range(i + spans[c][0], i + spans[c][0] + spans[c][1])
+                for i, c in zip(node[1:], choice, strict=True)
+            ]
+            sizes = zip(boxes, shape[1:], strict=True)
+            inside = all(b.start >= 0 and b.stop <= n for b, n in sizes)
+            if inside and all(usable[(node[0], *p)] for p in itertools.product(*boxes)):
+                expected = code
+                break
+        assert codes[node] == expected, node
+
+
 def test_scalar_transfer_meets_the_analytic_optimum_at_201_by_21():
     problem, optimum = _transfer(1000)
     sol = solve(problem, boundary="line", interpolation="cubic", progress=False)

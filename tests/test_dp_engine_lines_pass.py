@@ -125,6 +125,15 @@ def test_run_chunks_covers_the_rows_once_with_the_caller_on_the_first():
     seen.clear()
     assert reuse.run_chunks(record, 3, 2) == 1  # fewer than two rows per thread: one chunk
     assert seen == [(0, 3, True)]
+    seen.clear()
+    # enough rows: pieces dealt out in turn, the caller on every other one of two threads
+    pieces = 2 * reuse.PIECES_PER_THREAD
+    assert reuse.run_chunks(record, 1000, 2) == 2
+    spans = sorted((a, b) for a, b, _ in seen)
+    assert len(spans) == pieces and spans[0][0] == 0 and spans[-1][1] == 1000
+    assert all(b == c for (_, b), (c, _) in zip(spans, spans[1:], strict=False))  # each row once
+    main = {a for a, _, on_main in seen if on_main}
+    assert main == {a for i, (a, _) in enumerate(spans) if i % 2 == 0}
 
 
 def _ratio_nan(a, b):

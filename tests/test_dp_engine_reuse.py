@@ -234,7 +234,7 @@ def test_pass_over_stored_landings_equals_the_block_kernel(m, n_slots, level_set
     # with the level-set tolerance -10 no landing is inside: every row takes the closest miss
     for tol in (tables[7], -10.0) if level_set else (tables[7],):
         tables_tol = (*tables[:7], tol, *tables[8:])
-        expect = kernels.bellman_rows(nxt, slot, cost, feasible, *tables_tol)
+        expect = kernels.bellman_rows(nxt, slot, cost, feasible, *tables_tol[:10])
         best = np.zeros(rows, dtype=np.int64)
         best_q, lmin = np.full(rows, np.inf), np.full(rows, np.inf)
         cached_kernels.cached_rows(flat, frac, cost, tables_tol, 0, rows, best, best_q, lmin)
