@@ -6,9 +6,9 @@ against the analytic optimum, the wall time, the state-control points the
 engine evaluated per second, and the same figures for a straightforward
 implementation measured in the same run (plain numpy: full grid, linear
 interpolation of the cost-to-go with ``+inf`` outside the feasible set, no
-boundary method; the "naive" DP). Problems (minimum effort, exact
-discretisation: the optimal control is a node of the control grid, so the only
-error is the DP's own):
+boundary method; the "naive" DP). The problems are those of
+:mod:`hevopt.dp.analytic` (exact discretisations: the optimal controls are nodes
+of the control grid, so the only error is the DP's own):
 
 ``scalar-line``
     ``x+ = x + u``, cost ``u^2``, ``x_0 = 0``, terminal interval
@@ -25,6 +25,13 @@ error is the DP's own):
     policy forward takes the control from the nearest node (it is the next
     discrete state).
 
+``min-effort``
+    The double integrator ``x+ = x + v + u / 2``, ``v+ = v + u``, ``|u| <= 1``,
+    cost ``|u|``, from rest into a box at distance ``3 (N - 3)`` with ``v = 0``,
+    N = 40; 231 x 21 states, 41 controls. Bang-off-bang optimum on grid nodes,
+    ``J* = 6``: linear interpolation finds it exactly, the cubic overshoots at
+    the kinks of this cost-to-go. Level set, both forward modes.
+
 ``scalar-line 2001x101`` and ``scalar-levelset 2001x101``
     ``scalar-line`` on a 2001 x 101 grid, N = 200 stages, with the boundary
     lines and with the level set: throughput cases (2e5 pairs per stage, so that
@@ -33,9 +40,10 @@ error is the DP's own):
 
 Each engine case runs with both cost-to-go interpolations
 (``DPOptions.interpolation``: ``linear``, the default and DPM's rule, and ``cubic``);
-the two-state cases with the tail refinement (``DPOptions.refine_tail``, 48 stages by
-default, ``--refine-tail 0`` for none). Columns: error of the rollout against the
-analytic optimum, error of the cost-to-go at the initial state, median wall time,
+the two-state-box and discrete-rate cases with the tail refinement
+(``DPOptions.refine_tail``, 48 stages by default, ``--refine-tail 0`` for none).
+Columns: error of the rollout against the analytic optimum, error of the cost-to-go
+at the initial state, median wall time,
 Bellman points per second (``diagnostics["bellman_points"]``: state-control pairs over
 which a Bellman minimum was taken, nodes x controls x stages, the tail refinement's
 included, the line refinement's not), model points per second
@@ -50,7 +58,7 @@ Run::
 
     python benchmarks/bench_dp_engine.py [--repeat 3] [--interpolation cubic,linear]
         [--threads 1] [--kernel-threads 0] [--refine-tail 48] [--numpy] [--reuse-only]
-        [--cases scalar-line,two-state-box,discrete-rate,scalar-line-large,
+        [--cases scalar-line,two-state-box,discrete-rate,min-effort,scalar-line-large,
         scalar-levelset-large]
 
 Figures are medians over ``--repeat`` runs; the machine may be shared, so
@@ -66,73 +74,15 @@ import time
 
 import numpy as np
 
+from hevopt.dp import analytic
 from hevopt.dp.engine import solve
-from hevopt.problem import ContinuousState, Control, DiscreteState, Problem, StageOutput
+from hevopt.problem import Problem
 
-BOX_X = (0.5, 0.6)
-BOX_Y = (-0.3, -0.2)
-
-
-def scalar_line(n_stages=1000, n_x=201, n_u=21) -> tuple[Problem, float]:
-    u_max = 2.0 * 0.5 / n_stages  # the optimum 0.5 / N is the middle node of the upper half
-
-    def model(x, u, w, dt_s):
-        return StageOutput({"x": x["x"] + u["u"]}, u["u"] ** 2)
-
-    problem = Problem(
-        model=model,
-        states=[ContinuousState("x", np.linspace(-0.2, 0.8, n_x))],
-        controls=[Control("u", np.linspace(-u_max, u_max, n_u))],
-        n_stages=n_stages,
-        initial_state={"x": 0.0},
-        terminal_box={"x": BOX_X},
-        name="scalar-line",
-    )
-    return problem, 0.25 / n_stages
-
-
-def two_state_box(n_stages=200, n_x=51, n_u=21) -> tuple[Problem, float]:
-    u_max = 2.0 * 0.5 / n_stages
-
-    def model(x, u, w, dt_s):
-        return StageOutput({"x": x["x"] + u["u"], "y": x["y"] + u["v"]}, u["u"] ** 2 + u["v"] ** 2)
-
-    problem = Problem(
-        model=model,
-        states=[
-            ContinuousState("x", np.linspace(-0.2, 0.8, n_x)),
-            ContinuousState("y", np.linspace(-0.5, 0.5, n_x)),
-        ],
-        controls=[
-            Control("u", np.linspace(-u_max, u_max, n_u)),
-            Control("v", np.linspace(-u_max, u_max, n_u)),
-        ],
-        n_stages=n_stages,
-        initial_state={"x": 0.0, "y": 0.0},
-        terminal_box={"x": BOX_X, "y": BOX_Y},
-        name="two-state-box",
-    )
-    return problem, (0.5**2 + 0.2**2) / n_stages
-
-
-def discrete_rate(n_stages=200, n_x=201, n_u=21, weight=50.0) -> tuple[Problem, float]:
-    u_max = 2.0 * 0.5 / n_stages
-    grid = np.linspace(-u_max, u_max, n_u)
-
-    def model(x, u, w, dt_s):
-        cost = u["u"] ** 2 + weight * (u["u"] - x["u_prev"]) ** 2
-        return StageOutput({"x": x["x"] + u["u"], "u_prev": u["u"] + 0.0 * x["u_prev"]}, cost)
-
-    problem = Problem(
-        model=model,
-        states=[ContinuousState("x", np.linspace(-0.2, 0.8, n_x)), DiscreteState("u_prev", grid)],
-        controls=[Control("u", grid)],
-        n_stages=n_stages,
-        initial_state={"x": 0.0, "u_prev": grid[(n_u - 1) * 3 // 4]},
-        terminal_box={"x": BOX_X},
-        name="discrete-rate",
-    )
-    return problem, 0.25 / n_stages
+# the problems and their optima: hevopt.dp.analytic
+scalar_line = analytic.scalar_transfer
+two_state_box = analytic.two_state_transfer
+discrete_rate = analytic.rate_transfer
+min_effort = analytic.min_effort_double_integrator
 
 
 def straightforward(problem: Problem) -> tuple[float, float, int]:
@@ -231,7 +181,10 @@ def main() -> None:
         "--kernel-threads", type=int, default=0, help="DPOptions.kernel_threads (0: every core)"
     )
     parser.add_argument(
-        "--refine-tail", type=int, default=48, help="DPOptions.refine_tail of the two-state cases"
+        "--refine-tail",
+        type=int,
+        default=48,
+        help="DPOptions.refine_tail of the two-state-box and discrete-rate cases",
     )
     parser.add_argument(
         "--numpy", action="store_true", help="also time the numpy path (compiled=False)"
@@ -243,7 +196,8 @@ def main() -> None:
     )
     parser.add_argument(
         "--cases",
-        default="scalar-line,two-state-box,discrete-rate,scalar-line-large,scalar-levelset-large",
+        default="scalar-line,two-state-box,discrete-rate,min-effort,scalar-line-large,"
+        "scalar-levelset-large",
     )
     args = parser.parse_args()
     wanted = args.cases.split(",")
@@ -256,8 +210,10 @@ def main() -> None:
             "discrete-rate",
             "discrete-rate",
             *discrete_rate(),
-            {"boundary": "line", "nearest_controls": ("u",)},
+            {"boundary": "line", "nearest_controls": ("u",), **tail},
         ),
+        ("min-effort box value", "min-effort", *min_effort(40, 3, 41, 2), {"forward": "value"}),
+        ("min-effort box policy", "min-effort", *min_effort(40, 3, 41, 2), {"forward": "policy"}),
         (
             "scalar-line 2001x101",
             "scalar-line-large",

@@ -30,6 +30,7 @@ stay below it). Results are the same as without reuse, bit for bit
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections import OrderedDict
 from collections.abc import Hashable
@@ -159,20 +160,20 @@ def kernel_threads(requested: int) -> int:
     return int(requested) if int(requested) > 0 else _CORES
 
 
-PIECES_PER_THREAD = 8  # interleaved row pieces: the work per row is uneven (feasible regions)
+PIECES_PER_THREAD = 8  # row pieces per thread, taken in turn: the work per row is uneven
 
 
 def run_chunks(function, n_rows: int, threads: int) -> int:
     """``function(first, last)`` over row pieces shared by ``threads`` threads (GIL released).
 
-    The rows are cut into :data:`PIECES_PER_THREAD` pieces per thread, dealt out in
-    turn (thread ``t`` runs pieces ``t, t + threads, ...``): the work of a row
-    depends on how many of its landings are feasible, which is uneven along the
-    rows (a feasible region), and contiguous halves left one thread waiting for the
-    other. Rows are independent, so the split changes no number. The calling
-    thread runs its own pieces (one hand-off fewer: waking a worker costs tens of
-    microseconds). Returns the number of threads used (one when there are fewer
-    than two rows per thread).
+    The rows are cut into :data:`PIECES_PER_THREAD` pieces per thread and each
+    thread takes the next piece not yet taken until none is left: the work of a
+    row depends on how many of its landings are feasible, which is uneven along
+    the rows (a feasible region), so fixed halves left one thread waiting for
+    the other (a worker also starts later than the caller). Rows are
+    independent, so the split changes no number. The calling thread works too
+    (one hand-off fewer: waking a worker costs tens of microseconds). Returns the
+    number of threads used (one when there are fewer than two rows per thread).
     """
     if threads <= 1 or n_rows < 2 * threads:
         function(0, n_rows)
@@ -183,14 +184,17 @@ def run_chunks(function, n_rows: int, threads: int) -> int:
     pieces = PIECES_PER_THREAD if n_rows >= 2 * threads * PIECES_PER_THREAD else 1
     edges = np.linspace(0, n_rows, threads * pieces + 1).astype(int).tolist()
     spans = list(zip(edges[:-1], edges[1:], strict=True))
+    taken = itertools.count()  # next() is atomic under the GIL: each piece goes to one thread
 
-    def run(thread: int) -> None:
-        for first, last in spans[thread::threads]:
-            function(first, last)
+    def run() -> None:
+        for index in iter(taken.__next__, None):
+            if index >= len(spans):
+                return
+            function(*spans[index])
 
-    futures = [_POOLS[workers].submit(run, t) for t in range(1, threads)]
+    futures = [_POOLS[workers].submit(run) for _ in range(workers)]
     try:
-        run(0)
+        run()
     finally:
         for future in futures:
             future.result()

@@ -1,13 +1,13 @@
 # SPDX-License-Identifier: MIT
 """Accuracy of the generic DP engine against analytic optima.
 
-Minimum-effort transfers ``x+ = x + u``, cost ``u^2``, from 0 into a terminal
-interval or box, with an exact discretisation: the optimal constant control
-``0.5 / N`` is a node of the control grid, so the optimum over the grid is the
-continuous one, ``J* = 0.25 / N`` (Jensen: any other control sequence that
-reaches the interval costs more), and every error is the DP's own. The
-interpolation rules of :func:`hevopt.dp.cubic.catmull_rom` are checked
-against polynomials they must reproduce.
+The problems are those of :mod:`hevopt.dp.analytic`, each with an exact
+discretisation and its optimum derived there: minimum-energy transfers ``x+ = x
++ u``, cost ``u^2``, into a terminal interval or box (``J* = 0.25 / N`` per
+distance 0.5, Jensen), the transfer with a rate penalty on a discrete state, and
+the minimum-effort double integrator with its bang-off-bang optimum. Every error
+is the DP's own. The interpolation rules of :func:`hevopt.dp.cubic.catmull_rom`
+are checked against polynomials they must reproduce.
 """
 
 from __future__ import annotations
@@ -17,54 +17,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hevopt.dp import interp
+from hevopt.dp import analytic, interp
 from hevopt.dp.cubic import catmull_rom
 from hevopt.dp.engine import solve
-from hevopt.problem import ContinuousState, Control, DiscreteState, Problem, StageOutput
+from hevopt.problem import Problem, StageOutput
 
 
 def _transfer(n_stages: int, n_x: int = 201, n_u: int = 21) -> tuple[Problem, float]:
-    """The scalar transfer into [0.5, 0.6]; returns the problem and ``J*``."""
-    u_max = 1.0 / n_stages  # 0.5 / N is the node three quarters up the control grid
-
-    def model(x, u, w, dt_s):
-        return StageOutput({"x": x["x"] + u["u"]}, u["u"] ** 2)
-
-    problem = Problem(
-        model=model,
-        states=[ContinuousState("x", np.linspace(-0.2, 0.8, n_x))],
-        controls=[Control("u", np.linspace(-u_max, u_max, n_u))],
-        n_stages=n_stages,
-        initial_state={"x": 0.0},
-        terminal_box={"x": (0.5, 0.6)},
-        name="transfer",
-    )
-    return problem, 0.25 / n_stages
+    return analytic.scalar_transfer(n_stages, n_x, n_u)
 
 
 def _two_state(n_stages: int, n_x: int, n_u: int) -> tuple[Problem, float]:
-    """Two independent transfers into the box [0.5, 0.6] x [-0.3, -0.2]."""
-    u_max = 1.0 / n_stages
-
-    def model(x, u, w, dt_s):
-        return StageOutput({"x": x["x"] + u["u"], "y": x["y"] + u["v"]}, u["u"] ** 2 + u["v"] ** 2)
-
-    problem = Problem(
-        model=model,
-        states=[
-            ContinuousState("x", np.linspace(-0.2, 0.8, n_x)),
-            ContinuousState("y", np.linspace(-0.5, 0.5, n_x)),
-        ],
-        controls=[
-            Control("u", np.linspace(-u_max, u_max, n_u)),
-            Control("v", np.linspace(-u_max, u_max, n_u)),
-        ],
-        n_stages=n_stages,
-        initial_state={"x": 0.0, "y": 0.0},
-        terminal_box={"x": (0.5, 0.6), "y": (-0.3, -0.2)},
-        name="two-state transfer",
-    )
-    return problem, (0.5**2 + 0.2**2) / n_stages
+    return analytic.two_state_transfer(n_stages, n_x, n_u)
 
 
 def test_catmull_rom_reproduces_quadratics_next_to_infeasible_nodes():
@@ -199,21 +163,7 @@ def test_threads_and_blocks_do_not_change_the_result(rule):
 
 def test_threads_keep_the_boundary_lines():
     # the scalar transfer with the previous control as a discrete state and a rate cost
-    grid = np.linspace(-0.025, 0.025, 11)
-
-    def model(x, u, w, dt_s):
-        cost = u["u"] ** 2 + 5.0 * (u["u"] - x["u_prev"]) ** 2
-        return StageOutput({"x": x["x"] + u["u"], "u_prev": u["u"] + 0.0 * x["u_prev"]}, cost)
-
-    problem = Problem(
-        model=model,
-        states=[ContinuousState("x", np.linspace(-0.2, 0.8, 41)), DiscreteState("u_prev", grid)],
-        controls=[Control("u", grid)],
-        n_stages=40,
-        initial_state={"x": 0.0, "u_prev": 0.0},
-        terminal_box={"x": (0.5, 0.6)},
-        name="rate transfer",
-    )
+    problem, _ = analytic.rate_transfer(40, 41, 11, weight=5.0, u_prev_initial=0.0)
     one = solve(problem, boundary="line", threads=1, progress=False, store_cost_to_go=True)
     many = solve(
         problem,
@@ -313,21 +263,7 @@ def test_two_state_box_at_51_by_51_meets_the_target(forward):
 
 
 def _compiled_cases():
-    rate = np.linspace(-0.05, 0.05, 5)
-
-    def rate_model(x, u, w, dt_s):
-        cost = u["u"] ** 2 + 5.0 * (u["u"] - x["u_prev"]) ** 2
-        return StageOutput({"x": x["x"] + u["u"], "u_prev": u["u"] + 0.0 * x["u_prev"]}, cost)
-
-    discrete = Problem(
-        model=rate_model,
-        states=[ContinuousState("x", np.linspace(-0.2, 0.8, 26)), DiscreteState("u_prev", rate)],
-        controls=[Control("u", rate)],
-        n_stages=15,
-        initial_state={"x": 0.0, "u_prev": 0.0},
-        terminal_box={"x": (0.5, 0.6)},
-        name="rate transfer",
-    )
+    discrete, _ = analytic.rate_transfer(20, 26, 5, weight=5.0, u_prev_initial=0.0)
     return [
         (_two_state(12, 21, 7)[0], "levelset"),
         (_transfer(30, 51, 11)[0], "levelset"),
@@ -391,22 +327,7 @@ def test_tail_refinement_with_a_discrete_state_reaches_the_optimum():
     # discrete state starting at the optimal 0.5 / N: the constant control stays optimal,
     # J* = 0.25 / N; boundary lines per slot, 51 nodes, 100 stages of half a cell
     n = 100
-    grid = np.linspace(-1.0 / n, 1.0 / n, 21)
-
-    def model(x, u, w, dt_s):
-        cost = u["u"] ** 2 + 50.0 * (u["u"] - x["u_prev"]) ** 2
-        return StageOutput({"x": x["x"] + u["u"], "u_prev": u["u"] + 0.0 * x["u_prev"]}, cost)
-
-    problem = Problem(
-        model=model,
-        states=[ContinuousState("x", np.linspace(-0.2, 0.8, 51)), DiscreteState("u_prev", grid)],
-        controls=[Control("u", grid)],
-        n_stages=n,
-        initial_state={"x": 0.0, "u_prev": grid[15]},
-        terminal_box={"x": (0.5, 0.6)},
-        name="rate transfer",
-    )
-    optimum = 0.25 / n
+    problem, optimum = analytic.rate_transfer(n, 51, 21, weight=50.0)
     common = dict(boundary="line", progress=False)
     coarse = solve(problem, **common)
     refined = solve(problem, refine_tail=32, **common)
@@ -415,3 +336,44 @@ def test_tail_refinement_with_a_discrete_state_reaches_the_optimum():
     assert (coarse.cost - optimum) / optimum > 5e-2
     assert abs(refined.cost - optimum) / optimum < 1e-9
     assert np.all(refined.stages["u"] == pytest.approx(0.5 / n, rel=1e-9))
+
+
+BANG_CASES = [(20, 2, 21, 2), (40, 3, 41, 2), (30, 4, 11, 4)]  # stages, peak, controls, x nodes
+
+
+@pytest.mark.parametrize("forward", ["value", "policy"])
+@pytest.mark.parametrize("case", BANG_CASES)
+def test_min_effort_double_integrator_is_bang_off_bang_and_exact(case, forward):
+    # two states, a terminal box and a bang-off-bang optimum J* = 2 peak whose states are
+    # grid nodes: the linear interpolant of the convex cost-to-go lies above it, so the DP
+    # finds the optimum itself, to round-off (1e-12 relative over <= 40 stages)
+    n_stages, peak, n_u, x_nodes = case
+    problem, optimum = analytic.min_effort_double_integrator(n_stages, peak, n_u, x_nodes)
+    sol = solve(problem, interpolation="linear", forward=forward, progress=False)
+    assert sol.success, sol.message
+    assert abs(sol.cost - optimum) <= 1e-12 * optimum
+    u = sol.stages["u"]
+    expected = np.zeros(n_stages)
+    expected[:peak], expected[n_stages - peak :] = 1.0, -1.0
+    np.testing.assert_array_equal(u, expected)
+    # the model's own rollout ends in the terminal box
+    x = v = 0.0
+    for uk in u:
+        x, v = x + v + 0.5 * uk, v + uk
+    (x_low, x_high), (v_low, v_high) = problem.terminal_box["x"], problem.terminal_box["v"]
+    assert x_low <= x <= x_high and v_low <= v <= v_high
+    assert sol.nodes["x"][-1] == pytest.approx(x, abs=1e-12)
+
+
+def test_min_effort_double_integrator_cubic_on_a_kinked_cost_to_go():
+    # the cubic is for smooth costs-to-go: on the coarse control grid the optimal states
+    # are nodes and it is exact too; on the fine one (controls of 0.05 landing between
+    # velocity nodes) its overshoot at the kinks of this L1 cost-to-go costs 1.7e-2
+    # (value forward) and 6.3e-3 (policy), measured: a figure to keep, not a goal
+    problem, optimum = analytic.min_effort_double_integrator(20, 2, 21, 2)
+    assert solve(problem, interpolation="cubic", progress=False).cost == pytest.approx(optimum)
+    problem, optimum = analytic.min_effort_double_integrator(40, 3, 41, 2)
+    for forward, bound in (("value", 3e-2), ("policy", 1.5e-2)):
+        sol = solve(problem, interpolation="cubic", forward=forward, progress=False)
+        assert sol.success, sol.message
+        assert 0.0 <= (sol.cost - optimum) / optimum <= bound  # feasible: never below J*

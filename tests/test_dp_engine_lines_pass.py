@@ -110,7 +110,7 @@ def test_threads_of_the_line_pass_change_no_number(rule, monkeypatch):
     _assert_maps_equal(_maps(problem, interpolation=rule, compiled=False), one)
 
 
-def test_run_chunks_covers_the_rows_once_with_the_caller_on_the_first():
+def test_run_chunks_covers_the_rows_once():
     seen = []
     lock = threading.Lock()
 
@@ -120,20 +120,16 @@ def test_run_chunks_covers_the_rows_once_with_the_caller_on_the_first():
 
     assert reuse.run_chunks(record, 10, 3) == 3
     assert sorted((a, b) for a, b, _ in seen) == [(0, 3), (3, 6), (6, 10)]
-    assert [main for a, _, main in seen if a == 0] == [True]
-    assert [main for a, _, main in seen if a > 0] == [False, False]
     seen.clear()
     assert reuse.run_chunks(record, 3, 2) == 1  # fewer than two rows per thread: one chunk
     assert seen == [(0, 3, True)]
     seen.clear()
-    # enough rows: pieces dealt out in turn, the caller on every other one of two threads
+    # enough rows: pieces taken in turn by the threads, each row once
     pieces = 2 * reuse.PIECES_PER_THREAD
     assert reuse.run_chunks(record, 1000, 2) == 2
     spans = sorted((a, b) for a, b, _ in seen)
     assert len(spans) == pieces and spans[0][0] == 0 and spans[-1][1] == 1000
-    assert all(b == c for (_, b), (c, _) in zip(spans, spans[1:], strict=False))  # each row once
-    main = {a for a, _, on_main in seen if on_main}
-    assert main == {a for i, (a, _) in enumerate(spans) if i % 2 == 0}
+    assert all(b == c for (_, b), (c, _) in zip(spans, spans[1:], strict=False))
 
 
 def _ratio_nan(a, b):
