@@ -59,7 +59,7 @@ Run::
     python benchmarks/bench_dp_engine.py [--repeat 3] [--interpolation cubic,linear]
         [--threads 1] [--kernel-threads 0] [--refine-tail 48] [--numpy] [--reuse-only]
         [--cases scalar-line,two-state-box,discrete-rate,min-effort,scalar-line-large,
-        scalar-levelset-large]
+        scalar-levelset-large] [--json figures.json]
 
 Figures are medians over ``--repeat`` runs; the machine may be shared, so
 compare the two implementations of one run rather than runs of different days.
@@ -69,6 +69,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import statistics
 import time
 
@@ -172,6 +173,17 @@ def measure(problem: Problem, optimum: float, repeat: int, **options) -> dict:
     }
 
 
+def _finite_or_null(value):
+    """``value`` with NaN and infinities as None (strict JSON, readable by any tool)."""
+    if isinstance(value, dict):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite_or_null(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeat", type=int, default=3)
@@ -194,6 +206,7 @@ def main() -> None:
         action="store_true",
         help="skip the runs without reuse of stage evaluations (reuse_evaluations=False)",
     )
+    parser.add_argument("--json", help="also write the figures here (JSON)")
     parser.add_argument(
         "--cases",
         default="scalar-line,two-state-box,discrete-rate,min-effort,scalar-line-large,"
@@ -251,6 +264,7 @@ def main() -> None:
         f"{'pts/s':>9s} | speed ratio{' | numpy s  kernel gain' if args.numpy else ''}"
     )
     naive_runs = {}
+    report = []  # what --json writes: one record per case and interpolation
     for label, _, problem, optimum, options in cases:
         for rule in args.interpolation.split(","):
             common = dict(
@@ -260,11 +274,13 @@ def main() -> None:
                 **options,
             )
             r = measure(problem, optimum, args.repeat, **common)
+            record = {"case": label, "interpolation": rule, "optimum": optimum, **r}
             if args.reuse_only:
                 plain = f"{'-':>10s} {'-':>9s}"
             else:
                 off = measure(problem, optimum, args.repeat, reuse_evaluations=False, **common)
                 plain = f"{off['time_s']:10.2f} {off['bellman_per_s']:9.2e}"
+                record["no_reuse"] = off
             if problem.discrete_states:
                 naive = "        -       -         - |     -"
             else:
@@ -273,10 +289,17 @@ def main() -> None:
                 cost, wall, points = naive_runs[problem.name + str(problem.n_stages)]
                 err = abs(cost - optimum) / optimum
                 naive = f"{err:9.2e} {wall:7.2f} {points / wall:9.2e} | {wall / r['time_s']:5.1f}x"
+                record["straightforward"] = {
+                    "error": err,
+                    "time_s": wall,
+                    "points_per_s": points / wall,
+                }
+                record["speed_ratio"] = wall / r["time_s"]
             extra = ""
             if args.numpy:
                 slow = measure(problem, optimum, args.repeat, compiled=False, **common)
                 extra = f" | {slow['time_s']:8.2f} {slow['time_s'] / r['time_s']:5.1f}x"
+                record["numpy"] = slow
             print(
                 f"{label:24s} {rule:6s} {r['error']:9.2e} {r['j0_error']:+9.1e} "
                 f"{r['time_s']:7.2f} {r['bellman_per_s']:9.2e} {r['model_per_s']:9.2e} "
@@ -284,6 +307,11 @@ def main() -> None:
                 f"{naive}{extra}",
                 flush=True,
             )
+            report.append(record)
+    if args.json:
+        with open(args.json, "w") as f:
+            summary = {"first_calls_s": first_s, "repeat": args.repeat, "runs": report}
+            json.dump(_finite_or_null(summary), f, indent=2)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ from collections import Counter
 import numpy as np
 
 from hevopt.dp import kernels, line_pass
+from hevopt.dp.cubic import stencil_codes
 from hevopt.dp.line_costtogo import LineCostToGo
 
 # landings finished by the general rule (tests check that both branches ran)
@@ -62,9 +63,8 @@ def line_tables(ctg, cubic: bool):
             if smooth:
                 nodes = np.isfinite(ctg.values) & ctg._usable_nodes()  # (slots, n)
                 usable = nodes.reshape(-1)
-                four = np.zeros(nodes.shape, dtype=bool)
-                four[:, 1:-2] = nodes[:, :-3] & nodes[:, 1:-2] & nodes[:, 2:-1] & nodes[:, 3:]
-                usable4 = four.reshape(-1)
+                # the cells whose four-node stencil applies (the cubic's rule, once per map)
+                usable4 = (stencil_codes(nodes) == 0).reshape(-1)
             table = (np.ascontiguousarray(values, dtype=float), usable, usable4)
             rule = (int(n), origin, inv_step, lower, upper, tol, first_in, last_in, smooth)
             tables = (table, rule)
