@@ -37,6 +37,13 @@ BOX_X = (0.5, 0.6)  # the terminal interval of the transfers' first state
 BOX_Y = (-0.3, -0.2)  # and of the second state of the two-state transfer
 
 
+def _check_sizes(name: str, n_stages: int, n_x: int, n_u: int) -> None:
+    # one line naming the argument, not a division by zero or a grid error further on
+    for label, value, least in (("n_stages", n_stages, 1), ("n_x", n_x, 2), ("n_u", n_u, 2)):
+        if int(value) != value or value < least:
+            raise ValueError(f"{name}: {label} must be a whole number >= {least}, got {value!r}")
+
+
 def _transfer_controls(n_stages: int, n_u: int) -> np.ndarray:
     # [-1/N, 1/N]: the optimal 0.5 / N is the node three quarters up when 4 divides n_u - 1
     u_max = 1.0 / n_stages
@@ -50,8 +57,11 @@ def scalar_transfer(n_stages: int = 1000, n_x: int = 201, n_u: int = 21) -> tupl
     control ``0.5 / N`` (Jensen's inequality: any other sequence with the same
     sum costs more, and a longer distance costs more still), so ``J* = 0.25 /
     N``. With ``n_u - 1`` divisible by 4 that control is a node of the grid on
-    ``[-1/N, 1/N]``. States on [-0.2, 0.8].
+    ``[-1/N, 1/N]`` and ``J*`` the optimum over the grid; otherwise ``J*`` is the
+    optimum with continuous controls, a lower bound of the grid's. States on
+    [-0.2, 0.8].
     """
+    _check_sizes("scalar_transfer", n_stages, n_x, n_u)
 
     def model(x, u, w, dt_s):
         return StageOutput({"x": x["x"] + u["u"]}, u["u"] ** 2)
@@ -74,9 +84,11 @@ def two_state_transfer(n_stages: int = 200, n_x: int = 51, n_u: int = 21) -> tup
     The states decouple, so the optimum is the sum of two scalar transfers of
     the distances 0.5 and 0.2: ``J* = (0.5^2 + 0.2^2) / N``, with the constant
     controls ``0.5 / N`` and ``-0.2 / N``, nodes of the grids on ``[-1/N, 1/N]``
-    when ``n_u - 1`` is divisible by 20 (21 controls: nodes 15 and 6). States on
-    [-0.2, 0.8] x [-0.5, 0.5], ``n_x`` nodes each.
+    when ``n_u - 1`` is divisible by 20 (21 controls: nodes 15 and 6; otherwise
+    ``J*`` is the continuous-control optimum, a lower bound of the grid's).
+    States on [-0.2, 0.8] x [-0.5, 0.5], ``n_x`` nodes each.
     """
+    _check_sizes("two_state_transfer", n_stages, n_x, n_u)
 
     def model(x, u, w, dt_s):
         return StageOutput({"x": x["x"] + u["u"], "y": x["y"] + u["v"]}, u["u"] ** 2 + u["v"] ** 2)
@@ -113,6 +125,7 @@ def rate_transfer(
     :func:`scalar_transfer`. With another ``u_prev_initial`` the optimum is not
     known in closed form (``nan`` is returned in its place).
     """
+    _check_sizes("rate_transfer", n_stages, n_x, n_u)
     grid = _transfer_controls(n_stages, n_u)
 
     def model(x, u, w, dt_s):
@@ -164,6 +177,7 @@ def min_effort_double_integrator(
     multilinear interpolant of a convex function lies above it, so linear
     interpolation finds this optimum exactly.
     """
+    _check_sizes("min_effort_double_integrator", n_stages, 2, n_u)
     if x_nodes_per_unit % 2 or n_u % 2 == 0 or not 0 < 2 * peak <= n_stages:
         raise ValueError(
             "min_effort_double_integrator: x_nodes_per_unit must be even, n_u odd and "

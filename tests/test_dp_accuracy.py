@@ -377,3 +377,17 @@ def test_min_effort_double_integrator_cubic_on_a_kinked_cost_to_go():
         sol = solve(problem, interpolation="cubic", forward=forward, progress=False)
         assert sol.success, sol.message
         assert 0.0 <= (sol.cost - optimum) / optimum <= bound  # feasible: never below J*
+
+
+def test_analytic_problems_refuse_bad_sizes_in_one_line():
+    cases = [
+        (analytic.scalar_transfer, (0,), "n_stages"),
+        (analytic.two_state_transfer, (10, 1), "n_x"),
+        (analytic.rate_transfer, (10, 21, 1.5), "n_u"),
+        (analytic.rate_transfer, (10, 21, 7), "4 divides"),  # 0.5 / N not a control node
+        (analytic.min_effort_double_integrator, (20, 2, 20), "n_u odd"),
+        (analytic.min_effort_double_integrator, (20, 11), "2 peak <= n_stages"),
+    ]
+    for function, args, named in cases:
+        with pytest.raises(ValueError, match=named):
+            function(*args)
