@@ -38,6 +38,12 @@ def _stencil_variant(t: np.ndarray, choice: int) -> tuple[int, list[np.ndarray]]
     ]
 
 
+# (first node relative to the cell, node count) of each choice of _stencil_variant
+_STENCIL_SPANS = [
+    (first, len(w)) for first, w in (_stencil_variant(np.zeros(1), c) for c in range(3))
+]
+
+
 def stencil_codes(usable: np.ndarray) -> np.ndarray:
     """The stencil :func:`catmull_rom` takes in each cell, by the cell's first node.
 
@@ -59,10 +65,11 @@ def stencil_codes(usable: np.ndarray) -> np.ndarray:
     """
     usable = np.asarray(usable, dtype=bool)
     m = usable.ndim - 1
-    spans = [(first, len(w)) for first, w in (_stencil_variant(np.zeros(1), c) for c in range(3))]
+    spans = _STENCIL_SPANS
     # padded with unusable nodes, one before and two after, so that a stencil reaching
     # past a grid end is refused like one touching an unusable node
-    padded = np.pad(usable, [(0, 0)] + [(1, 2)] * m, constant_values=False)
+    padded = np.zeros((usable.shape[0], *(n + 3 for n in usable.shape[1:])), dtype=bool)
+    padded[(slice(None), *(slice(1, 1 + n) for n in usable.shape[1:]))] = usable
     # a stencil is a box of nodes: all usable along the last axis, then along the others
     boxes = {(): padded}
     for axis in range(m, 0, -1):
