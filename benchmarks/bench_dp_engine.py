@@ -72,18 +72,13 @@ import dataclasses
 import json
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
 from hevopt.dp import analytic
 from hevopt.dp.engine import solve
 from hevopt.problem import Problem
-
-# the problems and their optima: hevopt.dp.analytic
-scalar_line = analytic.scalar_transfer
-two_state_box = analytic.two_state_transfer
-discrete_rate = analytic.rate_transfer
-min_effort = analytic.min_effort_double_integrator
 
 
 def straightforward(problem: Problem) -> tuple[float, float, int]:
@@ -214,41 +209,48 @@ def main() -> None:
     )
     args = parser.parse_args()
     wanted = args.cases.split(",")
+    # refused at the door, in one line (exit 2), before minutes of runs
+    if args.repeat < 1:
+        parser.error(f"--repeat must be >= 1, got {args.repeat}")
+    if args.refine_tail < 0:
+        parser.error(f"--refine-tail must be >= 0, got {args.refine_tail}")
+    unknown = [r for r in args.interpolation.split(",") if r not in ("linear", "cubic")]
+    if unknown:
+        parser.error(f"--interpolation: unknown rule {unknown[0]!r} (linear, cubic)")
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        parser.error(f"--json: the folder of {args.json} does not exist")
     tail = {"refine_tail": args.refine_tail}
+    box = analytic.two_state_transfer()
+    effort = analytic.min_effort_double_integrator(40, 3, 41, 2)
+    large = analytic.scalar_transfer(n_stages=200, n_x=2001, n_u=101)
     cases = [
-        ("scalar-line", "scalar-line", *scalar_line(), {"boundary": "line"}),
-        ("two-state-box value", "two-state-box", *two_state_box(), {"forward": "value", **tail}),
-        ("two-state-box policy", "two-state-box", *two_state_box(), {"forward": "policy", **tail}),
+        ("scalar-line", "scalar-line", *analytic.scalar_transfer(), {"boundary": "line"}),
+        ("two-state-box value", "two-state-box", *box, {"forward": "value", **tail}),
+        ("two-state-box policy", "two-state-box", *box, {"forward": "policy", **tail}),
         (
             "discrete-rate",
             "discrete-rate",
-            *discrete_rate(),
+            *analytic.rate_transfer(),
             {"boundary": "line", "nearest_controls": ("u",), **tail},
         ),
-        ("min-effort box value", "min-effort", *min_effort(40, 3, 41, 2), {"forward": "value"}),
-        ("min-effort box policy", "min-effort", *min_effort(40, 3, 41, 2), {"forward": "policy"}),
-        (
-            "scalar-line 2001x101",
-            "scalar-line-large",
-            *scalar_line(n_stages=200, n_x=2001, n_u=101),
-            {"boundary": "line"},
-        ),
-        (
-            "scalar-levelset 2001x101",
-            "scalar-levelset-large",
-            *scalar_line(n_stages=200, n_x=2001, n_u=101),
-            {"boundary": "levelset"},
-        ),
+        ("min-effort box value", "min-effort", *effort, {"forward": "value"}),
+        ("min-effort box policy", "min-effort", *effort, {"forward": "policy"}),
+        ("scalar-line 2001x101", "scalar-line-large", *large, {"boundary": "line"}),
+        ("scalar-levelset 2001x101", "scalar-levelset-large", *large, {"boundary": "levelset"}),
     ]
+    unknown = sorted(set(wanted) - {c[1] for c in cases})
+    if unknown:
+        known = ", ".join(dict.fromkeys(c[1] for c in cases))
+        parser.error(f"--cases: unknown case {unknown[0]!r} (known: {known})")
     cases = [c for c in cases if c[1] in wanted]
     # the compiled kernels are built (or loaded from numba's cache) at their first call:
     # pay that here, on tiny problems, and report it, so the timings below are steady
     start = time.perf_counter()
     for problem, options in (
-        (scalar_line(n_stages=3, n_x=11)[0], {"boundary": "line"}),
-        (scalar_line(n_stages=3, n_x=11)[0], {"boundary": "levelset"}),
-        (two_state_box(n_stages=3, n_x=11, n_u=5)[0], {}),
-        (discrete_rate(n_stages=3, n_x=11, n_u=5)[0], {"boundary": "line"}),
+        (analytic.scalar_transfer(n_stages=3, n_x=11)[0], {"boundary": "line"}),
+        (analytic.scalar_transfer(n_stages=3, n_x=11)[0], {"boundary": "levelset"}),
+        (analytic.two_state_transfer(n_stages=3, n_x=11, n_u=5)[0], {}),
+        (analytic.rate_transfer(n_stages=3, n_x=11, n_u=5)[0], {"boundary": "line"}),
     ):
         for rule in ("linear", "cubic"):
             for flag in (False, True):

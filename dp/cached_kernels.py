@@ -50,6 +50,7 @@ _INLINE = {
     "_strict_at",
     "_cubic_2d",
     "_catmull_rom_4x4_sum",
+    "_split_corner",
 }
 CALLS: Counter = Counter()
 
@@ -203,20 +204,25 @@ def _catmull_rom_4x4_sum(values, base, i0, i1, s1, t0, t1):
 
 
 @_kernel
+def _split_corner(corner, strides, multi_slot):
+    # a stored first corner as (start of its slot's table, index within it)
+    if not multi_slot:
+        return 0, corner
+    base = (corner // strides[0]) * strides[0]
+    return base, corner - base
+
+
+@_kernel
 def _coded_stencil(values, corner, frac, r, j, strides, code, w, m):
     # the cubic of stencil ``code`` at one landing, in _cubic_1d's and _cubic_2d's order
-    base = 0
-    rest = corner
-    if values.size > strides[0]:
-        base = (corner // strides[0]) * strides[0]
-        rest = corner - base
     t0 = frac[0, r, j]
-    if m == 1:
+    if m == 1:  # the last axis has stride 1: the nodes follow the corner
         f0, k0 = _weights(t0, code, w[0])
         total = 0.0
         for a in range(k0):
-            total += w[0, a] * values[base + rest + f0 + a]
+            total += w[0, a] * values[corner + f0 + a]
         return total
+    base, rest = _split_corner(corner, strides, values.size > strides[0])
     s1 = strides[1]
     i0 = rest // s1
     i1 = rest - i0 * s1
@@ -236,7 +242,7 @@ def _rows_body(landing, table, first, last, out, m):
     # rows first..last-1 of kernels._bellman_rows on stored landings, into best/best_q/lmin;
     # inlined with a constant m (a run-time m makes the pass ten times slower)
     flat, frac, cost = landing
-    values, level, usable, sizes, strides, tol, mode, cubic, cells = table
+    values, level, usable, sizes, strides, tol, mode, cubic, codes = table
     n_codes = 3 if m == 1 else 9  # cubic.stencil_codes: 3**m is 'no stencil'
     best, best_q, lmin = out
     n_u = flat.shape[1]
@@ -257,7 +263,7 @@ def _rows_body(landing, table, first, last, out, m):
                     row_l = lv
                 if lv > tol:
                     continue
-            code = cells[corner] if cubic else n_codes
+            code = codes[corner] if cubic else n_codes
             if code < n_codes:
                 # the cell's stencil, settled per table (cubic.stencil_codes): its nodes are
                 # usable, so finite, so the strict value is finite and this is the value the
@@ -266,11 +272,7 @@ def _rows_body(landing, table, first, last, out, m):
                     # the slot's base is a multiple of the stride 1 of the last axis
                     smooth = _catmull_rom_sum(values, corner - 1, frac[0, r, j])
                 elif code == 0 and m == 2:
-                    base = 0
-                    rest = corner
-                    if multi_slot:
-                        base = (corner // strides[0]) * strides[0]
-                        rest = corner - base
+                    base, rest = _split_corner(corner, strides, multi_slot)
                     i0 = rest // strides[1]
                     smooth = _catmull_rom_4x4_sum(
                         values,
@@ -295,11 +297,7 @@ def _rows_body(landing, table, first, last, out, m):
             if cubic and code < n_codes:
                 # a stencil sum overflowed: kernels._bellman_rows' search over the choices,
                 # the cell recovered from the stored first corner (last axis stride 1)
-                base = 0
-                rest = corner
-                if multi_slot:
-                    base = (corner // strides[0]) * strides[0]
-                    rest = corner - base
+                base, rest = _split_corner(corner, strides, multi_slot)
                 t0 = frac[0, r, j]
                 if m == 1:
                     raw = _cubic_1d(values, usable, base, rest, t0, sizes[0], 1, raw, w)
@@ -400,8 +398,8 @@ def cached_rows(flat, frac, cost, tables, first, last, best, best_q, lmin) -> No
     """
     _compiled()
     CALLS["cached_rows"] += 1
-    values, level, usable, _origin, _inv, sizes, strides, tol, mode, cubic, cells = tables
+    values, level, usable, _origin, _inv, sizes, strides, tol, mode, cubic, codes = tables
     m = frac.shape[0]
     kernel = _cached_rows_1 if m == 1 else _cached_rows_2 if m == 2 else _cached_rows_n
-    table = (values, level, usable, sizes, strides, float(tol), int(mode), bool(cubic), cells)
+    table = (values, level, usable, sizes, strides, float(tol), int(mode), bool(cubic), codes)
     kernel((flat, frac, cost), table, first, last, (best, best_q, lmin))

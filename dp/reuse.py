@@ -187,10 +187,10 @@ def run_chunks(function, n_rows: int, threads: int) -> int:
     taken = itertools.count()  # next() is atomic under the GIL: each piece goes to one thread
 
     def run() -> None:
-        for index in iter(taken.__next__, None):
-            if index >= len(spans):
-                return
+        index = next(taken)
+        while index < len(spans):
             function(*spans[index])
+            index = next(taken)
 
     futures = [_POOLS[workers].submit(run) for _ in range(workers)]
     try:
