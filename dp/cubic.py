@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hevopt.dp.grids import grid_steps
 from hevopt.dp.interp import _strides, locate, multilinear
 
 
@@ -93,8 +94,7 @@ def stencil_codes(usable: np.ndarray) -> np.ndarray:
 
 
 def _is_regular(grid: np.ndarray) -> bool:
-    step = (grid[-1] - grid[0]) / (grid.size - 1)
-    return bool(np.all(np.abs(np.diff(grid) - step) <= 1e-12 * step))
+    return grid_steps(grid)[1]
 
 
 def catmull_rom(

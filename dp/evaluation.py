@@ -44,6 +44,20 @@ class StageEval:
     shape: tuple
 
 
+def read_only(array: np.ndarray, shape) -> np.ndarray:
+    """``np.broadcast_to(array, shape)``, made directly when ``array`` is already full.
+
+    A read-only view either way, so the compiled kernels see one array type, at a
+    tenth of ``broadcast_to``'s cost where nothing is broadcast (which counts on
+    the small blocks of line searches and forward steps).
+    """
+    if array.shape != shape:
+        return np.broadcast_to(array, shape)
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
 def _point_text(values: Mapping[str, np.ndarray], shape, index) -> str:
     parts = []
     for name, value in values.items():
@@ -89,7 +103,12 @@ def evaluate_stage(
         NaN where it matters, a missing next state, or a discrete next state that
         is not a node.
     """
-    shape = np.broadcast_shapes(*(np.shape(v) for v in (*x.values(), *u.values())))
+    inputs = (*x.values(), *u.values())
+    # np.broadcast takes at most 64 arrays, at a fifth of broadcast_shapes' cost
+    if len(inputs) <= 32:
+        shape = np.broadcast(*inputs).shape
+    else:
+        shape = np.broadcast_shapes(*(np.shape(v) for v in inputs))
     with np.errstate(all="ignore"):
         out = model_k(dict(x), dict(u))
     if not isinstance(out, StageOutput):
@@ -106,30 +125,33 @@ def evaluate_stage(
         )
 
     def full(value) -> np.ndarray:
-        array = np.asarray(value, dtype=float)
-        if array.shape != shape:
-            return np.broadcast_to(array, shape)
-        # already full: a read-only view, as broadcast_to gives (the same array type for
-        # the kernels) at a tenth of its cost
-        view = array.view()
-        view.flags.writeable = False
-        return view
+        return read_only(np.asarray(value, dtype=float), shape)
 
-    feasible = np.ones(shape, dtype=bool)
+    feasible = None  # a fresh boolean array from the first condition on (updated in place)
     for name, margin in out.margins.items():
         margin = full(margin)
         nan = np.isnan(margin)
         if nan.any():
             fail(f"NaN in margin {name!r}", nan)
-        feasible &= margin >= -margin_tol
+        if feasible is None:
+            feasible = margin >= -margin_tol
+        else:
+            feasible &= margin >= -margin_tol
     if out.infeasible is not None:
-        feasible &= ~np.broadcast_to(np.asarray(out.infeasible, dtype=bool), shape)
+        allowed = ~np.broadcast_to(np.asarray(out.infeasible, dtype=bool), shape)
+        feasible = allowed if feasible is None else feasible & allowed
     cost = full(out.cost)
     finite = np.isfinite(cost)
-    if not finite.all():
-        bad = feasible & (np.isnan(cost) | (cost == -np.inf))
+    all_finite = finite.all()
+    if not all_finite:
+        bad = np.isnan(cost) | (cost == -np.inf)
+        if feasible is not None:
+            bad &= feasible
         if bad.any():
             fail("a NaN or -inf stage cost", bad)
+    if feasible is None:
+        feasible = finite  # no margin: the finite costs (a fresh array)
+    elif not all_finite:
         feasible &= finite
     next_cont, next_raw = [], []
     for s, grid, step in zip(space.continuous, space.grids, space.steps, strict=True):

@@ -9,6 +9,30 @@ import numpy as np
 
 from hevopt.problem import Problem
 
+# (grid, steps) by id of a read-only grid: every stage's map shares the state grid, so its
+# steps are measured once, not per stage (the grid is kept so that its id stays unique;
+# read-only, it cannot change under the entry: the problem API freezes its grids)
+_STEPS: dict[int, tuple] = {}
+
+
+def grid_steps(grid: np.ndarray) -> tuple[float, bool, float]:
+    """``(mean_step, regular, min_step)`` of a grid of two nodes or more.
+
+    ``regular``: every step within 1e-12 of the mean step (relative), the
+    condition of the engine's index-arithmetic interpolation and of its cubic.
+    """
+    known = _STEPS.get(id(grid))
+    if known is not None and known[0] is grid:
+        return known[1]
+    diff = np.diff(grid)
+    step = (grid[-1] - grid[0]) / (grid.size - 1)
+    steps = (step, bool(np.all(np.abs(diff - step) <= 1e-12 * step)), float(np.min(diff)))
+    if not grid.flags.writeable:
+        if len(_STEPS) > 64:
+            _STEPS.clear()  # grids of finished solves
+        _STEPS[id(grid)] = (grid, steps)
+    return steps
+
 
 class StateSpace:
     """The state grid of a problem: continuous grids and discrete slots.

@@ -6,35 +6,19 @@ The rule is described in :mod:`hevopt.dp.boundary` (``line`` and ``holes``).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from hevopt.dp import interp, kernels, line_kernels
 from hevopt.dp.costtogo import CostToGo
-from hevopt.dp.cubic import _is_regular, catmull_rom
+from hevopt.dp.cubic import catmull_rom
+from hevopt.dp.evaluation import read_only
+from hevopt.dp.grids import grid_steps
 
 # smaller blocks stay in numpy, where the kernel's gain is below its call overhead (measured:
 # 5 us against 12 us at 2 x 21 landings, the lines of a stage)
 KERNEL_MIN_LANDINGS = 16
-
-
-# (grid, step, regular) by id of a read-only grid: every stage's map shares the state grid,
-# so its regularity is checked once, not per stage (the grid is kept: its id stays unique;
-# read-only: it cannot change under the entry; the problem API freezes its grids)
-_REGULAR: dict[int, tuple] = {}
-
-
-def _regular_step(grid: np.ndarray) -> tuple[float, bool]:
-    """The mean step of a grid and whether every step is within 1e-12 of it."""
-    known = _REGULAR.get(id(grid))
-    if known is not None and known[0] is grid:
-        return known[1], known[2]
-    step = (grid[-1] - grid[0]) / (grid.size - 1)
-    regular = bool(np.all(np.abs(np.diff(grid) - step) <= 1e-12 * step))
-    if not grid.flags.writeable:
-        if len(_REGULAR) > 64:
-            _REGULAR.clear()  # grids of finished solves
-        _REGULAR[id(grid)] = (grid, step, regular)
-    return step, regular
 
 
 class LineCostToGo(CostToGo):
@@ -137,7 +121,7 @@ class LineCostToGo(CostToGo):
         slow = inside & ((j < first_in) | (j >= last_in) | ~np.isfinite(out))
         out[~inside | slow] = np.inf
         if slow.any():
-            out[slow] = self._landing_general(y[slow], np.broadcast_to(slot, y.shape)[slow])
+            out[slow] = self._landing_general(y[slow], read_only(slot, y.shape)[slow])
         return out
 
     def _general_rule(self):
@@ -178,12 +162,12 @@ class LineCostToGo(CostToGo):
         """
         if "_kernel_arguments" not in self.__dict__:
             grid = self.grids[0]
-            step, regular = _regular_step(grid)
-            common = np.all(self.lower == self.lower[0]) and np.all(self.upper == self.upper[0])
-            lines = np.isfinite(self.lower[0]) and np.isfinite(self.upper[0])
+            step, regular, _ = grid_steps(grid)
+            lower, upper = self.lower, self.upper
+            common = lower.size == 1 or (np.all(lower == lower[0]) and np.all(upper == upper[0]))
+            lower, upper = float(lower[0]), float(upper[0])
             arguments = None
-            if common and regular and lines:
-                lower, upper = float(self.lower[0]), float(self.upper[0])
+            if common and regular and math.isfinite(lower) and math.isfinite(upper):
                 arguments = (
                     self.values.reshape(-1),
                     grid.size,
@@ -201,10 +185,10 @@ class LineCostToGo(CostToGo):
     def _landing_compiled(self, y, slot, arguments):
         # the same rule by the kernel of hevopt.dp.kernels (one pass, no temporaries)
         out, slow = kernels.line_landing(
-            y, np.broadcast_to(slot.astype(np.int64, copy=False), y.shape), *arguments
+            y, read_only(slot.astype(np.int64, copy=False), y.shape), *arguments
         )
         if slow.any():
-            out[slow] = self._landing_general(y[slow], np.broadcast_to(slot, y.shape)[slow])
+            out[slow] = self._landing_general(y[slow], read_only(slot, y.shape)[slow])
         return out
 
     def smooth_landing(self, points, slot):
@@ -223,8 +207,8 @@ class LineCostToGo(CostToGo):
             return catmull_rom(self.values, self.grids, [y], slot, self._usable_nodes(), linear)
         linear = np.asarray(linear, dtype=float)
         shape = linear.shape
-        y = np.broadcast_to(np.asarray(y, dtype=float), shape).reshape(-1)
-        slot = np.broadcast_to(np.asarray(slot, dtype=np.int64), shape).reshape(-1)
+        y = read_only(np.asarray(y, dtype=float), shape).reshape(-1)
+        slot = read_only(np.asarray(slot, dtype=np.int64), shape).reshape(-1)
         out = line_kernels.cubic_points(y, slot, linear.reshape(-1), *tables)
         return out.reshape(shape)
 
@@ -233,8 +217,8 @@ class LineCostToGo(CostToGo):
         if "_cubic" not in self.__dict__:
             grid = self.grids[0]
             tables = None
-            if grid.size >= 3 and _is_regular(grid):
-                step = (grid[-1] - grid[0]) / (grid.size - 1)
+            step, regular, _ = grid_steps(grid)
+            if grid.size >= 3 and regular:
                 usable = (np.isfinite(self.values) & self._usable_nodes()).reshape(-1)
                 multi = self.values.shape[0] > 1
                 rule = (int(grid.size), float(grid[0]), float(1.0 / step), multi)
@@ -245,7 +229,7 @@ class LineCostToGo(CostToGo):
     def _smooth_valid(self):
         # nodes between the lines: a cell that a line cuts keeps the line rule
         grid = self.grids[0][None, :]
-        slack = 1e-9 * float(np.min(np.diff(self.grids[0])))  # a line on a node keeps it
+        slack = 1e-9 * grid_steps(self.grids[0])[2]  # a line on a node keeps it
         with np.errstate(invalid="ignore"):
             inside = (grid >= self.lower[:, None] - slack) & (grid <= self.upper[:, None] + slack)
         return inside.reshape(self.values.shape) & np.isfinite(self.values)

@@ -37,6 +37,7 @@ import numpy as np
 
 from hevopt.dp import kernels, line_pass
 from hevopt.dp.cubic import stencil_codes
+from hevopt.dp.evaluation import read_only
 from hevopt.dp.line_costtogo import LineCostToGo
 
 # landings finished by the general rule (tests check that both branches ran)
@@ -70,19 +71,6 @@ def line_tables(ctg, cubic: bool):
             tables = (table, rule)
         ctg.__dict__[key] = tables
     return ctg.__dict__[key]
-
-
-def _read_only(array: np.ndarray, shape) -> np.ndarray:
-    """``np.broadcast_to(array, shape)``, a read-only view of a full array made directly.
-
-    The same array type for the kernels either way, at a fraction of
-    ``broadcast_to``'s cost (which counts on the small stages).
-    """
-    if array.shape != shape:
-        return np.broadcast_to(array, shape)
-    view = array.view()
-    view.flags.writeable = False
-    return view
 
 
 def line_minimum(ev, next_ctg: LineCostToGo, tables, threads: int = 1, search=None):
@@ -125,9 +113,9 @@ def line_minimum(ev, next_ctg: LineCostToGo, tables, threads: int = 1, search=No
     shape = ev.shape
     rows, n_u = shape
     y = ev.next_cont[0]
-    slot = _read_only(np.asarray(ev.next_slot, dtype=np.int64), shape)
-    cost = _read_only(ev.cost, shape)
-    feasible = _read_only(ev.feasible, shape)
+    slot = read_only(np.asarray(ev.next_slot, dtype=np.int64), shape)
+    cost = read_only(ev.cost, shape)
+    feasible = read_only(ev.feasible, shape)
     q = np.empty(shape)
     slow = np.zeros(shape, dtype=bool)
     row_slow = np.zeros(rows, dtype=bool)
@@ -141,7 +129,7 @@ def line_minimum(ev, next_ctg: LineCostToGo, tables, threads: int = 1, search=No
         search = None  # the search's tolerance is not the map's: slot_line_candidates
     if search is not None:
         grid = search[0]
-        raw = _read_only(ev.next_raw[0], shape)
+        raw = read_only(ev.next_raw[0], shape)
         status = np.empty(shape, dtype=np.int8)
         lines = (raw, status, float(grid[0]), float(grid[-1]))
     line_pass.line_rows((y, slot, feasible, cost), table, rule, 0, rows, out, threads, lines)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hevopt.dp import boundary as bnd
-from hevopt.dp.evaluation import StageInfo, evaluate_stage
+from hevopt.dp.evaluation import StageInfo, evaluate_stage, read_only
 from hevopt.dp.grids import ControlGrid, StateSpace
 from hevopt.dp.options import DPOptions
 from hevopt.problem import StageOutput
@@ -327,7 +327,7 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
             state = {n: v[where] for n, v in slot_x.items()}
             state[name] = xv[where]
             ev = ctx.evaluate(state, {n: v[where] for n, v in u_sel.items()})
-            slot = np.broadcast_to(ev.next_slot, where.shape)
+            slot = read_only(ev.next_slot, where.shape)
             if expected_slot is None:
                 expected_slot = np.zeros(xv.shape, dtype=slot.dtype)
                 expected_slot[where] = slot

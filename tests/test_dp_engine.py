@@ -589,12 +589,13 @@ def test_grids_are_read_only_copies_of_the_callers_arrays():
 
 def test_grid_regularity_is_remembered_only_for_read_only_grids():
     # a writeable grid may change between two maps on it: its regularity is checked anew
-    from hevopt.dp import line_costtogo
+    from hevopt.dp import grids
 
     nodes = np.linspace(0.0, 1.0, 5)
-    assert line_costtogo._regular_step(nodes)[1]
+    assert grids.grid_steps(nodes)[1]
     nodes[2] = 0.3
-    assert not line_costtogo._regular_step(nodes)[1]
+    assert not grids.grid_steps(nodes)[1]
+    assert grids.grid_steps(nodes)[2] == pytest.approx(0.05)
     frozen = ContinuousState("x", np.linspace(0.0, 1.0, 5)).grid
-    assert line_costtogo._regular_step(frozen) == line_costtogo._regular_step(frozen)
-    assert line_costtogo._REGULAR[id(frozen)][0] is frozen
+    assert grids.grid_steps(frozen) == grids.grid_steps(frozen)
+    assert grids._STEPS[id(frozen)][0] is frozen
