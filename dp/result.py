@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -27,27 +28,35 @@ def feasible_set_summary(result: BackwardResult) -> dict[str, list[float]]:
     For the boundary-line method the min/max are the boundary lines (over all slots).
     """
     space = result.space
-    summary: dict[str, list[float]] = {"fraction": []}
-    for s in space.continuous:
-        summary[f"{s.name}_min"] = []
-        summary[f"{s.name}_max"] = []
+    maps = result.maps
+    # every stage at once (a per-stage loop of small reductions cost 4 % of a 1000-stage
+    # solve on a 201-node grid); min, max and a mean of booleans are exact, so the numbers
+    # are those of one stage at a time
+    feasible = np.stack([ctg.feasible_nodes() for ctg in maps]).reshape(len(maps), -1, space.n_cont)
+    summary: dict[str, list[float]] = {"fraction": feasible.reshape(len(maps), -1).mean(axis=1)}
+    any_slot = feasible.any(axis=1)  # (stages, continuous nodes)
+    is_line = np.array([isinstance(ctg, bnd.LineCostToGo) for ctg in maps])
+    if is_line.any():
+        lines = [ctg for ctg in maps if isinstance(ctg, bnd.LineCostToGo)]
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: an empty stage
+            lower = np.stack([c.lower for c in lines])
+            upper = np.stack([c.upper for c in lines])
+            line_low = np.where(np.isfinite(lower).any(axis=1), np.nanmin(lower, axis=1), np.nan)
+            line_high = np.where(np.isfinite(upper).any(axis=1), np.nanmax(upper, axis=1), np.nan)
     mesh = np.meshgrid(*space.grids, indexing="ij")
-    for ctg in result.maps:
-        feasible = ctg.feasible_nodes()
-        summary["fraction"].append(float(feasible.mean()))
-        any_slot = feasible.any(axis=0)
-        for s, x in zip(space.continuous, mesh, strict=True):
-            if isinstance(ctg, bnd.LineCostToGo):
-                with np.errstate(invalid="ignore"):
-                    low = np.nanmin(ctg.lower) if np.isfinite(ctg.lower).any() else np.nan
-                    high = np.nanmax(ctg.upper) if np.isfinite(ctg.upper).any() else np.nan
-            elif any_slot.any():
-                low, high = float(x[any_slot].min()), float(x[any_slot].max())
-            else:
-                low = high = np.nan
-            summary[f"{s.name}_min"].append(float(low))
-            summary[f"{s.name}_max"].append(float(high))
-    return summary
+    empty = ~any_slot.any(axis=1)
+    for s, x in zip(space.continuous, mesh, strict=True):
+        x = x.reshape(-1)
+        with np.errstate(invalid="ignore"):
+            low = np.where(any_slot, x, np.inf).min(axis=1)
+            high = np.where(any_slot, x, -np.inf).max(axis=1)
+        low[empty] = high[empty] = np.nan
+        if is_line.any():
+            low[is_line], high[is_line] = line_low, line_high
+        summary[f"{s.name}_min"] = low
+        summary[f"{s.name}_max"] = high
+    return {name: [float(v) for v in values] for name, values in summary.items()}
 
 
 def _terminal_tolerances(problem: Problem, space: StateSpace, options: DPOptions):
