@@ -159,10 +159,6 @@ def bellman_stage(
         # the model's outputs of every block: about (2 m + 3) arrays of rows x controls
         nbytes = space.n_nodes * n_u * 8 * (2 * len(space.grids) + 3)
         cache.put("blocks", key, fresh, nbytes, model_k)
-    candidates: dict[str, list[np.ndarray]] = {}
-    for _, found in done:
-        for key, value in found.items():
-            candidates.setdefault(key, []).append(value)
     values = values.reshape(space.table_shape)
     policy = policy.reshape(space.table_shape)
     if is_level:
@@ -170,10 +166,11 @@ def bellman_stage(
         return bnd.LevelSetCostToGo(values, level, space.grids, next_ctg.tol, policy), info
     if not is_line:
         return bnd.NaiveCostToGo(values, space.grids, policy), info
-    found = {
-        key: parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
-        for key, parts in candidates.items()
-    }
+    if len(done) == 1:
+        found = done[0][1]  # one block (a small grid): its candidates as they are
+    else:
+        # the blocks' candidates in node order (pool.map keeps the block order)
+        found = {key: np.concatenate([f[key] for _, f in done], axis=0) for key in done[0][1]}
     return line_stage(
         space, controls, model_k, k, next_ctg, values, policy, found, options, info, label=label
     )
