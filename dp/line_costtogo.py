@@ -219,7 +219,7 @@ class LineCostToGo(CostToGo):
             tables = None
             step, regular, _ = grid_steps(grid)
             if grid.size >= 3 and regular:
-                usable = (np.isfinite(self.values) & self._usable_nodes()).reshape(-1)
+                usable = self._usable_nodes().reshape(-1)  # finite and between the lines
                 multi = self.values.shape[0] > 1
                 rule = (int(grid.size), float(grid[0]), float(1.0 / step), multi)
                 tables = (np.ascontiguousarray(self.values, dtype=float).reshape(-1), usable, rule)

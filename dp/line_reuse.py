@@ -62,7 +62,7 @@ def line_tables(ctg, cubic: bool):
             smooth = bool(cubic and n >= 3)  # catmull_rom keeps the linear value below 3 nodes
             usable = usable4 = np.zeros(1, dtype=bool)
             if smooth:
-                nodes = np.isfinite(ctg.values) & ctg._usable_nodes()  # (slots, n)
+                nodes = ctg._usable_nodes()  # (slots, n): finite and between the lines
                 usable = nodes.reshape(-1)
                 # the cells whose four-node stencil applies (the cubic's rule, once per map)
                 usable4 = (stencil_codes(nodes) == 0).reshape(-1)
