@@ -12,9 +12,9 @@ import numpy as np
 
 from hevopt.dp import boundary as bnd
 from hevopt.dp import cached_kernels, kernels, line_kernels, line_reuse, reuse
-from hevopt.dp.cubic import _is_regular, stencil_codes
+from hevopt.dp.cubic import stencil_codes
 from hevopt.dp.evaluation import StageEval, StageInfo, evaluate_stage
-from hevopt.dp.grids import ControlGrid, StateSpace
+from hevopt.dp.grids import ControlGrid, StateSpace, grid_steps
 from hevopt.dp.interp import _strides
 from hevopt.dp.lines import line_candidates, line_stage
 from hevopt.dp.options import DPOptions
@@ -233,7 +233,7 @@ def _kernel_tables(ctg: bnd.CostToGo, cubic: bool):
     kind = type(ctg)
     if (kind is bnd.NaiveCostToGo or kind is bnd.LevelSetCostToGo) and ctg.grids:
         grids = ctg.grids
-        regular = all(g.size >= 2 and _is_regular(g) for g in grids)
+        regular = all(g.size >= 2 and grid_steps(g)[1] for g in grids)
         if regular and not (cubic and len(grids) > 2):  # the cubic kernel: 1-D and 2-D
             values = np.ascontiguousarray(ctg.values, dtype=float).ravel()
             is_level = kind is bnd.LevelSetCostToGo

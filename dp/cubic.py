@@ -93,10 +93,6 @@ def stencil_codes(usable: np.ndarray) -> np.ndarray:
     return codes
 
 
-def _is_regular(grid: np.ndarray) -> bool:
-    return grid_steps(grid)[1]
-
-
 def catmull_rom(
     values: np.ndarray,
     grids: Sequence[np.ndarray],
@@ -140,7 +136,7 @@ def catmull_rom(
     if linear is None:
         linear = multilinear(values, grids, points, slot)
     result = np.array(linear, dtype=float)
-    if not grids or any(g.size < 3 or not _is_regular(g) for g in grids):
+    if not grids or any(g.size < 3 or not grid_steps(g)[1] for g in grids):
         return result
     shape = result.shape
     usable = np.isfinite(values)

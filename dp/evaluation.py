@@ -104,7 +104,7 @@ def evaluate_stage(
         is not a node.
     """
     inputs = (*x.values(), *u.values())
-    # np.broadcast takes at most 64 arrays, at a fifth of broadcast_shapes' cost
+    # np.broadcast, at a fifth of broadcast_shapes' cost, takes at most 32 arrays (numpy 1.x)
     if len(inputs) <= 32:
         shape = np.broadcast(*inputs).shape
     else:

@@ -163,9 +163,9 @@ class LineCostToGo(CostToGo):
         if "_kernel_arguments" not in self.__dict__:
             grid = self.grids[0]
             step, regular, _ = grid_steps(grid)
-            lower, upper = self.lower, self.upper
-            common = lower.size == 1 or (np.all(lower == lower[0]) and np.all(upper == upper[0]))
-            lower, upper = float(lower[0]), float(upper[0])
+            lines = self.lower, self.upper
+            common = lines[0].size == 1 or all(np.all(line == line[0]) for line in lines)
+            lower, upper = float(lines[0][0]), float(lines[1][0])
             arguments = None
             if common and regular and math.isfinite(lower) and math.isfinite(upper):
                 arguments = (

@@ -447,6 +447,48 @@ def test_nan_at_infeasible_pairs_is_ignored():
     assert solve(problem, progress=False).success
 
 
+@pytest.mark.parametrize("margins", [0, 1, 2])
+@pytest.mark.parametrize("with_mask", [False, True])
+def test_stage_feasibility_is_every_condition_at_once(margins, with_mask):
+    # evaluate_stage builds the mask from the first condition it meets; whatever the
+    # conditions present, it is their conjunction, with the grid bounds and finite costs
+    from hevopt.dp.evaluation import evaluate_stage, read_only
+    from hevopt.dp.grids import StateSpace
+
+    rng = np.random.default_rng(margins + 3 * with_mask)
+    m = rng.normal(size=(margins, 7, 5))
+    mask = rng.random((7, 5)) < 0.3
+    cost = np.where(rng.random((7, 5)) < 0.2, np.inf, rng.normal(size=(7, 5)))
+
+    def model(x, u, w, dt_s):
+        return StageOutput(
+            {"x": x["x"] + u["u"]},
+            cost,
+            margins={f"m{i}": m[i] for i in range(margins)},
+            infeasible=mask if with_mask else None,
+        )
+
+    problem = Problem(
+        model,
+        [ContinuousState("x", np.linspace(-1.0, 1.0, 7))],
+        [Control("u", np.linspace(-0.5, 0.5, 5))],
+        1,
+        {"x": 0.0},
+    )
+    space = StateSpace(problem)
+    x = {"x": space.grids[0][:, None]}
+    u = {"u": np.linspace(-0.5, 0.5, 5)[None, :]}
+    ev = evaluate_stage(space, lambda x, u: model(x, u, {}, 1.0), 0, x, u)
+    expected = np.isfinite(cost) & (np.abs(x["x"] + u["u"]) <= 1.0 + 1e-9 * space.steps[0])
+    for i in range(margins):
+        expected &= m[i] >= 0.0
+    if with_mask:
+        expected &= ~mask
+    np.testing.assert_array_equal(ev.feasible, expected)
+    # the full arrays it returns are read-only, as broadcast views are
+    assert not ev.cost.flags.writeable and not read_only(cost, cost.shape).flags.writeable
+
+
 def test_unreachable_box_is_reported_at_stage_0():
     # from x0 = -2, ten steps of at most 1 reach 8 < 8.5
     problem = dataclasses.replace(transfer((8.5, 9.0)), initial_state={"x": -2.0})
