@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -95,6 +96,16 @@ def run_check(args: argparse.Namespace) -> int:
     """Handler of ``hevopt vehicle check``."""
     vehicle = load_vehicle(args.file)
     figures = derived_figures(vehicle)
+    bad = [name for name, value in figures.items() if not math.isfinite(value)]
+    if bad:
+        from hevopt.model.validation import ValidationError
+
+        # a figure no map can give (e.g. a loss map with no finite efficiency anywhere)
+        # is refused, never printed as a number
+        raise ValidationError(
+            f"{args.file}: the derived figure {bad[0]} is {figures[bad[0]]}: "
+            "check the maps it comes from"
+        )
     coverage = [c.describe() for c in map_coverage(vehicle)]
     warnings = vehicle_warnings(vehicle)
     fits = _fit_reports(vehicle)

@@ -15,6 +15,7 @@ envelope the vehicle's own limits allow:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -135,16 +136,26 @@ def min_bsfc(engine) -> tuple[float, float, float]:
 
 
 def em_peak_efficiency(em) -> tuple[float, float, float]:
-    """Peak motoring efficiency of EM + inverter, and its speed and torque."""
+    """Peak motoring efficiency of EM + inverter, and its speed and torque.
+
+    Searched over the motoring envelope itself: at each speed, torques up to
+    the power-limited maximum ``min(peak torque, peak power / speed)``, so that
+    every sample is inside it, however low the corner speed (a grid over the
+    full torque range missed the envelope of a machine of a few watts). NaN
+    when the loss model gives no finite efficiency anywhere.
+    """
     speed = np.linspace(0.02, 1.0, 50) * em.max_speed_radps
-    torque = np.linspace(0.02, 1.0, 50) * em.peak_torque_Nm
-    w, t = np.meshgrid(speed, torque, indexing="ij")
-    inside = t * w <= em.peak_power_W
+    with np.errstate(divide="ignore"):
+        top = np.minimum(em.peak_torque_Nm, em.peak_power_W / speed)
+    w, t = np.meshgrid(speed, np.linspace(0.02, 1.0, 50), indexing="ij")
+    t = t * top[:, None]
     with np.errstate(all="ignore"):
         loss = np.asarray(em.loss_W(w, t), dtype=float)
         eta = t * w / (t * w + loss)
-    eta = np.where(inside & np.isfinite(eta), eta, -np.inf)
+    eta = np.where(np.isfinite(eta), eta, -np.inf)
     i, j = np.unravel_index(int(np.argmax(eta)), eta.shape)
+    if not np.isfinite(eta[i, j]):
+        return math.nan, math.nan, math.nan
     return float(eta[i, j]), float(w[i, j]), float(t[i, j])
 
 

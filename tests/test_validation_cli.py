@@ -589,3 +589,25 @@ def test_feasibility_precheck_against_hand_arithmetic():
     assert found["accel_mps2"] == pytest.approx(40 / 3.6, rel=1e-12)
     slow = from_arrays(np.arange(3.0), np.array([0.0, 10.0, 10.0]) / 3.6, "slow")
     assert first_infeasible_stage(EMSProblem(slow)) is None
+
+
+def test_a_tiny_motor_gets_finite_figures(car, tmp_path, capsys):
+    # found by test_validation_properties: a 1 W machine's corner speed (0.007 rad/s) lies
+    # below every speed of a full-torque grid, whose peak efficiency then came out -inf
+    path = _with_section(car, tmp_path, "", ("peak_power_W = 30000.0", "peak_power_W = 1.0"))
+    code, out, err = run(capsys, ["vehicle", "check", path, "--json"])
+    assert code == 0, err
+    figures = json.loads(out)["figures"]
+    assert all(np.isfinite(v) for v in figures.values()), figures
+    # the search stays inside the envelope: efficiency of a machine whose losses dominate
+    assert 0.0 < figures["em_peak_efficiency"] < 0.5
+
+
+def test_a_derived_figure_no_map_can_give_is_refused(car, capsys, monkeypatch):
+    from hevopt.model import cli as vehicle_cli
+
+    real = vehicle_cli.derived_figures
+    monkeypatch.setattr(
+        vehicle_cli, "derived_figures", lambda v: {**real(v), "em_peak_efficiency": float("nan")}
+    )
+    assert_refused(*run(capsys, ["vehicle", "check", car]), "em_peak_efficiency", "nan")
