@@ -51,8 +51,10 @@ included, the line refinement's not), model points per second
 reuse of stage evaluations, ``DPOptions.reuse_evaluations``, far fewer), the share of
 the time spent in the model, success; the time and Bellman rate without reuse (what a
 time-varying model gets; ``--reuse-only`` skips them); the same for the
-straightforward DP and the ratio of the two times; with ``--numpy`` also the engine's
-numpy path (``DPOptions.compiled=False``) and the gain of the compiled kernels.
+straightforward DP and the ratio of the two times (``no path`` and ``*`` where it found
+no path into the terminal set: its time is then a speed reference only); with
+``--numpy`` also the engine's numpy path (``DPOptions.compiled=False``) and the gain
+of the compiled kernels.
 
 Run::
 
@@ -266,6 +268,7 @@ def main() -> None:
         f"{'pts/s':>9s} | speed ratio{' | numpy s  kernel gain' if args.numpy else ''}"
     )
     naive_runs = {}
+    failed_naive = False
     report = []  # what --json writes: one record per case and interpolation
     for label, _, problem, optimum, options in cases:
         for rule in args.interpolation.split(","):
@@ -290,13 +293,20 @@ def main() -> None:
                     naive_runs[problem.name + str(problem.n_stages)] = straightforward(problem)
                 cost, wall, points = naive_runs[problem.name + str(problem.n_stages)]
                 err = abs(cost - optimum) / optimum
-                naive = f"{err:9.2e} {wall:7.2f} {points / wall:9.2e} | {wall / r['time_s']:5.1f}x"
+                reached = bool(np.isfinite(cost))
+                # no feasible rollout: its +inf outside the feasible set lost the terminal set
+                mark = " " if reached else "*"
+                failed_naive |= not reached
+                shown = f"{err:9.2e}" if reached else f"{'no path':>9s}"
+                ratio = wall / r["time_s"]
+                naive = f"{shown} {wall:7.2f} {points / wall:9.2e} | {ratio:5.1f}x{mark}"
                 record["straightforward"] = {
                     "error": err,
                     "time_s": wall,
                     "points_per_s": points / wall,
+                    "success": reached,
                 }
-                record["speed_ratio"] = wall / r["time_s"]
+                record["speed_ratio"] = ratio
             extra = ""
             if args.numpy:
                 slow = measure(problem, optimum, args.repeat, compiled=False, **common)
@@ -310,6 +320,11 @@ def main() -> None:
                 flush=True,
             )
             report.append(record)
+    if failed_naive:
+        print(
+            "* the straightforward DP found no path into the terminal set (its interpolation "
+            "with +inf outside the feasible set loses it): its time is a speed reference only"
+        )
     if args.json:
         with open(args.json, "w") as f:
             summary = {"first_calls_s": first_s, "repeat": args.repeat, "runs": report}
