@@ -187,6 +187,8 @@ def evaluate_stage(
                 )
             index.append(np.where(feasible, i, 0))
         slot = np.ravel_multi_index(index, space.slot_shape)
+    if not isinstance(feasible, np.ndarray):  # a 0-d block: comparisons give numpy scalars
+        feasible = np.asarray(feasible)
     return StageEval(next_cont, next_raw, slot, cost, feasible, out, shape)
 
 

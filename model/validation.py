@@ -269,6 +269,23 @@ def _check_engine(engine, section: str) -> None:
             f"{section}.fuel_map ({getattr(engine.fuel_map, 'source', '')}): fuel rate "
             f"{min(min(row) for row in fuel):g} g/s: a fuel map must be >= 0"
         )
+    if fuel is not None:
+        # shaft work needs fuel: a zero at positive speed and torque would be an engine of
+        # zero BSFC (zero is allowed at zero or negative torque: idle, fuel cut-off)
+        table = engine.fuel_map
+        free = [
+            (w, t, rate)
+            for w, row in zip(table.x, fuel, strict=True)
+            for t, rate in zip(table.y, row, strict=True)
+            if w > 0 and t > 0 and rate <= 0
+        ]
+        if free:
+            w, t, rate = free[0]
+            raise ValidationError(
+                f"{section}.fuel_map ({getattr(table, 'source', '')}): fuel rate {rate:g} g/s "
+                f"at speed {w:g} rad/s and torque {t:g} N m: must be > 0 where the engine "
+                "gives work (speed and torque > 0)"
+            )
     curve = getattr(engine.max_torque_curve, "y", None)
     if curve is not None and max(curve) <= 0:
         raise ValidationError(

@@ -165,6 +165,9 @@ def _map_case(tmp_path, name):
     if name == "negative_fuel":
         _fuel_csv(csv, SPEEDS, TORQUES, scale=-1.0)
         words = ["engine.fuel_map", ">= 0"]
+    elif name == "no_fuel_for_work":
+        _fuel_csv(csv, SPEEDS, TORQUES, scale=0.0)  # found by the property test: BSFC 0
+        words = ["engine.fuel_map", "fuel.csv", "torque 15 N m", "must be > 0"]
     elif name == "one_row":
         csv.write_text("speed_radps,torque_Nm,fuel_rate_gps\n100,10,0.5\n")
         words = ["engine.fuel_map", "fuel.csv"]
@@ -193,6 +196,7 @@ def _map_case(tmp_path, name):
 MAP_CASES = [
     "string_value",
     "negative_fuel",
+    "no_fuel_for_work",
     "one_row",
     "missing_point",
     "missing_column",
