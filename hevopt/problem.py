@@ -74,8 +74,17 @@ class ContinuousState:
         grid = _frozen(self.grid)
         if grid.ndim != 1 or grid.size < 2 or not np.all(np.isfinite(grid)):
             raise ValueError(f"state {self.name!r}: grid must be 1-D, finite, >= 2 points")
-        if np.any(np.diff(grid) <= 0):
+        with np.errstate(over="ignore"):
+            steps = np.diff(grid)
+        if np.any(steps <= 0):
             raise ValueError(f"state {self.name!r}: grid must be increasing")
+        # the engine interpolates by 1 / step: a subnormal step or an infinite span (a grid
+        # across the float range) gives no usable cell
+        if steps.min() < np.finfo(float).tiny or not np.all(np.isfinite(steps)):
+            raise ValueError(
+                f"state {self.name!r}: grid steps of {steps.min():.3g} to {steps.max():.3g}: "
+                f"each must be a normal float (>= {np.finfo(float).tiny:.3g}) and finite"
+            )
         object.__setattr__(self, "grid", grid)
 
 

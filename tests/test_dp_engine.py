@@ -629,6 +629,13 @@ def test_grids_are_read_only_copies_of_the_callers_arrays():
             array[0] = 7.0
 
 
+def test_a_grid_the_engine_cannot_step_through_is_refused():
+    # the engine interpolates by 1 / step: subnormal steps or a span beyond the float range
+    for nodes in (np.linspace(-2.2250738585072014e-308, 0.0, 5), np.array([-1e308, 1e308])):
+        with pytest.raises(ValueError, match=r"state 'x': grid steps of .* normal float"):
+            ContinuousState("x", nodes)
+
+
 def test_grid_regularity_is_remembered_only_for_read_only_grids():
     # a writeable grid may change between two maps on it: its regularity is checked anew
     from hevopt.dp import grids

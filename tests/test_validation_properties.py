@@ -246,6 +246,8 @@ FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_f
 )
 @example(dt_s=0.1, low=-1.0, high=1.0, x0=0.5, u_max=2.0, n_stages=4)  # solvable
 @example(dt_s=-0.1, low=-1.0, high=1.0, x0=0.5, u_max=2.0, n_stages=4)  # negative dt
+# found at 1,500 examples: steps of 5.6e-309 (subnormal), whose inverse overflowed in the engine
+@example(dt_s=1.0, low=-2.2250738585072014e-308, high=0.0, x0=0.0, u_max=1.0, n_stages=1)
 def test_random_problem_definitions(dt_s, low, high, x0, u_max, n_stages):
     """LQ problems with random data: refused at the door, or a success with cost >= 0."""
     from hevopt.dp import engine
