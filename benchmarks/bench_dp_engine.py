@@ -14,6 +14,9 @@ of the control grid, so the only error is the DP's own):
     ``x+ = x + u``, cost ``u^2``, ``x_0 = 0``, terminal interval
     ``[0.5, 0.6]``, N = 1000 stages; 201 states, 21 controls. Optimum: the
     constant ``u = 0.5 / N``, ``J* = 0.25 / N``. Boundary lines.
+``scalar-levelset``
+    The same problem with the level set instead of the boundary lines: the
+    price of the simpler boundary method on a small grid.
 ``two-state-box``
     Two such states with their own controls, terminal box ``[0.5, 0.6] x
     [-0.3, -0.2]`` (y from 0), N = 200; 51 x 51 states, 21 x 21 controls.
@@ -60,8 +63,8 @@ Run::
 
     python benchmarks/bench_dp_engine.py [--repeat 3] [--interpolation cubic,linear]
         [--threads 1] [--kernel-threads 0] [--refine-tail 48] [--numpy] [--reuse-only]
-        [--cases scalar-line,two-state-box,discrete-rate,min-effort,scalar-line-large,
-        scalar-levelset-large] [--json figures.json]
+        [--cases scalar-line,scalar-levelset,two-state-box,discrete-rate,min-effort,
+        scalar-line-large,scalar-levelset-large] [--json figures.json]
 
 Figures are medians over ``--repeat`` runs; the machine may be shared, so
 compare the two implementations of one run rather than runs of different days.
@@ -206,8 +209,8 @@ def main() -> None:
     parser.add_argument("--json", help="also write the figures here (JSON)")
     parser.add_argument(
         "--cases",
-        default="scalar-line,two-state-box,discrete-rate,min-effort,scalar-line-large,"
-        "scalar-levelset-large",
+        default="scalar-line,scalar-levelset,two-state-box,discrete-rate,min-effort,"
+        "scalar-line-large,scalar-levelset-large",
     )
     args = parser.parse_args()
     wanted = args.cases.split(",")
@@ -227,6 +230,12 @@ def main() -> None:
     large = analytic.scalar_transfer(n_stages=200, n_x=2001, n_u=101)
     cases = [
         ("scalar-line", "scalar-line", *analytic.scalar_transfer(), {"boundary": "line"}),
+        (
+            "scalar-levelset",
+            "scalar-levelset",
+            *analytic.scalar_transfer(),
+            {"boundary": "levelset"},
+        ),
         ("two-state-box value", "two-state-box", *box, {"forward": "value", **tail}),
         ("two-state-box policy", "two-state-box", *box, {"forward": "policy", **tail}),
         (
