@@ -45,6 +45,12 @@ def check_problem(problem: Any) -> None:
     try:
         check_number("dt_s", problem.dt_s, POSITIVE, "s")
         check_number("n_stages", problem.n_stages, Range(1, math.inf, integer=True))
+        if not math.isfinite(float(problem.dt_s) * int(problem.n_stages)):
+            # the time axis and every per-time figure would overflow
+            raise ValidationError(
+                f"dt_s = {problem.dt_s!r} over {problem.n_stages} stages: the horizon "
+                "overflows the float range"
+            )
         for state in problem.states:
             grid = getattr(state, "grid", None)
             where = f"state {state.name!r}"

@@ -6,13 +6,17 @@ generic :class:`~hevopt.problem.Problem` definitions. For each: the CLI exits 0
 (or 1 for a failed solve) or refuses with exit 2 and one line, never a
 traceback; and whatever claims success reports finite, physically possible
 figures (non-negative fuel and cost, positive energies). ``max_examples`` is
-small to keep the suite fast; hypothesis's database is off (no files in the tree).
+small to keep the suite fast (25); ``HEVOPT_PROPERTY_EXAMPLES=1500`` runs a longer
+hunt (about 40 s: at that size it found a 1 W motor's infinite efficiency, an
+all-zero fuel map passing with a BSFC of 0 and a subnormal state grid).
+Hypothesis's database is off (no files in the tree).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +29,7 @@ from hevopt.model.components import RPM, default_vehicle
 from hevopt.model.validation import FIELD_RANGES, SECTIONS, ValidationError
 
 FAST = settings(
-    max_examples=25,
+    max_examples=int(os.environ.get("HEVOPT_PROPERTY_EXAMPLES", "25")),
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
@@ -248,6 +252,8 @@ FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_f
 @example(dt_s=-0.1, low=-1.0, high=1.0, x0=0.5, u_max=2.0, n_stages=4)  # negative dt
 # found at 1,500 examples: steps of 5.6e-309 (subnormal), whose inverse overflowed in the engine
 @example(dt_s=1.0, low=-2.2250738585072014e-308, high=0.0, x0=0.0, u_max=1.0, n_stages=1)
+# and a horizon beyond the float range: 2 stages of 9e307 s
+@example(dt_s=8.98846567431158e307, low=-1.0, high=0.0, x0=0.0, u_max=1.0, n_stages=2)
 def test_random_problem_definitions(dt_s, low, high, x0, u_max, n_stages):
     """LQ problems with random data: refused at the door, or a success with cost >= 0."""
     from hevopt.dp import engine
