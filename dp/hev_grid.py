@@ -29,6 +29,11 @@ from hevopt.model.powertrain import (
 __all__ = ["HEVGrid", "StageTables", "stage_tables"]
 
 
+# the most nodes a grid axis may have (SOC nodes, split factors, ratios; the command line's
+# --n-split and --n-ratio take the same bound)
+MAX_AXIS_NODES = 100_001
+
+
 @dataclass(frozen=True, kw_only=True)
 class HEVGrid:
     """DP grids. Defaults: the reference grid (401 SOC nodes, 41 splits, 41 ratios).
@@ -51,8 +56,15 @@ class HEVGrid:
 
     def soc_nodes(self, problem: EMSProblem) -> np.ndarray:
         b = problem.vehicle.battery
-        n = int(round((b.soc_max - b.soc_min) / self.soc_step)) + 1
-        return np.linspace(b.soc_min, b.soc_max, n)
+        cells = (b.soc_max - b.soc_min) / self.soc_step
+        nodes = cells + 1
+        if not nodes <= MAX_AXIS_NODES:
+            raise ValueError(
+                f"soc_step = {self.soc_step!r} gives {nodes:.3g} SOC nodes over the battery "
+                f"window [{b.soc_min:g}, {b.soc_max:g}]: at most {MAX_AXIS_NODES} (a step of "
+                f"at least {(b.soc_max - b.soc_min) / (MAX_AXIS_NODES - 1):.3g})"
+            )
+        return np.linspace(b.soc_min, b.soc_max, int(round(cells)) + 1)
 
     def splits(self) -> np.ndarray:
         return np.linspace(self.split_min, self.split_max, self.n_split)

@@ -25,6 +25,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from hevopt import cycles
+from hevopt.dp.hev_grid import MAX_AXIS_NODES
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
 from hevopt.model.validation import (
     FRACTION,
@@ -121,7 +122,7 @@ def feasibility_message(problem: EMSProblem) -> str | None:
 
 # ------------------------------------------------------------------ options
 
-_COUNT = Range(2, 100_001, integer=True)
+_COUNT = Range(2, MAX_AXIS_NODES, integer=True)
 OPTION_RANGES: dict[str, Range] = {
     "alpha": NON_NEGATIVE,
     "beta": NON_NEGATIVE,

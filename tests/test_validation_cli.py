@@ -320,6 +320,8 @@ OPTION_CASES = {
     "duration_nan": (["dp", "--duration", "nan"], ["--duration"]),
     "duration_text": (["dp", "--duration", "ten"], ["--duration"]),
     "soc_step_zero": (["dp", "--soc-step", "0"], ["--soc-step"]),
+    # a step too fine for any grid: numpy's own "Maximum allowed size exceeded" before
+    "soc_step_tiny": (["dp", "--soc-step", "1e-300"], ["soc_step", "SOC nodes", "100001"]),
     "n_split_one": (["dp", "--n-split", "1"], ["--n-split"]),
     "unknown_cycle": (["dp", "--cycle", "nosuch"], ["nosuch"]),
     "nlp_alpha_nan_heuristic": (
