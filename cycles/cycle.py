@@ -21,6 +21,9 @@ from typing import Any, Literal
 import numpy as np
 
 KMH_PER_MPS = 3.6  # speed_kmh = 3.6 speed_mps
+# no road vehicle drives faster (the fastest production cars reach about 500 km/h): a
+# higher speed is a unit mistake or a corrupt file, refused at the door
+MAX_SPEED_KMH = 1000.0
 
 #: Speeds at or below this are standstill when counting stops (m/s, = 0.036 km/h).
 STANDSTILL_SPEED_MPS = 0.01
@@ -77,7 +80,8 @@ def validate_samples(
     ------
     CycleError
         Shapes differ or are not 1-D, fewer than 2 samples, a value is NaN or
-        infinite, a speed is negative, time is not strictly increasing, or
+        infinite, a speed is negative or above :data:`MAX_SPEED_KMH`, time is not
+        strictly increasing, or
         (with ``require_uniform``) the step is not uniform.
     """
     try:
@@ -104,6 +108,14 @@ def validate_samples(
     if negative.size:
         i = int(negative[0])
         raise CycleError(f"{label}: {locate(i)}: negative speed {float(speed[i])!r} {speed_unit}")
+    kmh = speed if speed_unit == "km/h" else speed * KMH_PER_MPS
+    fast = np.flatnonzero(kmh > MAX_SPEED_KMH)
+    if fast.size:
+        i = int(fast[0])
+        raise CycleError(
+            f"{label}: {locate(i)}: speed {float(speed[i]):.6g} {speed_unit} is above "
+            f"{MAX_SPEED_KMH:g} km/h, faster than any road vehicle (check the unit)"
+        )
     step = np.diff(time)
     not_increasing = np.flatnonzero(step <= 0.0)
     if not_increasing.size:

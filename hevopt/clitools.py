@@ -31,6 +31,7 @@ from hevopt.model.validation import (
     FRACTION,
     NON_NEGATIVE,
     POSITIVE,
+    WEIGHT,
     Range,
     ValidationError,
     check_ems_problem,
@@ -124,8 +125,8 @@ def feasibility_message(problem: EMSProblem) -> str | None:
 
 _COUNT = Range(2, MAX_AXIS_NODES, integer=True)
 OPTION_RANGES: dict[str, Range] = {
-    "alpha": NON_NEGATIVE,
-    "beta": NON_NEGATIVE,
+    "alpha": WEIGHT,
+    "beta": WEIGHT,
     "duration": POSITIVE,
     "soc_initial": FRACTION,
     "soc_tolerance": Range(0.0, 0.5),

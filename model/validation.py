@@ -70,6 +70,10 @@ def _num(value: float) -> str:
 POSITIVE = Range(0.0, INF, open_low=True)
 NON_NEGATIVE = Range(0.0, INF)
 FRACTION = Range(0.0, 1.0)
+# the penalty weights (g per engine event, g s^2): trade-off studies use grams (the
+# defaults are 0.5 and 0.2); far above, the penalty sums over a cycle leave the float
+# range (1e308 overflowed in the DP's tables) and nothing meaningful is weighed
+WEIGHT = Range(0.0, 1e6)
 
 # Physical ranges, generous on purpose: they catch typos (a percent for a
 # fraction, rpm for rad/s, a sign) without judging a design (that is plausibility).
@@ -327,7 +331,7 @@ _CROSS_CHECKS = {
 def check_ems_problem(problem: Any, *, require_distance: bool = True) -> None:
     """Check the settings of an :class:`~hevopt.model.ems.EMSProblem`.
 
-    Finite, non-negative weights; drivability limits finite and > 0 (or None);
+    Finite weights in ``[0, 1e6]`` (:data:`WEIGHT`); drivability limits finite and > 0 (or None);
     finite SOC settings inside the window; a terminal target inside the window;
     with ``require_distance`` (the commands' default), a cycle that covers some
     distance (fuel per distance is undefined otherwise). The problem itself checks
@@ -335,8 +339,8 @@ def check_ems_problem(problem: Any, *, require_distance: bool = True) -> None:
     reporting l/100 km of it is not.
     """
     battery = problem.vehicle.battery
-    check_number("alpha_g", problem.alpha_g, NON_NEGATIVE, "g")
-    check_number("beta_g_s2", problem.beta_g_s2, NON_NEGATIVE, "g s^2")
+    check_number("alpha_g", problem.alpha_g, WEIGHT, "g")
+    check_number("beta_g_s2", problem.beta_g_s2, WEIGHT, "g s^2")
     window = Range(battery.soc_min, battery.soc_max)
     check_number("soc_initial", problem.soc_initial, window)
     if problem.soc_final is not None:

@@ -253,6 +253,9 @@ BAD_FILES = [
     ("time_s,speed_mps\n0,0\n# c\n1,nan\n", r"line 4 \(data row 2\): speed is nan"),
     ("time_s,speed_mps\n0,0\n1,1\ninf,1\n", r"line 4 \(data row 3\): time is inf"),
     ("time_s,speed_kmh\n0,0\n1,-3\n", r"line 3 \(data row 2\): negative speed -3.0 km/h"),
+    # a unit mistake or a corrupt value: 1e300 km/h reached the solvers' margins before
+    ("time_s,speed_kmh\n0,0\n1,1e300\n", r"line 3 \(data row 2\): speed 1e\+300 km/h is above"),
+    ("time_s,speed_mps\n0,0\n1,300\n", r"line 3 \(data row 2\): speed 300 m/s is above 1000"),
     ("time_s,speed_mps\n0,0\n1,1\n1,2\n", r"line 4 \(data row 3\): time 1.0 s does not follow"),
     ("time_s,speed_mps\n0,0\n2,1\n1,2\n", r"line 4 \(data row 3\).*strictly increasing"),
     ("time_s,speed_mps\n0,0\n1,1\n2,1\n4,0\n", r"line 5 \(data row 4\): step 2.0 s .*non-uniform"),

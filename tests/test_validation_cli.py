@@ -308,9 +308,11 @@ def test_vehicle_write_refuses_to_overwrite_and_directories(car, tmp_path, capsy
 OPTION_CASES = {
     "alpha_nan": (["dp", "--alpha", "nan"], ["--alpha", "nan"]),
     "alpha_inf": (["dp", "--alpha", "inf"], ["--alpha"]),
-    "alpha_negative": (["dp", "--alpha", "-1"], ["--alpha", "[0, inf)"]),
+    "alpha_negative": (["dp", "--alpha", "-1"], ["--alpha", "[0, 1e+06]"]),
     "beta_nan": (["dp", "--beta", "nan"], ["--beta"]),
     "beta_inf": (["dp", "--beta", "inf"], ["--beta"]),
+    # 1e308 overflowed the DP's penalty tables (failed with overflow warnings before)
+    "alpha_huge": (["dp", "--alpha", "1e308"], ["--alpha", "1e+06"]),
     "soc_tolerance_nan": (["dp", "--soc-tolerance", "nan"], ["--soc-tolerance"]),
     "soc_tolerance_negative": (["dp", "--soc-tolerance", "-1e-3"], ["--soc-tolerance"]),
     "soc_initial_outside": (["dp", "--soc-initial", "0.95"], ["soc_initial"]),
