@@ -51,6 +51,8 @@ class HEVGrid:
     def __post_init__(self):
         if not (self.soc_step > 0 and self.n_split >= 2 and self.n_ratio >= 2):
             raise ValueError(f"invalid DP grid {self}: need soc_step > 0, >= 2 splits and ratios")
+        if max(self.n_split, self.n_ratio) > MAX_AXIS_NODES:
+            raise ValueError(f"invalid DP grid {self}: at most {MAX_AXIS_NODES} splits and ratios")
         if not self.split_min < self.split_max:
             raise ValueError(f"invalid DP grid {self}: split_min must be < split_max")
 
@@ -58,7 +60,7 @@ class HEVGrid:
         b = problem.vehicle.battery
         cells = (b.soc_max - b.soc_min) / self.soc_step
         nodes = cells + 1
-        if not nodes <= MAX_AXIS_NODES:
+        if not cells < MAX_AXIS_NODES - 0.5:  # the rounded count; NaN and inf refused too
             raise ValueError(
                 f"soc_step = {self.soc_step!r} gives {nodes:.3g} SOC nodes over the battery "
                 f"window [{b.soc_min:g}, {b.soc_max:g}]: at most {MAX_AXIS_NODES} (a step of "

@@ -404,3 +404,16 @@ def test_compiled_kernels_and_numpy_path_agree(monkeypatch, formulation):
             assert runs[False].diagnostics[side] == runs[True].diagnostics[side]
         assert runs[True].cost == pytest.approx(runs[False].cost, rel=1e-12)
     assert all(count > 0 for count in calls.values()), calls  # the kernels ran
+
+
+def test_grid_axes_have_one_bound():
+    # every axis at most MAX_AXIS_NODES nodes (the command line's --n-split/--n-ratio bound
+    # too): a finer SOC step was numpy's "Maximum allowed size exceeded" before
+    from hevopt.dp.hev_grid import MAX_AXIS_NODES
+
+    with pytest.raises(ValueError, match="at most 100001 splits and ratios"):
+        HEVGrid(n_ratio=MAX_AXIS_NODES + 1)
+    problem = EMSProblem(cycles.load("udds").head(10))
+    with pytest.raises(ValueError, match=r"soc_step = 1e-300 gives 4e\+299 SOC nodes"):
+        HEVGrid(soc_step=1e-300).soc_nodes(problem)
+    assert HEVGrid(soc_step=0.4 / (MAX_AXIS_NODES - 1)).soc_nodes(problem).size == MAX_AXIS_NODES
