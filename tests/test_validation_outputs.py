@@ -198,12 +198,17 @@ def _start(argv: list[str]) -> subprocess.Popen:
 
 @pytest.mark.parametrize(
     "argv",
-    [["dp", "--no-progress"], ["nlp", "--no-progress", "--warm-start", "heuristic"]],
+    # each must outlast the 8 s wait: the DP on the default grid now takes 5-9 s in all, so
+    # it runs on a 2.5 times finer SOC grid (12-19 s measured); the NLP takes about 18 s
+    [
+        ["dp", "--no-progress", "--soc-step", "0.0004"],
+        ["nlp", "--no-progress", "--warm-start", "heuristic"],
+    ],
     ids=["dp", "nlp"],
 )
 def test_ctrl_c_stops_within_seconds(argv):
     process = _start(argv)
-    time.sleep(8.0)  # imports and the start of the solve (the full cycle takes minutes)
+    time.sleep(8.0)  # imports and the start of the solve
     assert process.poll() is None
     start = time.perf_counter()
     process.send_signal(signal.SIGINT)
