@@ -24,6 +24,9 @@ KMH_PER_MPS = 3.6  # speed_kmh = 3.6 speed_mps
 # no road vehicle drives faster (the fastest production cars reach about 500 km/h): a
 # higher speed is a unit mistake or a corrupt file, refused at the door
 MAX_SPEED_KMH = 1000.0
+# a resampled cycle holds at most this many samples (a day at 100 Hz is 8.6e6); a finer
+# step is refused before its grid is allocated
+MAX_SAMPLES = 10_000_000
 
 #: Speeds at or below this are standstill when counting stops (m/s, = 0.036 km/h).
 STANDSTILL_SPEED_MPS = 0.01
@@ -166,6 +169,11 @@ def uniform_grid(
         raise CycleError(f"{label}: end must be 'error' or 'truncate', got {end!r}")
     duration = float(t_end_s) - float(t_start_s)
     ratio = duration / dt
+    if not ratio <= MAX_SAMPLES - 1:  # NaN and inf refused too
+        raise CycleError(
+            f"{label}: dt_s = {dt:g} s gives {ratio + 1:.3g} samples over {duration:g} s: at "
+            f"most {MAX_SAMPLES:g} (a step of at least {duration / (MAX_SAMPLES - 1):.3g} s)"
+        )
     n_steps = round(ratio)
     divides = abs(ratio - n_steps) <= STEP_RTOL * max(1.0, ratio)
     if not divides:
