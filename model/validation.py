@@ -290,6 +290,18 @@ def _check_engine(engine, section: str) -> None:
                 f"at speed {w:g} rad/s and torque {t:g} N m: must be > 0 where the engine "
                 "gives work (speed and torque > 0)"
             )
+        # and between the nodes: the fitted map is what both solvers evaluate, and a spline
+        # can dip below zero between positive nodes (free fuel the optimum would exploit)
+        from hevopt.model.plausibility import min_bsfc
+
+        bsfc, w, t = min_bsfc(engine)
+        if not bsfc > 0:
+            raise ValidationError(
+                f"{section}.fuel_map ({getattr(table, 'source', '')}): its fitted map gives "
+                f"{bsfc:g} g/kWh at speed {w:g} rad/s and torque {t:g} N m, between the "
+                "table's nodes: fuel must be > 0 where the engine gives work (add nodes where "
+                'the map bends, or choose interpolation = "linear")'
+            )
     curve = getattr(engine.max_torque_curve, "y", None)
     if curve is not None and max(curve) <= 0:
         raise ValidationError(

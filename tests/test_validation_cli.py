@@ -168,6 +168,17 @@ def _map_case(tmp_path, name):
     elif name == "no_fuel_for_work":
         _fuel_csv(csv, SPEEDS, TORQUES, scale=0.0)  # found by the property test: BSFC 0
         words = ["engine.fuel_map", "fuel.csv", "torque 15 N m", "must be > 0"]
+    elif name == "spline_below_zero":
+        # positive at every node of work, but the fitted spline dips below zero between
+        # them (found by the property test: a minimum BSFC of -16.9 g/kWh passed)
+        fuel = {(0, 0): 0.0, (0, 1): 1.0, (0, 2): 1.0, (1, 0): 0.0, (1, 1): 0.125, (1, 2): 1.0}
+        rows = [
+            f"{w!r},{t!r},{fuel[i, j]!r}"
+            for i, w in enumerate([1000.0 * RPM, 6000.0 * RPM])
+            for j, t in enumerate([0.0, 75.0, 150.0])
+        ]
+        csv.write_text("speed_radps,torque_Nm,fuel_rate_gps\n" + "\n".join(rows) + "\n")
+        words = ["engine.fuel_map", "fitted map", "g/kWh", 'interpolation = "linear"']
     elif name == "one_row":
         csv.write_text("speed_radps,torque_Nm,fuel_rate_gps\n100,10,0.5\n")
         words = ["engine.fuel_map", "fuel.csv"]
@@ -197,6 +208,7 @@ MAP_CASES = [
     "string_value",
     "negative_fuel",
     "no_fuel_for_work",
+    "spline_below_zero",
     "one_row",
     "missing_point",
     "missing_column",
