@@ -20,10 +20,16 @@ error of each formulation on each requested cycle, and fails (exit 1) when the
 UDDS optima differ from :data:`REFERENCE_OPTIMA_G` by more than 1e-9. Run::
 
     python benchmarks/bench_dp.py [--cycles udds] [--repeat 3] [--baseline-duration S]
-        [--numpy] [--no-baseline] [--warm]
+        [--numpy] [--no-baseline] [--warm] [--startup]
 
 ``--warm`` also times a second solve in each process: the solve without numba's
 import and kernel loading.
+
+``--startup`` splits a fresh process's first solve in the same run: a small
+solve first (the cycle's first 60 s on a coarse grid: the same formulation, so
+numba's import, its target set-up and the kernel loads from the on-disk cache
+happen there), then the reference solve. Their sum is about the fresh figure;
+the first part is a fixed cost of the process, not of the grid.
 
 ``--baseline-duration`` runs the baseline on the first S seconds only and
 scales its time by the stage count (stated in the output) when the full run is
@@ -61,6 +67,12 @@ if duration > 0:
     cycle = cycle.head(duration)
 problem = EMSProblem(cycle, alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2)
 grid = HEVGrid()
+startup = None
+if sys.argv[6] == "1" and kind != "baseline":  # numba's start-up on a small solve first
+    t = time.perf_counter()
+    solve(EMSProblem(cycle.head(60.0), alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2),
+          kind, HEVGrid(soc_step=0.01, n_split=5, n_ratio=5), progress=False)
+    startup = time.perf_counter() - t
 t = time.perf_counter()
 if kind == "baseline":
     sol = engine.solve(generic_basic_problem(problem, grid), interpolation="linear", progress=False)
@@ -73,23 +85,63 @@ if sys.argv[5] == "1" and kind != "baseline":  # a second solve: numba already l
     solve(problem, kind, grid, progress=False)
     warm = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"time_s": elapsed, "warm_s": warm, "peak_bytes": peak, "success": sol.success,
+print(json.dumps({"time_s": elapsed, "warm_s": warm, "startup_s": startup, "peak_bytes": peak,
+                  "success": sol.success,
                   "cost": sol.cost, "soc_error": sol.metrics.get("soc_error"),
                   "n_stages": cycle.n_stages}))
 """
 
 
-def run(kind: str, cycle: str, duration: float, numpy_path: bool = False, warm=False) -> dict:
+def run(
+    kind: str, cycle: str, duration: float, numpy_path: bool = False, warm=False, startup=False
+) -> dict:
     # HEVOPT_DP_NUMBA=0: the engine's numpy path (no compiled kernels), the "before"
     env = dict(os.environ, HEVOPT_DP_NUMBA="0") if numpy_path else None
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, kind, cycle, str(duration), TESTS_DIR, "1" if warm else "0"],
-        check=True,
+        [
+            sys.executable,
+            "-c",
+            CHILD,
+            kind,
+            cycle,
+            str(duration),
+            TESTS_DIR,
+            "1" if warm else "0",
+            "1" if startup else "0",
+        ],
         capture_output=True,
         text=True,
         env=env,
     )
+    if out.returncode != 0:  # the child's own last line names the problem
+        lines = out.stderr.strip().splitlines() or [f"exit code {out.returncode}"]
+        sys.exit(f"bench_dp: the {kind} solve on {cycle} failed: {lines[-1]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    # refused at the door, in one line (exit 2), before minutes of subprocess runs
+    from hevopt import cycles
+    from hevopt.dp.hev import FORMULATIONS
+
+    if args.repeat < 1:
+        parser.error(f"--repeat must be >= 1, got {args.repeat}")
+    if not (0.0 <= args.baseline_duration < float("inf")):
+        parser.error(
+            f"--baseline-duration must be a finite number >= 0, got {args.baseline_duration}"
+        )
+    for kind in args.formulations.split(","):
+        if kind not in FORMULATIONS:
+            parser.error(
+                f"--formulations: unknown formulation {kind!r} ({', '.join(FORMULATIONS)})"
+            )
+    for name in args.cycles.split(","):
+        try:
+            cycles.load(name)
+        except (OSError, ValueError) as error:
+            parser.error(f"--cycles: {error}")
+    if args.json and not Path(args.json).resolve().parent.is_dir():
+        parser.error(f"--json: the folder of {args.json} does not exist")
 
 
 def main() -> None:
@@ -106,11 +158,18 @@ def main() -> None:
         help="also time a second solve in each process (numba's start-up already paid)",
     )
     parser.add_argument(
+        "--startup",
+        action="store_true",
+        help="also run, per formulation, fresh processes that pay numba's start-up on a small "
+        "solve before the timed one (the fixed cost of a fresh process, measured apart)",
+    )
+    parser.add_argument(
         "--numpy",
         action="store_true",
         help="also run each formulation on the numpy path (HEVOPT_DP_NUMBA=0) in the same run",
     )
     args = parser.parse_args()
+    _check_arguments(parser, args)
     report = {}
     for cycle in args.cycles.split(","):
         rows = {}
@@ -118,9 +177,20 @@ def main() -> None:
         if args.numpy:
             variants += [(kind, True) for kind in args.formulations.split(",")]
         for kind, numpy_path in variants:
-            runs = [run(kind, cycle, 0.0, numpy_path, args.warm) for _ in range(args.repeat)]
+            runs, parts = [], []
+            for _ in range(args.repeat):  # alternated: both figures see the same spells
+                runs.append(run(kind, cycle, 0.0, numpy_path, args.warm))
+                if args.startup:
+                    parts.append(run(kind, cycle, 0.0, numpy_path, startup=True))
             label = f"{kind}-numpy" if numpy_path else kind
+            split = None
+            if parts:
+                split = {
+                    "startup_s": statistics.median(r["startup_s"] for r in parts),
+                    "after_startup_s": statistics.median(r["time_s"] for r in parts),
+                }
             rows[label] = {
+                "startup": split,
                 "time_s": statistics.median(r["time_s"] for r in runs),
                 "warm_s": statistics.median(r["warm_s"] for r in runs) if args.warm else None,
                 "peak_MB": max(r["peak_bytes"] for r in runs) / 1e6,
@@ -157,6 +227,12 @@ def main() -> None:
             err_text = f"{err:+.2e}" if isinstance(err, float) else "-"
             if r.get("warm_s") is not None:
                 note += f"  (second solve in the same process: {r['warm_s']:.2f} s)"
+            if r.get("startup"):
+                note += (
+                    f"  (in other fresh processes: start-up on a small solve"
+                    f" {r['startup']['startup_s']:.2f} s, then this solve"
+                    f" {r['startup']['after_startup_s']:.2f} s)"
+                )
             print(
                 f"{kind:>10} {r['time_s']:9.2f} {r['peak_MB']:9.0f} {err_text:>10} "
                 f"{r['cost']:10.3f} {r['success']}{note}"
