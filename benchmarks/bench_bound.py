@@ -26,6 +26,8 @@ import math
 import sys
 import time
 
+from _checks import check_arguments
+
 from hevopt import cycles
 from hevopt.comparisons.lower_bound import lower_bound
 from hevopt.dp.hev import solve as dp_solve
@@ -100,10 +102,22 @@ def main(argv=None) -> int:
         help="reuse DP and NLP costs and times from an earlier --json file (recompute LB only)",
     )
     args = parser.parse_args(argv)
+    check_arguments(
+        parser,
+        args,
+        cycle_names=args.cycles,
+        outputs=[("--json", args.json)],
+        inputs=[("--reference", args.reference)],
+    )
     reference = {}
     if args.reference:
-        with open(args.reference) as f:
-            reference = {(r["cycle"], r["weights"]): r for r in json.load(f)}
+        try:
+            with open(args.reference) as f:
+                reference = {(r["cycle"], r["weights"]): r for r in json.load(f)}
+        except (ValueError, KeyError, TypeError) as error:
+            parser.error(
+                f"--reference {args.reference}: not a --json file of this script ({error})"
+            )
     weights = ["fuel", "default"] if args.weights == "both" else [args.weights]
     header = (
         f"{'cycle':8s} {'weights':8s} {'LB g':>10s} {'DP g':>10s} {'NLP g':>10s} "

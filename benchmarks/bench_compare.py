@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _checks import check_arguments
+
 TARGET_S = 20.0
 
 
@@ -48,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="pass --quick to compare")
     parser.add_argument("extra", nargs="*", help="further compare arguments (after --)")
     args = parser.parse_args(argv)
+    check_arguments(parser, args, cycle_names=[args.cycle])
     extra = (["--quick"] if args.quick else []) + args.extra
     walls = []
     print(f"hevopt compare --cycle {args.cycle} {' '.join(extra)}  ({os.cpu_count()} CPUs)")

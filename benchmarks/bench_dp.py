@@ -46,6 +46,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+from _checks import check_arguments
+
+from hevopt.dp.hev import FORMULATIONS
+
 TESTS_DIR = str(Path(__file__).resolve().parent.parent / "tests")  # the baseline lives there
 
 # Optima at the reference grid before any speed work (recorded 2026-12-15 on main); speed
@@ -119,31 +123,6 @@ def run(
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    # refused at the door, in one line (exit 2), before minutes of subprocess runs
-    from hevopt import cycles
-    from hevopt.dp.hev import FORMULATIONS
-
-    if args.repeat < 1:
-        parser.error(f"--repeat must be >= 1, got {args.repeat}")
-    if not (0.0 <= args.baseline_duration < float("inf")):
-        parser.error(
-            f"--baseline-duration must be a finite number >= 0, got {args.baseline_duration}"
-        )
-    for kind in args.formulations.split(","):
-        if kind not in FORMULATIONS:
-            parser.error(
-                f"--formulations: unknown formulation {kind!r} ({', '.join(FORMULATIONS)})"
-            )
-    for name in args.cycles.split(","):
-        try:
-            cycles.load(name)
-        except (OSError, ValueError) as error:
-            parser.error(f"--cycles: {error}")
-    if args.json and not Path(args.json).resolve().parent.is_dir():
-        parser.error(f"--json: the folder of {args.json} does not exist")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description="DP benchmark at the reference grid")
     parser.add_argument("--cycles", default="udds")
@@ -169,7 +148,15 @@ def main() -> None:
         help="also run each formulation on the numpy path (HEVOPT_DP_NUMBA=0) in the same run",
     )
     args = parser.parse_args()
-    _check_arguments(parser, args)
+    # refused at the door, in one line (exit 2), before minutes of subprocess runs
+    check_arguments(
+        parser, args, cycle_names=args.cycles.split(","), outputs=[("--json", args.json)]
+    )
+    for kind in args.formulations.split(","):
+        if kind not in FORMULATIONS:
+            parser.error(
+                f"--formulations: unknown formulation {kind!r} ({', '.join(FORMULATIONS)})"
+            )
     report = {}
     for cycle in args.cycles.split(","):
         rows = {}

@@ -77,12 +77,13 @@ import dataclasses
 import json
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
+from _checks import check_arguments
 
 from hevopt.dp import analytic
 from hevopt.dp.engine import solve
+from hevopt.dp.options import DPOptions
 from hevopt.problem import Problem
 
 
@@ -215,15 +216,16 @@ def main() -> None:
     args = parser.parse_args()
     wanted = args.cases.split(",")
     # refused at the door, in one line (exit 2), before minutes of runs
-    if args.repeat < 1:
-        parser.error(f"--repeat must be >= 1, got {args.repeat}")
-    if args.refine_tail < 0:
-        parser.error(f"--refine-tail must be >= 0, got {args.refine_tail}")
+    check_arguments(parser, args, outputs=[("--json", args.json)])
     unknown = [r for r in args.interpolation.split(",") if r not in ("linear", "cubic")]
     if unknown:
         parser.error(f"--interpolation: unknown rule {unknown[0]!r} (linear, cubic)")
-    if args.json and not Path(args.json).resolve().parent.is_dir():
-        parser.error(f"--json: the folder of {args.json} does not exist")
+    try:  # the engine's own rules for its options
+        DPOptions(
+            threads=args.threads, kernel_threads=args.kernel_threads, refine_tail=args.refine_tail
+        )
+    except ValueError as error:
+        parser.error(str(error))
     tail = {"refine_tail": args.refine_tail}
     box = analytic.two_state_transfer()
     effort = analytic.min_effort_double_integrator(40, 3, 41, 2)

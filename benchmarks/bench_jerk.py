@@ -37,6 +37,8 @@ import dataclasses
 import json
 import time
 
+from _checks import check_arguments
+
 from hevopt import cycles
 from hevopt.dp import hev as dp_hev
 from hevopt.jsonio import to_jsonable
@@ -119,6 +121,7 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--json", help="write the rows here")
     args = parser.parse_args(argv)
+    check_arguments(parser, args, cycle_names=[args.cycle], outputs=[("--json", args.json)])
 
     cycle = cycles.load(args.cycle)
     if args.duration is not None:

@@ -27,6 +27,8 @@ import statistics
 import time
 from pathlib import Path
 
+from _checks import check_arguments
+
 from hevopt import cycles
 from hevopt.dp import hev as dp_hev
 from hevopt.jsonio import to_jsonable
@@ -86,6 +88,12 @@ def main() -> None:
     )
     parser.add_argument("--json", help="write the figures here")
     args = parser.parse_args()
+    check_arguments(
+        parser,
+        args,
+        cycle_names=[args.cycle],
+        outputs=[("--json", args.json), ("--dp-cache", args.dp_cache)],
+    )
 
     cycle = cycles.load(args.cycle)
     if args.duration:

@@ -36,6 +36,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _checks import check_arguments
+
 from hevopt import cycles
 from hevopt.dp import hev as dp_hev
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
@@ -161,6 +163,12 @@ def main() -> None:
     )
     parser.add_argument("--repeats", type=int, default=3, help="runs per cycle with --study")
     args = parser.parse_args()
+    check_arguments(
+        parser,
+        args,
+        cycle_names=args.cycles,
+        outputs=[("--json", args.json), ("--dp-cache", args.dp_cache)],
+    )
     if args.study:
         main_study(args)
         return

@@ -23,7 +23,10 @@ from __future__ import annotations
 import argparse
 import json
 
+from _checks import check_arguments
+
 from hevopt import cycles
+from hevopt.clitools import float_list
 from hevopt.dp.hev import HEVGrid, solve
 from hevopt.model.ems import EMSProblem
 
@@ -32,11 +35,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycle", default="udds")
     parser.add_argument("--soc-step", type=float, default=0.002)
-    parser.add_argument("--alpha", default="0.25,0.5,1,2")
-    parser.add_argument("--beta", default="0.05,0.2,0.5,2")
+    parser.add_argument("--alpha", type=float_list, default=[0.25, 0.5, 1.0, 2.0])
+    parser.add_argument("--beta", type=float_list, default=[0.05, 0.2, 0.5, 2.0])
     parser.add_argument("--max-fuel-increase", type=float, default=3.0, help="percent")
     parser.add_argument("--json", help="write the table here")
     args = parser.parse_args()
+    check_arguments(parser, args, cycle_names=[args.cycle], outputs=[("--json", args.json)])
     grid = HEVGrid(soc_step=args.soc_step)
     problem = EMSProblem(cycles.load(args.cycle))
     basic = solve(problem, "basic", grid, progress=False)
@@ -47,8 +51,8 @@ def main() -> None:
     )
     rows = []
     print(f"{'alpha':>6} {'beta':>6} {'fuel g':>8} {'+%':>6} {'events':>6} {'ratio-rate':>10}")
-    for alpha in map(float, args.alpha.split(",")):
-        for beta in map(float, args.beta.split(",")):
+    for alpha in args.alpha:
+        for beta in args.beta:
             m = solve(problem.with_weights(alpha, beta), "exact", grid, progress=False).metrics
             increase = 100.0 * (m["fuel_g"] / base["fuel_g"] - 1.0)
             rows.append(

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from hevopt.clitools import (
     add_problem_arguments,
+    float_list,
     output_directory,
     output_lock,
     problem_from_args,
@@ -37,17 +38,6 @@ def register(subparsers) -> None:
     _register_sweep(subparsers)
     _register_reproduce(subparsers)
     _register_replay(subparsers)
-
-
-def _float_list(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        message = f"expected comma-separated numbers, got {text!r}"
-        raise argparse.ArgumentTypeError(message) from None
-    if not values:
-        raise argparse.ArgumentTypeError("expected at least one number")
-    return values
 
 
 def _name_list(text: str) -> list[str]:
@@ -187,10 +177,10 @@ def _register_sweep(subparsers) -> None:
     )
     parser.add_argument("--cycles", type=_name_list, default=["udds"], help="e.g. udds,nedc")
     parser.add_argument(
-        "--alpha", type=_float_list, default=[0.0, 0.5, 1.0, 2.0], help="g per event, e.g. 0,1,2"
+        "--alpha", type=float_list, default=[0.0, 0.5, 1.0, 2.0], help="g per event, e.g. 0,1,2"
     )
     parser.add_argument(
-        "--beta", type=_float_list, default=[0.0, 1.0, 2.0], help="g s^2, e.g. 0,1,2"
+        "--beta", type=float_list, default=[0.0, 1.0, 2.0], help="g s^2, e.g. 0,1,2"
     )
     for flag, unit in (("--ratio-rate-limit", "1/s"), ("--jerk-limit", "m/s^3")):
         parser.add_argument(

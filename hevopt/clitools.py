@@ -150,20 +150,34 @@ OPTION_RANGES: dict[str, Range] = {
 """Allowed values of the numeric command-line options (by ``argparse`` dest)."""
 
 
-def check_options(args: argparse.Namespace) -> None:
+def check_options(args: argparse.Namespace, ranges: dict[str, Range] | None = None) -> None:
     """Refuse a non-finite or out-of-range numeric option, naming it (``--alpha = nan``).
 
     Every float or int option is checked for finiteness; those of
-    :data:`OPTION_RANGES` for their range. Lists (``--eps``, a sweep's
-    ``--alpha``) are checked element by element.
+    :data:`OPTION_RANGES` (and of ``ranges``, which a script adds for its own
+    options) for their range. Lists (``--eps``, a sweep's ``--alpha``) are
+    checked element by element.
     """
+    allowed = OPTION_RANGES if ranges is None else {**OPTION_RANGES, **ranges}
     for dest, value in vars(args).items():
         values = value if isinstance(value, list) else [value]
         for v in values:
             if isinstance(v, bool) or not isinstance(v, int | float):
                 continue
             flag = "--" + dest.replace("_", "-")
-            check_number(flag, v, OPTION_RANGES.get(dest, Range()))
+            check_number(flag, v, allowed.get(dest, Range()))
+
+
+def float_list(text: str) -> list[float]:
+    """``"0,0.5,2"`` -> ``[0.0, 0.5, 2.0]`` (an ``argparse`` type; ranges checked later)."""
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        message = f"expected comma-separated numbers, got {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one number")
+    return values
 
 
 # ------------------------------------------------------------------ output paths

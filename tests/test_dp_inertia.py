@@ -279,12 +279,14 @@ def test_cost_estimate_counts_the_real_tables(inertia_dp):
         lower_bound.lower_bound(_problem(duration_s=30.0))
 
 
-def test_bench_jerk_inertia_rows(capsys):
+def test_bench_jerk_inertia_rows(capsys, monkeypatch):
     """``benchmarks/bench_jerk.py --inertia`` adds the inertia DP and the judged off answer."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_jerk.py"
+    folder = Path(__file__).resolve().parents[1] / "benchmarks"
+    monkeypatch.syspath_prepend(str(folder))  # as when run as a script: its helpers beside it
+    path = folder / "bench_jerk.py"
     spec = importlib.util.spec_from_file_location("bench_jerk", path)
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)

@@ -1,0 +1,52 @@
+# SPDX-License-Identifier: MIT
+"""The benchmark scripts refuse bad arguments at once: one line, exit 2, no traceback.
+
+A benchmark runs for minutes; a mistake in its arguments must not surface as a
+traceback after the first solves, nor as a plausible run of something else
+(``--duration 0`` once meant the whole cycle). Each case runs the script as a
+user does, in its own process.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+CASES = [
+    ("bench_dp.py", ["--repeat", "0"], "--repeat = 0"),
+    ("bench_dp.py", ["--formulations", "basic,fast"], "unknown formulation 'fast'"),
+    ("bench_dp.py", ["--baseline-duration", "-1"], "--baseline-duration = -1.0"),
+    ("bench_dp_engine.py", ["--threads", "0"], "DPOptions.threads = 0"),
+    ("bench_dp_engine.py", ["--json", "/no/such/folder/x.json"], "--json"),
+    ("bench_bound.py", ["--cycles", "udds", "nope"], "unknown cycle 'nope'"),
+    ("bench_bound.py", ["--reference", "no_such_file.json"], "--reference no_such_file.json"),
+    ("bench_compare.py", ["--repeat", "0"], "--repeat = 0"),
+    ("bench_jerk.py", ["--jerk-limit", "-1"], "--jerk-limit = -1.0"),
+    ("bench_jerk.py", ["--n-split", "1"], "--n-split = 1"),
+    ("bench_nlp.py", ["--cold-repeat", "0"], "--cold-repeat = 0"),
+    ("bench_nlp.py", ["--duration", "0"], "--duration = 0.0"),
+    ("bench_relax.py", ["--duration", "nan"], "--duration = nan"),
+    ("tradeoff.py", ["--alpha", "0.5,x"], "expected comma-separated numbers"),
+    ("tradeoff.py", ["--beta", "1e9"], "--beta = 1000000000.0"),
+]
+
+
+@pytest.mark.parametrize(("script", "argv", "named"), CASES)
+def test_bad_argument_is_refused_in_one_line(script, argv, named, tmp_path):
+    out = subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *argv],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert out.returncode == 2, (out.returncode, out.stderr[-2000:])
+    assert "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"{script}: error: ") and named in last, last
+    assert out.stdout == ""  # nothing ran before the refusal
