@@ -105,7 +105,17 @@ def main() -> None:
     )
 
     if args.dp_cache and Path(args.dp_cache).is_file():
-        dp = Solution.load(args.dp_cache)
+        try:
+            dp = Solution.load(args.dp_cache)
+        except (ValueError, OSError) as error:
+            parser.error(f"--dp-cache: {error}")
+        # a cache of another cycle, duration or vehicle would warm-start the wrong problem
+        wanted = json.loads(json.dumps(to_jsonable(problem.describe())))
+        if dp.settings.get("problem") != wanted:
+            parser.error(
+                f"--dp-cache {args.dp_cache}: a DP solution of another problem than "
+                f"{cycle.name!r} with these settings; remove it or name another file"
+            )
         dp_s = float(dp.timings_s.get("total", float("nan")))
         dp_times = [dp_s]
         origin = f"loaded from {args.dp_cache}, measured then"

@@ -243,7 +243,16 @@ class Solution:
             path = path.with_name(path.name + ".json")
         if not path.is_file():
             raise FileNotFoundError(f"solution file not found: {path}")
-        data = json.loads(path.read_text())
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise ValueError(f"{path}: not a solution file ({error})") from None
+        if not isinstance(data, dict):
+            kind = type(data).__name__
+            raise ValueError(f"{path}: not a solution file (a JSON {kind}, not an object)")
+        missing = [key for key in ("solver", "success", "status") if key not in data]
+        if missing:
+            raise ValueError(f"{path}: not a solution file (no {', '.join(map(repr, missing))})")
         files = data.get("files", {})
         nodes = _read_csv(path.with_name(files.get("nodes", path.stem + "_nodes.csv")))
         stages = _read_csv(path.with_name(files.get("stages", path.stem + "_stages.csv")))

@@ -38,15 +38,45 @@ CASES = [
 
 @pytest.mark.parametrize(("script", "argv", "named"), CASES)
 def test_bad_argument_is_refused_in_one_line(script, argv, named, tmp_path):
-    out = subprocess.run(
-        [sys.executable, str(BENCHMARKS / script), *argv],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        timeout=120,
-    )
+    out = _run(script, argv, tmp_path)
     assert out.returncode == 2, (out.returncode, out.stderr[-2000:])
     assert "Traceback" not in out.stderr
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith(f"{script}: error: ") and named in last, last
     assert out.stdout == ""  # nothing ran before the refusal
+
+
+def _run(script, argv, cwd):
+    return subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *argv],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=120,
+    )
+
+
+def test_a_dp_cache_that_is_no_solution_is_refused(tmp_path):
+    (tmp_path / "cache.json").write_text("[1, 2]")
+    out = _run("bench_nlp.py", ["--duration", "60", "--dp-cache", "cache.json"], tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        "bench_nlp.py: error: --dp-cache: cache.json: not a solution file "
+        "(a JSON list, not an object)"
+    )
+
+
+def test_a_dp_cache_of_another_problem_is_refused(tmp_path):
+    """A cache saved for 30 s of UDDS must not warm-start the NLP on 60 s."""
+    from hevopt import cycles
+    from hevopt.dp.hev import HEVGrid, solve
+    from hevopt.model.ems import EMSProblem
+
+    problem = EMSProblem(cycles.load("udds").head(30.0))
+    solve(problem, "exact", HEVGrid(soc_step=0.01, n_split=5, n_ratio=5), progress=False).save(
+        tmp_path / "cache"
+    )
+    out = _run("bench_nlp.py", ["--duration", "60", "--dp-cache", "cache.json"], tmp_path)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert "--dp-cache cache.json: a DP solution of another problem than 'udds[:60s]'" in last

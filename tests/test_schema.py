@@ -137,6 +137,23 @@ def test_replay_and_saved_files_keep_the_schema(tmp_path, hev_problem, hev_pair)
         assert loaded.status == solution.status and loaded.cost_parts == solution.cost_parts
 
 
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("{", "not a solution file (Expecting property name"),
+        ("[1, 2]", "not a solution file (a JSON list, not an object)"),
+        ('{"solver": "dp"}', "not a solution file (no 'success', 'status')"),
+        (b"\xff\xfe", "not a solution file ("),
+    ],
+)
+def test_a_file_that_is_no_solution_is_refused_naming_it(tmp_path, text, named):
+    path = tmp_path / "mine.json"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    with pytest.raises(ValueError) as error:
+        Solution.load(path)
+    assert str(error.value).startswith(f"{path}: {named}"), str(error.value)
+
+
 def test_compare_writes_schema_solutions(tmp_path, hev_problem):
     result = cmp.compare(hev_problem, grid=COARSE, relaxation="fixed", jobs=1)
     result.write(tmp_path, figures=False)
