@@ -59,6 +59,7 @@ OPTIMUM_RTOL = 1e-9
 
 CHILD = r"""
 import json, resource, sys, time
+started = time.perf_counter()  # hevopt's import and the problem's set-up from here
 sys.path.insert(0, sys.argv[4])
 from hevopt import cycles
 from hevopt.dp import engine
@@ -71,6 +72,7 @@ if duration > 0:
     cycle = cycle.head(duration)
 problem = EMSProblem(cycle, alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2)
 grid = HEVGrid()
+setup = time.perf_counter() - started
 startup = None
 if sys.argv[6] == "1" and kind != "baseline":  # numba's start-up on a small solve first
     t = time.perf_counter()
@@ -89,7 +91,8 @@ if sys.argv[5] == "1" and kind != "baseline":  # a second solve: numba already l
     solve(problem, kind, grid, progress=False)
     warm = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"time_s": elapsed, "warm_s": warm, "startup_s": startup, "peak_bytes": peak,
+print(json.dumps({"time_s": elapsed, "warm_s": warm, "startup_s": startup, "setup_s": setup,
+                  "peak_bytes": peak,
                   "success": sol.success,
                   "cost": sol.cost, "soc_error": sol.metrics.get("soc_error"),
                   "n_stages": cycle.n_stages}))
@@ -180,6 +183,7 @@ def main() -> None:
                 "startup": split,
                 "time_s": statistics.median(r["time_s"] for r in runs),
                 "warm_s": statistics.median(r["warm_s"] for r in runs) if args.warm else None,
+                "setup_s": statistics.median(r["setup_s"] for r in runs),
                 "peak_MB": max(r["peak_bytes"] for r in runs) / 1e6,
                 "soc_error": runs[0]["soc_error"],
                 "cost": runs[0]["cost"],
@@ -212,6 +216,8 @@ def main() -> None:
                 )
             err = r.get("soc_error")
             err_text = f"{err:+.2e}" if isinstance(err, float) else "-"
+            if r.get("setup_s") is not None and kind != "baseline":
+                note += f"  (imports and set-up before it: {r['setup_s']:.2f} s)"
             if r.get("warm_s") is not None:
                 note += f"  (second solve in the same process: {r['warm_s']:.2f} s)"
             if r.get("startup"):

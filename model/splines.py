@@ -40,7 +40,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import make_interp_spline
 
 from hevopt import backend as bk
 
@@ -58,6 +57,10 @@ def fit_spline(axes: list[np.ndarray], values: np.ndarray, name: str) -> bk.Tens
     coefficient array axis by axis: the tensor product of the 1-D interpolation
     operators interpolates the grid.
     """
+    # imported here: scipy.interpolate costs 0.2 s at start-up, and only tabulated maps
+    # with spline interpolation need it (the default vehicle's maps are analytic)
+    from scipy.interpolate import make_interp_spline
+
     coefficients = np.asarray(values, dtype=float)
     knots, degrees = [], []
     for axis, x in enumerate(axes):

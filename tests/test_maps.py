@@ -321,3 +321,20 @@ def test_table_margins_are_described_truthfully():
     # the per-node battery check of the DP sees the battery tables' margins
     step = battery_step(car.battery, soc, result.battery_power_W, 1.0)
     assert "battery_resistance_table_soc_high" in step.current_margins(car.battery)
+
+
+def test_the_default_vehicle_starts_without_scipy_interpolate():
+    """Only fitted tables need scipy.interpolate: ``hevopt cycles`` and the like start
+    0.3-0.4 s sooner without its import (measured 2026-12-24, paired runs)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, hevopt.cli\n"
+        "from hevopt import cycles\n"
+        "from hevopt.model.ems import EMSProblem\n"
+        "EMSProblem(cycles.load('udds')).vehicle.engine.fuel_rate_gps(100.0, 50.0)\n"
+        "print('scipy.interpolate' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
