@@ -21,6 +21,7 @@ from pathlib import Path
 from hevopt.clitools import (
     add_problem_arguments,
     float_list,
+    limit_list,
     output_directory,
     output_lock,
     problem_from_args,
@@ -28,7 +29,6 @@ from hevopt.clitools import (
 )
 from hevopt.comparisons import checks as ck
 from hevopt.comparisons.compare import GRIDS, QUICK_DURATION_S, compare, default_jobs
-from hevopt.comparisons.sweep import limit_list
 from hevopt.dp.cli import add_limit_arguments, with_limit_arguments
 
 

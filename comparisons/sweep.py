@@ -179,31 +179,6 @@ def make_cases(
     return unique
 
 
-def limit_list(text: str) -> list[float | None]:
-    """``"none,0.1,0.05"`` -> ``[None, 0.1, 0.05]``: the limits a sweep varies (CLI type).
-
-    ``none`` means no limit; every other value must be a number (its range is
-    checked with the cases, :func:`validate_cases`).
-    """
-    import argparse
-
-    values: list[float | None] = []
-    for item in (v.strip() for v in text.split(",")):
-        if not item:
-            continue
-        if item.lower() == "none":
-            values.append(None)
-            continue
-        try:
-            values.append(float(item))
-        except ValueError:
-            message = f"expected comma-separated numbers or 'none', got {text!r}"
-            raise argparse.ArgumentTypeError(message) from None
-    if not values:
-        raise argparse.ArgumentTypeError("expected at least one value")
-    return values
-
-
 def problem_for(case: SweepCase, config: SweepConfig, vehicle=None) -> EMSProblem:
     """The problem of one case (``vehicle``: an already loaded vehicle to use)."""
     cycle = cycles.load(case.cycle)

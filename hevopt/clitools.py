@@ -168,16 +168,38 @@ def check_options(args: argparse.Namespace, ranges: dict[str, Range] | None = No
             check_number(flag, v, allowed.get(dest, Range()))
 
 
+def _number_list(text: str, none: bool) -> list[float | None]:
+    # comma-separated numbers (and, with ``none``, the word none); empty items skipped
+    values: list[float | None] = []
+    for item in (v.strip() for v in text.split(",")):
+        if not item:
+            continue
+        if none and item.lower() == "none":
+            values.append(None)
+            continue
+        try:
+            values.append(float(item))
+        except ValueError:
+            also = " or 'none'" if none else ""
+            message = f"expected comma-separated numbers{also}, got {text!r}"
+            raise argparse.ArgumentTypeError(message) from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected at least one {'value' if none else 'number'}")
+    return values
+
+
 def float_list(text: str) -> list[float]:
     """``"0,0.5,2"`` -> ``[0.0, 0.5, 2.0]`` (an ``argparse`` type; ranges checked later)."""
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        message = f"expected comma-separated numbers, got {text!r}"
-        raise argparse.ArgumentTypeError(message) from None
-    if not values:
-        raise argparse.ArgumentTypeError("expected at least one number")
-    return values
+    return _number_list(text, none=False)
+
+
+def limit_list(text: str) -> list[float | None]:
+    """``"none,0.1,0.05"`` -> ``[None, 0.1, 0.05]``: the limits a sweep varies (CLI type).
+
+    ``none`` means no limit; every other value must be a number (its range is
+    checked with the cases, :func:`hevopt.comparisons.sweep.validate_cases`).
+    """
+    return _number_list(text, none=True)
 
 
 # ------------------------------------------------------------------ output paths
