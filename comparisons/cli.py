@@ -357,8 +357,8 @@ def _register_replay(subparsers) -> None:
         type=float,
         default=None,
         metavar="TOL",
-        help="terminal SOC check |SOC_N - SOC_0| <= TOL (default: --soc-tolerance, the "
-        "problem's own terminal set)",
+        help="terminal SOC tolerance |SOC_N - SOC_0| <= TOL of the replay's verdict, its "
+        "check and its exit code (default: --soc-tolerance, the problem's own terminal set)",
     )
     parser.add_argument("--json", type=Path, help="write the summary here (series beside it)")
     parser.set_defaults(handler=run_replay)
@@ -370,11 +370,9 @@ def run_replay(args: argparse.Namespace) -> int:
     from hevopt.comparisons.replay import replay_csv, replay_text
 
     _check_controls_header(args.controls)
-    problem = problem_from_args(args, feasibility=False)
+    problem = _replay_problem(args)
     solution = replay_csv(problem, args.controls)
-    tolerance = (
-        problem.soc_tolerance if args.terminal_tolerance is None else args.terminal_tolerance
-    )
+    tolerance = problem.soc_tolerance  # one tolerance: the verdict's and the check's
     checks = [
         ck.terminal_soc(solution, "replay", tolerance),
         ck.feasible(solution, "replay"),
@@ -388,6 +386,29 @@ def run_replay(args: argparse.Namespace) -> int:
         print(f"wrote {args.json}")
     # the exit code agrees with the verdict printed above and with every check
     return 0 if ck.all_passed(checks) and solution.success else 1
+
+
+def _replay_problem(args: argparse.Namespace):
+    """The replay's problem; ``--terminal-tolerance`` is its terminal tolerance.
+
+    The replay's verdict, its terminal check and its exit code all read
+    ``problem.soc_tolerance``; a ``--soc-tolerance`` that says otherwise is refused.
+    """
+    import dataclasses
+
+    from hevopt.model.ems import EMSProblem
+    from hevopt.model.validation import ValidationError
+
+    tolerance = args.terminal_tolerance
+    if tolerance is not None and args.soc_tolerance not in (EMSProblem.soc_tolerance, tolerance):
+        raise ValidationError(
+            f"--terminal-tolerance {tolerance:g} and --soc-tolerance {args.soc_tolerance:g} "
+            "disagree: the replay has one terminal tolerance (give one of them)"
+        )
+    problem = problem_from_args(args, feasibility=False)
+    if tolerance is not None:
+        problem = dataclasses.replace(problem, soc_tolerance=tolerance)
+    return problem
 
 
 def _check_controls_header(path: Path) -> None:

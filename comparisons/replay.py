@@ -19,8 +19,14 @@ case-insensitively; other columns (e.g. ``time_s``) are ignored. Either
 - ``engine_torque_Nm,em_torque_Nm,ratio``: torques at the CVT input shaft (N m).
 
 When a file has both (as the ``*_stages.csv`` written by
-:meth:`Solution.save <hevopt.solution.Solution.save>` does), the torques are used:
-they are what the solver decided, the split factor is derived from them.
+:meth:`Solution.save <hevopt.solution.Solution.save>` does), they must describe
+the same controls: the torques the split gives (``T_m = u T_in``, ``T_e = (1 - u)
+T_in`` in traction, 0 in braking) must match the torque columns within
+:data:`SPLIT_TORQUE_TOLERANCE_REL` of ``1 + |T_in|`` N m at every stage; the
+torques are then replayed (they are what the solver decided). A file whose two
+descriptions disagree is refused, naming the first stage where they do: which
+one was meant cannot be known (a control outside the admissible set, such as an
+engine running through braking, has no split factor at all).
 """
 
 from __future__ import annotations
@@ -32,11 +38,20 @@ from pathlib import Path
 import numpy as np
 
 from hevopt.model.ems import EMSProblem
-from hevopt.model.evaluate import evaluate
+from hevopt.model.evaluate import VIOLATION_TOLERANCE, evaluate, trajectory_demand
+from hevopt.model.powertrain import split_torques
 from hevopt.solution import Solution
 
 SPLIT_COLUMNS = ("split", "ratio")
 TORQUE_COLUMNS = ("engine_torque_Nm", "em_torque_Nm", "ratio")
+
+
+SPLIT_TORQUE_TOLERANCE_REL = 1e-6
+"""Torque columns and split column agree when within this times ``1 + |T_in|`` N m.
+
+The stage files round-trip floats exactly (``repr``); an NLP's traction balance
+holds to about 5e-8 of the torque (:data:`hevopt.model.admissible.TORQUE_BALANCE_REL`).
+"""
 
 
 class ControlsFileError(ValueError):
@@ -162,12 +177,17 @@ def read_controls_csv(path: str | Path, n_stages: int | None = None) -> dict[str
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"controls file not found: {path}")
-    with path.open(newline="", encoding="utf-8-sig") as f:
-        rows = [
-            (number, row)
-            for number, row in enumerate(csv.reader(f), start=1)
-            if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
-        ]
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as f:
+            rows = [
+                (number, row)
+                for number, row in enumerate(csv.reader(f), start=1)
+                if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#")
+            ]
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise ControlsFileError(
+            f"{path}: not a text CSV file of controls (unreadable: {error})"
+        ) from None
     if not rows:
         raise ControlsFileError(
             f"{path}: empty file (expected a header line and one row per stage)"
@@ -175,10 +195,14 @@ def read_controls_csv(path: str | Path, n_stages: int | None = None) -> dict[str
     header_line, header = rows[0]
     names = [c.strip() for c in header]
     lower = {n.lower(): j for j, n in enumerate(names)}
-    if all(c.lower() in lower for c in TORQUE_COLUMNS):
-        wanted = TORQUE_COLUMNS
-    elif all(c.lower() in lower for c in SPLIT_COLUMNS):
-        wanted = SPLIT_COLUMNS
+    has_torques = all(c.lower() in lower for c in TORQUE_COLUMNS)
+    has_split = all(c.lower() in lower for c in SPLIT_COLUMNS)
+    if has_torques or has_split:
+        wanted = tuple(
+            dict.fromkeys(
+                (TORQUE_COLUMNS if has_torques else ()) + (SPLIT_COLUMNS if has_split else ())
+            )
+        )
     else:
         missing_split = [c for c in SPLIT_COLUMNS if c.lower() not in lower]
         missing_torque = [c for c in TORQUE_COLUMNS if c.lower() not in lower]
@@ -238,6 +262,9 @@ def replay_csv(problem: EMSProblem, path: str | Path, *, solver: str = "replay")
     """
     path = Path(path)
     controls = read_controls_csv(path, problem.cycle.n_stages)
+    if "split" in controls and "engine_torque_Nm" in controls:
+        _check_columns_agree(problem, path, controls)
+        del controls["split"]
     if "split" in controls:
         result = evaluate(
             problem, controls["ratio"], split=controls["split"], solver=solver, label=path.name
@@ -254,6 +281,33 @@ def replay_csv(problem: EMSProblem, path: str | Path, *, solver: str = "replay")
     result.settings["controls_file"] = str(path)
     result.settings["controls_columns"] = list(controls)
     return result
+
+
+def _check_columns_agree(problem: EMSProblem, path: Path, controls: dict) -> None:
+    """Refuse a file whose split and torque columns describe different controls."""
+    demand = trajectory_demand(problem, controls["ratio"])
+    engine, em = split_torques(demand, controls["split"])
+    t_in = np.broadcast_to(np.asarray(demand.input_torque_Nm, dtype=float), engine.shape)
+    # within the replay's tolerance of T_in = 0 the stage may be read either way (an
+    # NLP's sign row on T_in holds to Ipopt's tolerance): the traction form counts too
+    near_zero = (t_in < 0) & (t_in >= -VIOLATION_TOLERANCE)
+    engine = np.where(near_zero, (1.0 - controls["split"]) * t_in, engine)
+    tolerance = SPLIT_TORQUE_TOLERANCE_REL * (1.0 + np.abs(t_in))
+    with np.errstate(invalid="ignore"):
+        off = np.maximum(
+            np.abs(engine - controls["engine_torque_Nm"]), np.abs(em - controls["em_torque_Nm"])
+        )
+    bad = np.flatnonzero(~(off <= tolerance))
+    if bad.size:
+        k = int(bad[0])
+        raise ControlsFileError(
+            f"{path}: the split and torque columns disagree at stage {k} (data row {k + 1}; "
+            f"{bad.size} stage(s) in all): split {controls['split'][k]:.6g} at T_in = "
+            f"{t_in[k]:.6g} N m gives T_e = {engine[k]:.6g}, T_m = {em[k]:.6g} N m, the "
+            f"torque columns say T_e = {controls['engine_torque_Nm'][k]:.6g}, T_m = "
+            f"{controls['em_torque_Nm'][k]:.6g} N m; keep one description (split,ratio or "
+            "engine_torque_Nm,em_torque_Nm,ratio)"
+        )
 
 
 def replay_text(solution: Solution) -> str:

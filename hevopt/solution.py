@@ -410,12 +410,30 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
+    """The columns of a time-series CSV; a ValueError names the file, row and column."""
     if not path.is_file():
         raise FileNotFoundError(f"solution time series not found: {path}")
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise ValueError(f"{path}: not a solution time series (unreadable: {error})") from None
     if not rows:
         return {}
     names, body = rows[0], rows[1:]
-    values = np.array([[float(v) for v in r] for r in body], dtype=float).reshape(len(body), -1)
+    values = np.empty((len(body), len(names)))
+    for i, row in enumerate(body):
+        if len(row) != len(names):
+            raise ValueError(
+                f"{path}: line {i + 2} (data row {i + 1}) has {len(row)} cells, "
+                f"the header {len(names)}"
+            )
+        for j, cell in enumerate(row):
+            try:
+                values[i, j] = float(cell)
+            except ValueError:
+                raise ValueError(
+                    f"{path}: line {i + 2} (data row {i + 1}), column {names[j]!r}: "
+                    f"{cell!r} is not a number"
+                ) from None
     return {n: values[:, j] for j, n in enumerate(names)}

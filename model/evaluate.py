@@ -15,9 +15,10 @@ import time
 
 import numpy as np
 
-from hevopt.model import driveline, rules
+from hevopt.model import admissible, driveline, rules
 from hevopt.model.ems import GASOLINE_DENSITY_G_PER_L, EMSProblem
 from hevopt.model.powertrain import (
+    ShaftDemand,
     battery_step,
     input_shaft_demand,
     powertrain_stage,
@@ -120,9 +121,8 @@ def evaluate(
     else:
         raise ValueError("evaluate: give split, or engine_torque_Nm and em_torque_Nm")
 
-    v, a, dt = cycle.stage_mean_speed_mps, cycle.stage_acceleration_mps2, cycle.dt_s
-    previous = np.concatenate([[problem.ratio_previous], ratio[:-1]])
-    demand = input_shaft_demand(vehicle, v, a, ratio, previous, dt)
+    v, dt = cycle.stage_mean_speed_mps, cycle.dt_s
+    demand = trajectory_demand(problem, ratio)
     if split is not None:
         engine_torque_Nm, em_torque_Nm = split_torques(demand, split)
     engine_on = rules.engine_on(engine_torque_Nm)
@@ -170,6 +170,15 @@ def evaluate(
                 "max_violation": float(amount.max()),
             }
 
+    rule_stages = {
+        "input_torque_Nm": demand.input_torque_Nm,
+        "engine_torque_Nm": engine_torque_Nm,
+        "friction_brake_torque_Nm": series("friction_brake_torque_Nm"),
+    }
+    for name, record in violations.items():  # the stage and the rule, in words
+        record["first"] = admissible.describe(
+            name, record["first_stage"], record["max_violation"], rule_stages
+        )
     soc_error = float(soc[-1] - problem.soc_target)
     terminal_ok = abs(soc_error) <= problem.soc_tolerance * (1 + 1e-9)
     battery = vehicle.battery
@@ -217,6 +226,7 @@ def evaluate(
             + ", ".join(
                 f"{k} at {v['stages']} stage(s) "
                 f"(first {v['first_stage']}, max {v['max_violation']:.3g})"
+                + (f" [{v['first']}]" if k in admissible.RULES else "")
                 for k, v in violations.items()
             )
         )
@@ -259,6 +269,25 @@ def evaluate(
         diagnostics={"violations": violations},
         timings_s={"replay": time.perf_counter() - start},
         settings={"problem": problem.describe()},
+    )
+
+
+def trajectory_demand(problem: EMSProblem, ratio) -> ShaftDemand:
+    """The input shaft's demand of every stage at the ratio trajectory ``ratio`` (N values).
+
+    The previous ratio of stage ``k`` is ``ratio[k - 1]`` (``problem.ratio_previous``
+    at stage 0): what the input-side inertia sees, as in :func:`evaluate`.
+    """
+    cycle = problem.cycle
+    ratio = np.asarray(ratio, dtype=float)
+    previous = np.concatenate([[problem.ratio_previous], ratio[:-1]])
+    return input_shaft_demand(
+        problem.vehicle,
+        cycle.stage_mean_speed_mps,
+        cycle.stage_acceleration_mps2,
+        ratio,
+        previous,
+        cycle.dt_s,
     )
 
 

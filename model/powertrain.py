@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from hevopt import backend as bk
-from hevopt.model import driveline, rules
+from hevopt.model import admissible, driveline, rules
 from hevopt.model.battery import (  # noqa: F401 - re-exported: the import path of the solvers
     BatteryStep,
     battery_current_ok_scalar,
@@ -170,13 +170,13 @@ class StageResult:
 
     # numpy-side feasibility --------------------------------------------------------
     def effective_margins(self) -> dict[str, np.ndarray]:
-        """Margins with the engine-on-only ones set to +inf where the engine is off."""
-        on = np.asarray(self.engine_on) > 0.5
-        out = {}
-        for name, margin in self.margin_set().items():
-            value = np.asarray(margin.value, dtype=float)
-            out[name] = np.where(on, value, np.inf) if margin.engine_on_only else value
-        return out
+        """The stage's admissible set as margins (``>= 0`` admissible, numpy).
+
+        :func:`hevopt.model.admissible.effective_margins`: the engine-on-only
+        margins are +inf where the engine is off; the braking rule (friction in
+        traction, engine on while braking) is included.
+        """
+        return admissible.effective_margins(self)
 
     def feasible(self, tolerance: float = 0.0) -> np.ndarray:
         """Boolean mask: every applicable margin >= -tolerance (and no NaN)."""
@@ -303,6 +303,8 @@ def powertrain_stage(
     battery_power = em_power + eop_power + aux_power
 
     cell = battery_step(battery, soc, battery_power, dt_s)
+    # T_e + T_m - T_in, written so that split_torques' traction balance gives exactly 0
+    friction_brake = engine_torque_Nm - (demand.input_torque_Nm - em_torque_Nm)
 
     margins = {
         **engine.margins(omega, engine_torque_Nm),
@@ -310,7 +312,7 @@ def powertrain_stage(
         **em.margins(omega, em_torque_Nm),
         **em_table_margins(vehicle, omega, em_torque_Nm),
         **cell.margins(battery),
-        "friction_brake": engine_torque_Nm + em_torque_Nm - demand.input_torque_Nm,
+        "friction_brake": friction_brake,
     }
     if demand.ratio is not None:
         margins.update(ratio_margins(vehicle, demand.ratio))
@@ -330,7 +332,7 @@ def powertrain_stage(
         open_circuit_voltage_V=cell.open_circuit_voltage_V,
         resistance_ohm=cell.resistance_ohm,
         soc_next=cell.soc_next,
-        friction_brake_torque_Nm=engine_torque_Nm + em_torque_Nm - demand.input_torque_Nm,
+        friction_brake_torque_Nm=friction_brake,
         margins=margins,
         margin_kinds=margin_kinds(vehicle, margins),
     )
@@ -348,7 +350,9 @@ def split_torques(demand: ShaftDemand, split):
     t_in = demand.input_torque_Nm
     traction = rules.is_traction(t_in)
     em_torque = split * t_in
-    engine_torque = bk.where(traction, (1.0 - split) * t_in, 0.0 * t_in)
+    # T_in - T_m (not (1 - u) T_in): the friction brake T_e - (T_in - T_m) of
+    # powertrain_stage is then exactly 0 in traction, not a few ulps either side
+    engine_torque = bk.where(traction, t_in - em_torque, 0.0 * t_in)
     return engine_torque, em_torque
 
 

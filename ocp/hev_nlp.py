@@ -42,7 +42,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from hevopt.model import driveline, rules
+from hevopt.model import admissible, driveline, rules
 from hevopt.model.ems import EMSProblem
 from hevopt.ocp.hev_bounds import GUESS_KEYS, check_schedule, variable_bounds
 from hevopt.ocp.hev_problem import (
@@ -338,9 +338,9 @@ def _margin_rows(problem, model, classes, engine_free, margins, te, relaxation, 
         kind = model.kinds[name]
         margin = margins[model.row(name), :]
         if name == FRICTION_MARGIN:
-            stages = np.flatnonzero(classes.moving)
-            upper = np.where(classes.traction[stages], 0.0, np.inf)
-            rows.add(name, margin, stages, 0.0, upper)
+            stages = np.flatnonzero(classes.moving)  # the class's interval, the model's
+            lower, upper = admissible.friction_brake_range_Nm(classes.traction[stages])
+            rows.add(name, margin, stages, lower, upper)
         elif not kind.engine_on:
             if kind.bound_of is None:
                 rows.add(f"margin:{name}", margin, all_stages, 0.0, np.inf)

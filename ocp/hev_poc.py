@@ -36,7 +36,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from hevopt.model import rules
+from hevopt.model import admissible, rules
 from hevopt.model.ems import EMSProblem
 from hevopt.ocp.hev_bounds import GUESS_KEYS, variable_bounds
 from hevopt.ocp.hev_nlp import (
@@ -143,9 +143,9 @@ def _stage_rows(problem, model, classes, engine_free, blocks, rows):
     for name in model.margin_names:
         kind = model.kinds[name]
         if name == FRICTION_MARGIN:
-            stages = np.flatnonzero(classes.moving)
-            upper = np.where(classes.traction[stages], 0.0, np.inf)
-            rows.add(name, margins[model.row(name), :], stages, 0.0, upper)
+            stages = np.flatnonzero(classes.moving)  # the class's interval, the model's
+            lower, upper = admissible.friction_brake_range_Nm(classes.traction[stages])
+            rows.add(name, margins[model.row(name), :], stages, lower, upper)
         elif not kind.engine_on:
             if kind.bound_of is None:
                 rows.add(f"margin:{name}", margins[model.row(name), :], np.arange(n), 0.0, np.inf)

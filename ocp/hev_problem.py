@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from hevopt.model import rules
+from hevopt.model import admissible, rules
 from hevopt.model.components import ENGINE_ON_MARGINS
 from hevopt.model.ems import EMSProblem
 from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
@@ -261,11 +261,12 @@ class StageClasses:
         )
         if schedule is not None:
             traction = traction | (~decided & (np.asarray(schedule) == 1))
-        runs_at_start = _engine_runs(problem, at_start) & np.asarray(
-            rules.is_traction(at_start.input_torque_Nm), dtype=bool
+        # the engine may run only where the model's admissible set lets it (traction)
+        runs_at_start = _engine_runs(problem, at_start) & admissible.engine_may_run(
+            rules.is_traction(at_start.input_torque_Nm)
         )
-        somewhere = (rule & grid.engine_runs).any(axis=1) | runs_at_start
-        reachable = grid.moving & somewhere & traction
+        somewhere = (admissible.engine_may_run(rule) & grid.engine_runs).any(axis=1)
+        reachable = grid.moving & (somewhere | runs_at_start) & admissible.engine_may_run(traction)
         return cls(at_rest=at_rest, traction=traction, decided=decided, engine_reachable=reachable)
 
 

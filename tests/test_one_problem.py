@@ -30,7 +30,7 @@ import pytest
 from coarse_maps import coarse_maps_vehicle
 
 from hevopt import cycles
-from hevopt.model import default_vehicle, rules
+from hevopt.model import admissible, default_vehicle, rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.powertrain import stage
 from hevopt.ocp import hev
@@ -166,7 +166,9 @@ def nlp_point(tr, soc, dp, ratio) -> tuple[np.ndarray, np.ndarray]:
 def check_margins(tr, x, dp_margins, n: int) -> None:
     """Every model margin is imposed, with the DP's value where it is imposed."""
     imposed, _ = nlp_margins(tr, x)
-    assert set(imposed) == set(dp_margins)
+    # the braking rule's own margins are the NLP's classes (friction row, T_e = 0 in braking)
+    rule_margins = set(admissible.RULES) - set(tr.model.margin_names)
+    assert set(imposed) == set(dp_margins) - rule_margins
     for margin, (stages, value) in imposed.items():
         expected = np.broadcast_to(np.asarray(dp_margins[margin], dtype=float), (n,))
         np.testing.assert_allclose(
