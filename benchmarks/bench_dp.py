@@ -52,9 +52,11 @@ from hevopt.dp.hev import FORMULATIONS
 
 TESTS_DIR = str(Path(__file__).resolve().parent.parent / "tests")  # the baseline lives there
 
-# Optima at the reference grid before any speed work (recorded 2026-12-15 on main); speed
-# work must not change them: the benchmark fails when a run differs by more than 1e-9.
-REFERENCE_OPTIMA_G = {"udds": {"basic": 339.39961501335836, "exact": 369.56425942434083}}
+# Optima at the reference grid (recorded 2026-12-24); speed work must not change them: the
+# benchmark fails when a run differs by more than 1e-9. They were 339.39961501335836 and
+# 369.56425942434083 g until the DP kept every traction control (its split meets the
+# traction balance bit for bit; round-off used to drop about 8 % of them).
+REFERENCE_OPTIMA_G = {"udds": {"basic": 339.1384124361675, "exact": 369.4159421288269}}
 OPTIMUM_RTOL = 1e-9
 
 CHILD = r"""

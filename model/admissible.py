@@ -104,18 +104,17 @@ class Rule:
 
     name: str
     words: str
-    unit: str
+    condition: str
+    unit: str = "N m"
 
 
 RULES = {
     "friction_brake": Rule(
-        "friction_brake", "the sources deliver less than T_in (negative friction brake)", "N m"
+        "friction_brake", "the sources deliver less than T_in (negative friction brake)", ""
     ),
-    "friction_in_traction": Rule(
-        "friction_in_traction", "friction brake in traction (T_in >= 0)", "N m"
-    ),
+    "friction_in_traction": Rule("friction_in_traction", "friction brake in traction", "T_in >= 0"),
     "engine_on_while_braking": Rule(
-        "engine_on_while_braking", "engine on while braking (T_in < 0)", "N m"
+        "engine_on_while_braking", "engine on while braking", "T_in < 0"
     ),
 }
 """The rules of items 2 and 3 of the module docstring, by margin name."""
@@ -227,17 +226,16 @@ def describe(name: str, stage: int, amount: float, stages: dict[str, Any] | None
     rule = RULES.get(name)
     if rule is None:
         return f"stage {stage}: {name} violated by {amount:.3g}"
-    detail = ""
-    if stages is not None:
-        t_in = float(np.asarray(stages["input_torque_Nm"])[stage])
-        t_e = float(np.asarray(stages["engine_torque_Nm"])[stage])
-        t_fb = float(np.asarray(stages["friction_brake_torque_Nm"])[stage])
-        if name == "engine_on_while_braking":
-            detail = f" (T_in = {t_in:.4g} N m < 0, T_e = {t_e:.4g} N m)"
-        elif name == "friction_in_traction":
-            state = "on" if t_e > rules.ENGINE_ON_TORQUE_NM else "off"
-            detail = f": {t_fb:.4g} N m with T_in = {t_in:.4g} N m, engine {state}"
-        else:
-            detail = f": {t_fb:.4g} N m with T_in = {t_in:.4g} N m"
-        return f"stage {stage}: {rule.words.split(' (')[0]}{detail}"
-    return f"stage {stage}: {rule.words}, by {amount:.3g} {rule.unit}".rstrip()
+    if stages is None:
+        where = f" ({rule.condition})" if rule.condition else ""
+        return f"stage {stage}: {rule.words}{where}, by {amount:.3g} {rule.unit}"
+    t_in = float(np.asarray(stages["input_torque_Nm"])[stage])
+    t_e = float(np.asarray(stages["engine_torque_Nm"])[stage])
+    t_fb = float(np.asarray(stages["friction_brake_torque_Nm"])[stage])
+    if name == "engine_on_while_braking":
+        return f"stage {stage}: {rule.words} (T_in = {t_in:.4g} N m < 0, T_e = {t_e:.4g} N m)"
+    detail = f"{t_fb:.4g} N m with T_in = {t_in:.4g} N m"
+    if name == "friction_in_traction":
+        state = "on" if t_e > rules.ENGINE_ON_TORQUE_NM else "off"
+        detail += f", engine {state}"
+    return f"stage {stage}: {rule.words}: {detail}"

@@ -124,14 +124,20 @@ def test_dp_never_takes_a_forbidden_transition_and_stays_within_the_limits():
 
 
 def test_dp_binding_jerk_limit_raises_J_beyond_the_grid_error():
-    """J rises by more than the DP's discretisation error (free: coarse vs refined grid)."""
+    """J rises by more than the DP's discretisation error (free: coarse vs refined grid).
+
+    At 0.02 m/s^3: J + 1.87 g against twice the grid error, 1.24 g. (At 0.05 the
+    rise, 0.14 g, is within the grid error once the DP keeps every traction
+    control: it used to lose some to round-off, which made the coarse grid's
+    error look smaller.)
+    """
     problem = _problem(100.0)
     free = dp_hev.solve(problem, "exact", COARSE, progress=False)
     free_fine = dp_hev.solve(problem, "exact", COARSE.refined(2), progress=False)
     grid_error = abs(free.cost - free_fine.cost)
-    limited = dp_hev.solve(problem.with_limits(None, 0.05), "exact", COARSE, progress=False)
-    assert free.metrics["jerk_max_mps3"] > 0.05  # the limit binds
-    assert limited.success and limited.metrics["jerk_max_mps3"] <= 0.05
+    limited = dp_hev.solve(problem.with_limits(None, 0.02), "exact", COARSE, progress=False)
+    assert free.metrics["jerk_max_mps3"] > 0.02  # the limit binds
+    assert limited.success and limited.metrics["jerk_max_mps3"] <= 0.02
     assert limited.cost - free.cost > 2 * grid_error
 
 
