@@ -43,17 +43,10 @@ def case():
 
 def _off_runs(engine_torque):
     """``(start, end)`` of the engine-off runs between two engine-on stages."""
-    on = np.asarray(engine_torque) > rules.ENGINE_ON_TORQUE_NM
-    idx = np.flatnonzero(on)
-    runs, k = [], int(idx[0])
-    while k < idx[-1]:
-        if on[k]:
-            k += 1
-            continue
-        end = k + int(np.argmax(on[k:]))
-        runs.append((k, end))
-        k = end
-    return runs
+    on = (np.asarray(engine_torque) > rules.ENGINE_ON_TORQUE_NM).astype(int)
+    step = np.diff(on)
+    stops, starts = np.flatnonzero(step == -1) + 1, np.flatnonzero(step == 1) + 1
+    return [(int(a), int(starts[starts > a][0])) for a in stops if (starts > a).any()]
 
 
 def _filled(problem, dp, torque_Nm: float, braking_too: bool = True):
