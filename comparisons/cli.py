@@ -320,8 +320,11 @@ def _register_reproduce(subparsers) -> None:
 
 def run_reproduce(args: argparse.Namespace) -> int:
     """Handler of ``hevopt reproduce``."""
+    from hevopt import cycles
     from hevopt.comparisons.report import REPORT_CYCLES, reproduce
 
+    for name in args.cycles or ():  # an unknown or bad cycle is refused before any solve
+        cycles.load(name)
     with output_directory(args.out, marker="report.json") as tmp:
         path, passed = reproduce(
             tmp,

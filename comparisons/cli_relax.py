@@ -74,6 +74,11 @@ def register(subparsers) -> None:
 def _relaxations(names: list[str]) -> list[str]:
     if names == ["all"]:
         return list(RELAXATIONS)
+    if "all" in names:
+        raise argparse.ArgumentTypeError(
+            "--relaxations: 'all' stands alone (it means every relaxation); drop it or the "
+            f"other names ({', '.join(n for n in names if n != 'all')})"
+        )
     unknown = [n for n in names if n not in RELAXATIONS]
     if unknown:
         raise argparse.ArgumentTypeError(

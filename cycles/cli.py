@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from hevopt.cycles.loader import available, load
 
@@ -43,6 +44,11 @@ def register(subparsers) -> None:
         metavar="DT",
         help="resample onto this time step (s) before computing the figures",
     )
+    parser.add_argument(
+        "--truncate",
+        action="store_true",
+        help="with --dt-s: drop the end of a cycle whose duration DT does not divide",
+    )
     parser.set_defaults(handler=run)
 
 
@@ -65,8 +71,22 @@ def format_table(rows: list[dict]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``hevopt cycles``; returns the exit code."""
+    from hevopt.cycles.cycle import StepError
+    from hevopt.model.validation import ValidationError
+
     names = args.cycles or available()
-    rows = [load(name, dt_s=args.dt_s).summary() for name in names]
+    end = "truncate" if args.truncate else "error"
+    if args.truncate and args.dt_s is None:
+        raise ValidationError("--truncate needs --dt-s (the step whose remainder it drops)")
+    try:
+        rows = [load(name, dt_s=args.dt_s, end=end).summary() for name in names]
+    except StepError as error:
+        keep = error.dt_s * math.floor(error.duration_s / error.dt_s)
+        raise ValidationError(
+            f"{str(error).split(': dt_s')[0]}: --dt-s {error.dt_s:g} does not divide the "
+            f"duration {error.duration_s:g} s; pass --truncate to keep the first {keep:g} s, "
+            "or choose a step that divides it"
+        ) from None
     if args.json:
         print(json.dumps(rows, indent=2))
     else:

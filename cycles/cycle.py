@@ -44,6 +44,19 @@ class CycleError(ValueError):
     """
 
 
+class StepError(CycleError):
+    """A resampling step that does not divide the cycle's duration.
+
+    ``dt_s`` and ``duration_s`` let a front end word the remedy its own way
+    (the command line names ``--truncate``, the API ``end='truncate'``).
+    """
+
+    def __init__(self, message: str, dt_s: float, duration_s: float):
+        super().__init__(message)
+        self.dt_s = dt_s
+        self.duration_s = duration_s
+
+
 def _sample_location(index: int) -> str:
     return f"sample {index} (0-based)"
 
@@ -111,8 +124,9 @@ def validate_samples(
     if negative.size:
         i = int(negative[0])
         raise CycleError(f"{label}: {locate(i)}: negative speed {float(speed[i])!r} {speed_unit}")
-    kmh = speed if speed_unit == "km/h" else speed * KMH_PER_MPS
-    fast = np.flatnonzero(kmh > MAX_SPEED_KMH)
+    # compared in the given unit: converting 1e308 m/s to km/h would overflow
+    limit = MAX_SPEED_KMH if speed_unit == "km/h" else MAX_SPEED_KMH / KMH_PER_MPS
+    fast = np.flatnonzero(speed > limit)
     if fast.size:
         i = int(fast[0])
         raise CycleError(
@@ -178,9 +192,11 @@ def uniform_grid(
     divides = abs(ratio - n_steps) <= STEP_RTOL * max(1.0, ratio)
     if not divides:
         if end == "error":
-            raise CycleError(
+            raise StepError(
                 f"{label}: dt_s = {dt:g} s does not divide the duration {duration:g} s; "
-                "cut the cycle first (head) or pass end='truncate'"
+                "cut the cycle first (head) or pass end='truncate'",
+                dt_s=dt,
+                duration_s=duration,
             )
         n_steps = int(np.floor(ratio))
     if n_steps < 1:

@@ -16,6 +16,10 @@ column (case and spaces ignored; other columns are ignored):
   - km/h: ``speed_kmh``, ``speed_km/h``, ``speed[km/h]``, ``v_kmh``.
 
 A speed column without a unit (``speed``, ``v``) is refused rather than guessed.
+A road-grade column (``grade``, ``cycGrade``, ``slope``...) must be all zero:
+the formulation is flat-road (no grade force), and a cycle with a grade would
+be solved as if flat, a plausible but wrong fuel figure; so a non-zero grade is
+refused, naming the line, rather than ignored with a warning a script would miss.
 Error messages give the file and the **line number** in the file (1-based,
 counting header, comments and blank lines), followed by the 1-based **data
 row** (counting samples only) where a sample is at fault.
@@ -40,6 +44,8 @@ TIME_COLUMNS = ("time_s", "t_s", "time", "time[s]", "t[s]", "cycsecs")
 SPEED_MPS_COLUMNS = ("speed_mps", "speed_m/s", "speed[m/s]", "v_mps", "cycmps")
 SPEED_KMH_COLUMNS = ("speed_kmh", "speed_km/h", "speed[km/h]", "v_kmh")
 _UNITLESS_SPEED = ("speed", "v", "velocity", "vehicle_speed")
+GRADE_COLUMNS = ("grade", "cycgrade", "road_grade", "slope", "grade_percent", "grade[%]")
+"""Road-grade columns: refused when not all zero (the formulation is flat-road)."""
 
 
 def _bundled_csv(file_name: str) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
@@ -218,6 +224,7 @@ def read_csv(
     speed_columns = SPEED_MPS_COLUMNS + SPEED_KMH_COLUMNS
     speed_index = _find_column(columns, speed_columns, label, header_line, header, "speed")
     in_kmh = columns[speed_index] in SPEED_KMH_COLUMNS
+    grade_index = next((i for i, c in enumerate(columns) if c in GRADE_COLUMNS), None)
 
     lines: list[int] = []
     times: list[float] = []
@@ -237,6 +244,8 @@ def read_csv(
                 raise CycleError(
                     f"{where}: column {header[index].strip()!r}: {text!r} is not a number"
                 ) from None
+        if grade_index is not None:
+            _check_flat(row, grade_index, header, where)
         lines.append(line)
         times.append(values[0])
         speeds.append(values[1])
@@ -271,6 +280,20 @@ def _rows(stream):
         if row[0].lstrip().startswith("#"):
             continue
         yield reader.line_num, row
+
+
+def _check_flat(row: list[str], index: int, header: list[str], where: str) -> None:
+    """Refuse a non-zero (or unreadable) road grade: the model has no grade force."""
+    text = row[index].strip() if index < len(row) else ""
+    try:
+        grade = float(text) if text else 0.0
+    except ValueError:
+        grade = float("nan")
+    if grade != 0.0:
+        raise CycleError(
+            f"{where}: column {header[index].strip()!r} is {text!r}: hevopt's model is "
+            "flat-road (no grade force) and would ignore it; remove the column or set it to 0"
+        )
 
 
 def _find_column(

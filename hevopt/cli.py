@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import sys
 
@@ -28,7 +29,17 @@ class _UsageError(Exception):
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose errors are one line (no usage block) and exit 2."""
+    """An ``ArgumentParser`` whose errors are one line (no usage block) and exit 2.
+
+    A value such as ``-1e-4`` or ``-1,2`` is a (list of) negative number(s), not an
+    option (argparse's own pattern knows no exponent nor list and said "expected
+    one argument"); its range is then checked like any other value's. No option
+    of hevopt starts with ``-`` and a digit, so the pattern takes no option.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
 
     def error(self, message: str):
         raise _UsageError(f"{self.prog}: error: {message} (see {self.prog} --help)")
@@ -77,19 +88,57 @@ def _stop_children() -> None:
         child.terminate()
 
 
+def _release_semaphores() -> None:
+    """Unlink the pools' named semaphores, as a normal exit would.
+
+    ``os._exit`` skips multiprocessing's finalizers, and its resource tracker
+    then warns of "leaked semaphore objects" after the process has gone. Only
+    the semaphores' own finalizers run here (they unlink a name; they cannot
+    block), not the pools' (those join threads).
+    """
+    import multiprocessing.synchronize
+    import multiprocessing.util
+
+    cleanup = multiprocessing.synchronize.SemLock._cleanup
+    registry = getattr(multiprocessing.util, "_finalizer_registry", None) or {}
+    for finalizer in list(registry.values()):
+        if getattr(finalizer, "_callback", None) is cleanup:
+            try:
+                finalizer()
+            except Exception:  # noqa: BLE001, S110 - exiting anyway; a name left is harmless
+                pass
+
+
+def _remove_temporaries() -> bool:
+    """Remove half-written outputs; False while outputs are being moved into place."""
+    outputs = sys.modules.get("hevopt.outputs")
+    if outputs is None:
+        return True
+    if outputs.interrupt_deferred():
+        return False  # the move finishes in a moment, then raises KeyboardInterrupt
+    outputs.remove_temporaries()
+    return True
+
+
 def _exit_on_interrupt(command: str) -> None:
     """As the installed script: Ctrl-C ends the process at once, in one line.
 
     A solver library may catch ``KeyboardInterrupt`` (Ipopt through CasADi turns
     it into a warning and goes on), and worker threads or pools delay the exit;
-    so the handler itself stops the workers and leaves with ``os._exit(130)``.
+    so the handler itself stops the workers and leaves with ``os._exit(130)``,
+    after removing the temporary outputs and the workers' semaphores (the
+    clean-up a normal exit does). While a command moves its finished outputs
+    into place, the interrupt waits for the move (milliseconds).
     """
 
     def handler(signum, frame):
+        if not _remove_temporaries():
+            return
         try:
             sys.stderr.write(f"{command}: interrupted\n")
             sys.stderr.flush()
             _stop_children()
+            _release_semaphores()
         finally:
             os._exit(EXIT_INTERRUPTED)
 
@@ -137,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{command}: interrupted", file=sys.stderr)
         _stop_children()
+        _remove_temporaries()
         return EXIT_INTERRUPTED
     except Exception as error:  # noqa: BLE001 - a bug must still end in one line
         if os.environ.get("HEVOPT_DEBUG"):

@@ -1,27 +1,24 @@
 # SPDX-License-Identifier: MIT
 """Pieces shared by the ``hevopt`` subcommands: problem arguments, option checks, outputs.
 
-Outputs never mix: :func:`output_directory` takes a lock beside ``--out`` (a
-second writer is refused), writes into a fresh temporary directory next to it
-and swaps it into place when the command has finished, so a directory holds the
-files of one run only; :func:`write_outputs` writes ``--json`` files the same
-way. Output paths are checked before any solve (:func:`check_output_paths`).
+Outputs never mix and never cost the user a file: :func:`output_directory`
+(:mod:`hevopt.outputs`) takes a lock beside ``--out`` (a second writer is
+refused), writes into a fresh temporary directory next to it and, when the
+command has finished, moves its files into ``--out``, replacing only the files
+it wrote there before; :func:`write_outputs` writes ``--json`` files under a
+lock too. Output paths are checked before any solve (:func:`check_output_paths`).
 Files get the usual permissions (``0666`` less the umask).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import fcntl
 import json
 import math
 import os
 import shutil
 import sys
 import tempfile
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 from hevopt import cycles
@@ -38,6 +35,16 @@ from hevopt.model.validation import (
     check_number,
 )
 from hevopt.model.vehicle_io import load_vehicle
+from hevopt.outputs import (  # noqa: F401 - re-exported: the commands import them from here
+    OutputBusyError,
+    check_output_dir,
+    check_output_file,
+    forget_temporary,
+    normal_modes,
+    output_directory,
+    output_lock,
+    register_temporary,
+)
 from hevopt.solution import Solution
 from hevopt.summary import SUMMARY_METRICS, summary  # noqa: F401 - re-exported
 
@@ -129,7 +136,8 @@ OPTION_RANGES: dict[str, Range] = {
     "beta": WEIGHT,
     "duration": POSITIVE,
     "soc_initial": FRACTION,
-    "soc_tolerance": Range(0.0, 0.5),
+    # > 0: a terminal set of one SOC value is met by no grid and no NLP tolerance
+    "soc_tolerance": Range(0.0, 0.5, open_low=True),
     "soc_step": Range(0.0, 0.5, open_low=True),
     "dp_soc_step": Range(0.0, 0.5, open_low=True),
     "n_split": _COUNT,
@@ -205,39 +213,6 @@ def limit_list(text: str) -> list[float | None]:
 # ------------------------------------------------------------------ output paths
 
 
-def _first_existing(path: Path) -> Path:
-    for parent in (path, *path.parents):
-        if parent.exists():
-            return parent
-    return Path(".")
-
-
-def check_output_file(option: str, path: str | Path) -> Path:
-    """A file to be written: not a directory, its nearest existing parent a directory."""
-    path = Path(path)
-    if path.is_dir():
-        raise ValidationError(f"{option} {path}: is a directory; give a file name")
-    base = _first_existing(path.parent)
-    if not base.is_dir():
-        raise ValidationError(f"{option} {path}: {base} is a file, not a directory")
-    if not os.access(base, os.W_OK):
-        raise ValidationError(f"{option} {path}: {base} is not writable")
-    return path
-
-
-def check_output_dir(option: str, path: str | Path) -> Path:
-    """A directory to be written: not an existing file, nor under one."""
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise ValidationError(f"{option} {path}: is a file, not a directory")
-    base = _first_existing(path)
-    if not base.is_dir():
-        raise ValidationError(f"{option} {path}: {base} is a file, not a directory")
-    if not os.access(base, os.W_OK):
-        raise ValidationError(f"{option} {path}: {base} is not writable")
-    return path
-
-
 def check_output_paths(args: argparse.Namespace) -> None:
     """Check ``--json`` (a file) and ``--out`` (a directory) before any solve."""
     json_path = getattr(args, "json", None)
@@ -246,87 +221,6 @@ def check_output_paths(args: argparse.Namespace) -> None:
     out = getattr(args, "out", None)
     if isinstance(out, str | Path):
         check_output_dir("--out", out)
-
-
-def _normal_modes(root: Path) -> None:
-    """``0666``/``0777`` less the umask (temporary files are created ``0600``/``0700``)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    for dirpath, _, filenames in os.walk(root):
-        os.chmod(dirpath, 0o777 & ~umask)
-        for name in filenames:
-            os.chmod(os.path.join(dirpath, name), 0o666 & ~umask)
-
-
-class OutputBusyError(ValidationError):
-    """Another hevopt process is writing the same output."""
-
-
-@contextlib.contextmanager
-def output_lock(target: Path, wait: bool = False) -> Iterator[None]:
-    """Hold an exclusive lock on ``target`` (a file ``.<name>.lock`` beside it).
-
-    Parameters
-    ----------
-    target : Path
-    wait : bool
-        Wait for another holder (short writes: they serialise) instead of refusing.
-
-    Raises
-    ------
-    OutputBusyError
-        Without ``wait``, when another process holds it (a second writer of a
-        directory is refused before its solve, not queued behind the first).
-    """
-    target.parent.mkdir(parents=True, exist_ok=True)
-    lock_path = target.parent / f".{target.name}.lock"
-    fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o666)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise OutputBusyError(
-                f"{target}: another hevopt command is writing there; wait for it or choose "
-                "another output"
-            ) from None
-        yield
-    finally:
-        os.close(fd)
-
-
-@contextlib.contextmanager
-def output_directory(out: str | Path, marker: str = "summary.json") -> Iterator[Path]:
-    """Write a command's outputs into a fresh directory, then move it to ``out``.
-
-    Yields a temporary directory next to ``out``; when the block finishes without
-    an exception it replaces ``out`` (an earlier run's files go with the old
-    directory, never beside the new ones). The lock of :func:`output_lock` is
-    held throughout, so two commands never write the same ``out``. A non-empty
-    ``out`` without ``marker`` (the file the same command writes: ``summary.json``
-    for ``compare``, ``report.json`` for ``reproduce``) is refused rather than
-    replaced: it holds someone else's files, or another command's (a sweep).
-    """
-    out = check_output_dir("--out", out)
-    if out.is_dir() and any(out.iterdir()) and not (out / marker).exists():
-        raise ValidationError(
-            f"--out {out}: holds files this command did not write (no {marker}); choose an "
-            "empty or new directory"
-        )
-    with output_lock(out):
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-        try:
-            yield tmp
-            _normal_modes(tmp)
-            if out.exists():
-                old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-                os.rename(out, old)
-                os.rename(tmp, out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.rename(tmp, out)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
 
 
 def write_outputs(solution: Solution, json_path: str | Path, extra: dict | None = None) -> Path:
@@ -351,18 +245,20 @@ def write_json_bundle(json_path: str | Path, solution: Solution, data: dict) -> 
     """
     json_path = check_output_file("--json", json_path)
     json_path.parent.mkdir(parents=True, exist_ok=True)
-    with output_lock(json_path, wait=True):
+    with output_lock(json_path, wait=True, option="--json"):
         tmp = Path(tempfile.mkdtemp(prefix=f".{json_path.name}.", dir=json_path.parent))
+        register_temporary(tmp)
         try:
             stem = tmp / json_path.with_suffix("").name
             files = solution.save(stem.with_name(stem.name + "_solution"))
             data = {**data, "files": {k: p.name for k, p in files.items()}}
             (tmp / json_path.name).write_text(json.dumps(_clean(data), indent=2) + "\n")
-            _normal_modes(tmp)
+            normal_modes(tmp)
             for path in files.values():
                 os.replace(path, json_path.parent / path.name)
             os.replace(tmp / json_path.name, json_path)
         finally:
+            forget_temporary(tmp)
             shutil.rmtree(tmp, ignore_errors=True)
     return json_path
 

@@ -140,6 +140,8 @@ def load_vehicle(path: str | Path) -> c.Vehicle:
         For a missing file, TOML syntax errors, unknown keys or bad maps.
     """
     path = Path(path)
+    if path.is_dir():
+        raise VehicleFileError(f"{path}: is a directory, not a vehicle file (give the TOML file)")
     if not path.is_file():
         raise VehicleFileError(f"{path}: vehicle file not found")
     try:

@@ -24,6 +24,7 @@ import pytest
 
 from hevopt.cli import main
 from hevopt.comparisons import sweep as sw
+from hevopt.outputs import MANIFEST
 
 HEVOPT = [sys.executable, "-m", "hevopt.cli"]
 
@@ -147,7 +148,7 @@ def _one_run(out: Path) -> float:
         assert record["settings"]["problem"]["alpha_g"] == alpha, label
     listed = set(summary["files"].values()) | {"summary.json"}
     assert listed <= names
-    stale = {n for n in names if n.endswith(".json")} - listed
+    stale = {n for n in names if n.endswith(".json")} - listed - {MANIFEST}
     assert not stale, stale
     return alpha
 
