@@ -58,7 +58,7 @@ import time
 import numpy as np
 
 from hevopt.dp import hev_limits, hev_report
-from hevopt.dp.hev_grid import HEVGrid, StageTables, stage_tables
+from hevopt.dp.hev_grid import HEVGrid, StageTables, check_grid, stage_tables
 from hevopt.dp.hev_stages import HEVStages
 from hevopt.dp.options import DPInfeasibleError
 from hevopt.dp.tabled import TabledRecursion
@@ -210,6 +210,7 @@ def solve(
     check_solver_supports(problem, f"DP {formulation}")
     hev_limits.check_limits_supported(problem, formulation, forward)
     grid = grid or HEVGrid()
+    check_grid(problem, grid, formulation)  # memory and a rate limit the grid cannot meet
     if formulation == "basic":
         problem = problem.with_weights(0.0, 0.0)
     timings: dict[str, float] = {}

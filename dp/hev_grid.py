@@ -10,6 +10,7 @@ while the backward pass runs (:meth:`StageTables.wait`).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -271,3 +272,103 @@ def _all_hold(margins: dict) -> np.ndarray:
     for margin in margins.values():
         ok = margin >= 0 if ok is None else ok & (margin >= 0)
     return ok
+
+
+# ------------------------------------------------------------------ checks before a solve
+
+# bytes per (stage, control) of the stage tables: fuel and power (float64), engine
+# on and feasible (bool), slot (intp); allocated at once by :func:`stage_tables`
+_TABLE_BYTES = 8 + 8 + 1 + 1 + np.dtype(np.intp).itemsize
+
+
+def memory_needed_bytes(problem: EMSProblem, grid: HEVGrid, formulation: str = "exact") -> int:
+    """A lower bound of the memory a DP solve on ``grid`` allocates (bytes).
+
+    Counts only arrays the solve certainly holds at once: the stage tables of
+    :func:`stage_tables` (:data:`_TABLE_BYTES` per stage and control) and one
+    float64 cost-to-go value per (stage, slot, SOC node), the slots being the
+    (engine state, previous ratio) pairs of the exact formulation (one slot
+    otherwise). Temporaries come on top, so a solve refused on this figure
+    could not have run.
+    """
+    stages = problem.cycle.n_stages
+    controls = grid.n_split * grid.n_ratio
+    soc = grid.soc_nodes(problem).size
+    slots = 2 * grid.n_ratio if formulation == "exact" else 1
+    return stages * controls * _TABLE_BYTES + (stages + 1) * slots * soc * 8
+
+
+def available_memory_bytes() -> int | None:
+    """Memory the machine can give a new allocation (``MemAvailable``), None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _gib(n_bytes: float) -> str:
+    return f"{n_bytes / 2**30:.3g} GiB"
+
+
+def check_grid(problem: EMSProblem, grid: HEVGrid, formulation: str = "exact") -> None:
+    """Refuse, before any table is made, a grid the solve cannot use (one line).
+
+    Raises
+    ------
+    ValueError
+        * the grid needs more memory than the machine has available
+          (:func:`memory_needed_bytes` against :func:`available_memory_bytes`),
+          with both figures;
+        * a ratio-rate limit below the ratio grid spacing: every ratio change
+          would be forbidden and the DP would answer a fixed-ratio problem (or
+          none); the message gives the number of ratios that allows one step.
+    """
+    needed = memory_needed_bytes(problem, grid, formulation)
+    available = available_memory_bytes()
+    if available is not None and needed > available:
+        raise ValueError(
+            f"DP grid of {grid.n_split} splits x {grid.n_ratio} ratios x "
+            f"{grid.soc_nodes(problem).size} SOC nodes over {problem.cycle.n_stages} stages "
+            f"needs at least {_gib(needed)} of memory; {_gib(available)} available: use "
+            "fewer splits or ratios, a larger SOC step or a shorter cycle"
+        )
+    limit = problem.ratio_rate_limit_1ps
+    if limit is None:
+        return
+    ratios = grid.ratios(problem)
+    dt = problem.cycle.dt_s
+    if not _every_step_allowed(ratios, dt, limit):
+        span = float(ratios[-1] - ratios[0])
+        needed_ratios = max(3, int(span / (limit * dt)))
+        while not _every_step_allowed(np.linspace(ratios[0], ratios[-1], needed_ratios), dt, limit):
+            needed_ratios += 1  # the margin itself decides, as in the recursion
+        step = float(np.max(np.diff(ratios)))
+        shown = f"{step:g}" if f"{step:g}" != f"{limit * dt:g}" else repr(step)
+        every = "every ratio change" if step - limit * dt > 1e-9 * step else "some ratio changes"
+        raise ValueError(
+            f"the ratio-rate limit {limit:g} 1/s allows a ratio change of at most "
+            f"{limit * dt:g} per {dt:g} s stage, less than the ratio grid spacing {shown} "
+            f"({grid.n_ratio} ratios on [{float(ratios[0]):g}, {float(ratios[-1]):g}]): it "
+            f"forbids {every} on this grid; {needed_ratios} ratios or more "
+            "(--n-ratio) allow one step"
+        )
+
+
+def _every_step_allowed(ratios: np.ndarray, dt_s: float, limit_1ps: float) -> bool:
+    """Does the rate limit let every ratio node move to its neighbours (the model's margin)?
+
+    Where it does not, the DP answers another problem than the one posed: the
+    ratio frozen on its node, or free on part of the range only (a limit equal to
+    the spacing forbids the steps the rounding of the grid makes a hair longer).
+    """
+    from hevopt.model import driveline
+
+    low, high = driveline.ratio_rate_limit_margin(ratios[:-1], ratios[1:], dt_s, limit_1ps)
+    return bool(np.all((np.asarray(low) >= 0) & (np.asarray(high) >= 0)))

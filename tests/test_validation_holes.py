@@ -111,3 +111,50 @@ def test_a_cycle_with_a_grade_is_refused_naming_the_line(capsys, tmp_path):
     flat = tmp_path / "flat.csv"
     flat.write_text("time_s,speed_kmh,cycGrade\n0,0,0\n1,10,0.0\n2,0,0\n")
     assert main(["cycles", str(flat)]) == 0  # an all-zero grade says what the model does
+
+
+# ------------------------------------------------------------------ DP grids refused at once
+
+
+def test_a_rate_limit_below_the_ratio_spacing_says_so(capsys):
+    argv = ["dp", "--n-ratio", "21", "--soc-step", "0.005", "--n-split", "21"]
+    argv += ["--duration", "300", "--no-progress", "--ratio-rate-limit"]
+    err = _refused(capsys, [*argv, "0.099"])
+    assert "forbids every ratio change on this grid" in err
+    assert "22 ratios or more (--n-ratio)" in err and "nan" not in err
+    # the grid it names does allow the limit (a solve, not a refusal)
+    assert main([*argv, "0.099", "--n-ratio", "22"]) == 0
+    assert "success" in capsys.readouterr().out
+
+
+def test_a_grid_too_large_for_memory_is_refused_with_the_estimate(capsys):
+    start = time.perf_counter()
+    err = _refused(capsys, ["dp", "--n-split", "100001", "--n-ratio", "100001"])
+    assert "needs at least" in err and "GiB" in err and "available" in err
+    assert time.perf_counter() - start < 5.0
+    assert "MemoryError" not in err
+
+
+def test_the_memory_estimate_is_a_lower_bound_of_a_real_solve(monkeypatch):
+    """Refusing on the estimate is never wrong: a real solve allocates more (tracemalloc)."""
+    import tracemalloc
+
+    from hevopt import cycles
+    from hevopt.dp import hev_grid
+    from hevopt.dp.hev import HEVGrid, solve
+    from hevopt.model.ems import EMSProblem
+
+    problem = EMSProblem(cycles.load("udds").head(120))
+    grid = HEVGrid(soc_step=0.004, n_split=15, n_ratio=13)
+    estimate = hev_grid.memory_needed_bytes(problem, grid, "exact")
+    tracemalloc.start()
+    try:
+        assert solve(problem, "exact", grid=grid, threads=1).success
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert estimate <= peak, (estimate, peak)
+    # and the refusal uses it: with that much memory less one byte, the solve is refused
+    monkeypatch.setattr(hev_grid, "available_memory_bytes", lambda: estimate - 1)
+    with pytest.raises(ValueError, match="needs at least"):
+        solve(problem, "exact", grid=grid, threads=1)
