@@ -124,12 +124,20 @@ def evaluate_stage(
             f"({_point_text(x, shape, index)}) and control ({_point_text(u, shape, index)})"
         )
 
-    def full(value) -> np.ndarray:
-        return read_only(np.asarray(value, dtype=float), shape)
+    def full(value, what: str) -> np.ndarray:
+        try:
+            return read_only(np.asarray(value, dtype=float), shape)
+        except (ValueError, TypeError):
+            got = np.shape(value) if not isinstance(value, str) else "a string"
+            raise DPModelError(
+                f"{label}: stage {k}: the model's {what} has shape {got}, which does not "
+                f"broadcast to the shape {shape} of the states and controls: return one value "
+                "per (state, control), as a scalar or an array of that shape"
+            ) from None
 
     feasible = None  # a fresh boolean array from the first condition on (updated in place)
     for name, margin in out.margins.items():
-        margin = full(margin)
+        margin = full(margin, f"margin {name!r}")
         nan = np.isnan(margin)
         if nan.any():
             fail(f"NaN in margin {name!r}", nan)
@@ -140,7 +148,7 @@ def evaluate_stage(
     if out.infeasible is not None:
         allowed = ~np.broadcast_to(np.asarray(out.infeasible, dtype=bool), shape)
         feasible = allowed if feasible is None else feasible & allowed
-    cost = full(out.cost)
+    cost = full(out.cost, "stage cost")
     finite = np.isfinite(cost)
     all_finite = finite.all()
     if not all_finite:
@@ -155,7 +163,7 @@ def evaluate_stage(
         feasible &= finite
     next_cont, next_raw = [], []
     for s, grid, step in zip(space.continuous, space.grids, space.steps, strict=True):
-        raw = full(out.next_state[s.name])
+        raw = full(out.next_state[s.name], f"next {s.name!r}")
         nan = np.isnan(raw)
         if nan.any():
             bad = feasible & nan
@@ -172,7 +180,7 @@ def evaluate_stage(
     if space.discrete:
         index = []
         for position, s in enumerate(space.discrete):
-            value = full(out.next_state[s.name])
+            value = full(out.next_state[s.name], f"next {s.name!r}")
             bad = feasible & np.isnan(value)
             if bad.any():
                 fail(f"NaN as next {s.name!r}", bad)

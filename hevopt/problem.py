@@ -52,10 +52,13 @@ class StageOutput:
     outputs: Mapping[str, Any] = field(default_factory=dict)
 
 
-def _frozen(values) -> np.ndarray:
+def _frozen(values, what: str = "grid") -> np.ndarray:
     # a read-only copy: the engine caches facts about a grid (its regularity, the stage
     # evaluations on it) by identity, so the caller's array must not change under it
-    array = np.array(values, dtype=float)
+    try:
+        array = np.array(values, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{what} must be numbers ({error})") from None
     array.setflags(write=False)
     return array
 
@@ -71,7 +74,7 @@ class ContinuousState:
     grid: np.ndarray
 
     def __post_init__(self):
-        grid = _frozen(self.grid)
+        grid = _frozen(self.grid, f"state {self.name!r}: grid")
         if grid.ndim != 1 or grid.size < 2 or not np.all(np.isfinite(grid)):
             raise ValueError(f"state {self.name!r}: grid must be 1-D, finite, >= 2 points")
         with np.errstate(over="ignore"):
@@ -100,7 +103,7 @@ class DiscreteState:
     values: np.ndarray
 
     def __post_init__(self):
-        values = _frozen(self.values)
+        values = _frozen(self.values, f"discrete state {self.name!r}: values")
         if values.ndim != 1 or values.size < 1:
             raise ValueError(f"discrete state {self.name!r}: values must be a non-empty 1-D array")
         object.__setattr__(self, "values", values)
@@ -114,7 +117,7 @@ class Control:
     grid: np.ndarray
 
     def __post_init__(self):
-        grid = _frozen(self.grid)
+        grid = _frozen(self.grid, f"control {self.name!r}: grid")
         if grid.ndim != 1 or grid.size < 1 or not np.all(np.isfinite(grid)):
             raise ValueError(f"control {self.name!r}: grid must be 1-D, finite, non-empty")
         if np.any(np.diff(grid) <= 0):
@@ -162,6 +165,20 @@ class Problem:
     def __post_init__(self):
         if int(self.n_stages) < 1:
             raise ValueError(f"{self.name}: n_stages must be >= 1, got {self.n_stages}")
+        # both solvers index the model's dictionaries by these names: none is a KeyError later
+        for what, items, kinds in (
+            ("states", self.states, (ContinuousState, DiscreteState)),
+            ("controls", self.controls, (Control,)),
+        ):
+            if isinstance(items, str | bytes) or not hasattr(items, "__len__") or not items:
+                raise ValueError(f"{self.name}: {what} is empty; a problem needs at least one")
+            wrong = [type(item).__name__ for item in items if not isinstance(item, kinds)]
+            if wrong:
+                allowed = " or ".join(k.__name__ for k in kinds)
+                raise ValueError(f"{self.name}: {what} must be {allowed}, got {wrong[0]}")
+        controls = [c.name for c in self.controls]
+        if len(set(controls)) != len(controls):
+            raise ValueError(f"{self.name}: duplicate control names {controls}")
         names = [s.name for s in self.states]
         if len(set(names)) != len(names):
             raise ValueError(f"{self.name}: duplicate state names {names}")

@@ -250,6 +250,35 @@ def _check_battery(battery, section: str) -> None:
             raise ValidationError(
                 f"{section}: internal resistance {r:g} ohm at SOC {soc:g}: must be > 0"
             )
+    _check_ocv_rises(battery, section)
+
+
+def _check_ocv_rises(battery, section: str, samples: int = 401) -> None:
+    """Refuse an open-circuit voltage that falls with SOC anywhere in the window.
+
+    A lithium-ion cell's V_oc rises with its charge; a falling curve is a table
+    or coefficients given in the wrong order (or for discharge depth), and every
+    solver would then find charging "free". A flat curve (one coefficient) is a
+    legitimate simplification and passes.
+    """
+    import numpy as np
+
+    soc = np.linspace(battery.soc_min, battery.soc_max, samples)
+    v_oc = np.asarray(battery.open_circuit_voltage_V(soc), dtype=float)
+    falls = np.flatnonzero(np.diff(v_oc) < -1e-12 * np.abs(v_oc[1:]))
+    if falls.size == 0:
+        return
+    i = int(falls[0])
+    j = i + 1  # the extent of the first falling stretch
+    while j + 1 < samples and v_oc[j + 1] < v_oc[j]:
+        j += 1
+    table = battery.ocv_table
+    key = f"{section}.ocv_table ({table.source})" if table else f"{section}.ocv_coefficients_V"
+    raise ValidationError(
+        f"{key}: the open-circuit voltage falls with SOC, from {v_oc[i]:.4g} V at SOC "
+        f"{soc[i]:.4g} to {v_oc[j]:.4g} V at SOC {soc[j]:.4g}; it must rise with SOC over "
+        f"the window [{battery.soc_min:g}, {battery.soc_max:g}] (a curve given in reverse?)"
+    )
 
 
 def _check_map_type(section: str, name: str, value: Any, needs: str, optional=False) -> None:

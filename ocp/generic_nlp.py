@@ -349,6 +349,34 @@ class Transcription:
             "max_bound_violation": bound,
         }
 
+    def _first_non_finite(self, values: Mapping[str, np.ndarray], evaluated) -> str:
+        """Where the model first gave NaN or inf at the final iterate ("" if nowhere)."""
+
+        def point(k: int) -> str:
+            parts = [f"{n}={float(values[n][k]):.6g}" for n in self.state_names]
+            parts += [f"{n}={float(values[n][k]):.6g}" for n in self.control_names]
+            return ", ".join(parts)
+
+        stage_cost = np.asarray(evaluated["stage_cost"], dtype=float).ravel()
+        bad = np.flatnonzero(~np.isfinite(stage_cost))
+        if bad.size:
+            k = int(bad[0])
+            return f"the model's stage cost is {float(stage_cost[k])!r} at stage {k} ({point(k)})"
+        g = np.asarray(evaluated["g"], dtype=float).ravel()
+        if g.size == self.constraints.size and not np.all(np.isfinite(g)):
+            for name, block in self.constraints.unpack(g).items():
+                block = np.asarray(block, dtype=float).ravel()
+                bad = np.flatnonzero(~np.isfinite(block))
+                if bad.size:
+                    k = int(bad[0])
+                    at = f" at stage {k} ({point(k)})" if block.size == self.n_stages else ""
+                    what = name.replace("defect:", "next ", 1)
+                    return f"the model's {what} is {float(block[k])!r}{at}"
+        terminal = float(evaluated["terminal_cost"])
+        if not math.isfinite(terminal):
+            return f"the terminal cost is {terminal!r}"
+        return ""
+
     def to_solution(
         self,
         outcome: IpoptOutcome,
@@ -379,6 +407,9 @@ class Transcription:
         feasible = worst <= feasibility_tol
         success = bool(outcome.success) and feasible
         message = f"Ipopt: {outcome.status} after {outcome.iterations} iterations"
+        where = self._first_non_finite(values, evaluated)
+        if where:
+            message += f"; {where}"
         if outcome.success and not feasible:
             worst_name = max(viol, key=viol.get)
             message += (
@@ -409,7 +440,9 @@ class Transcription:
             success=success,
             status=status_word(outcome, feasible),
             message=message,
-            cost=float(outcome.objective),
+            # a failed solve's objective is no cost to report (Ipopt gives 0.0 when the
+            # model is NaN at the start); the last iterate's value stays in metrics
+            cost=float(outcome.objective) if success else math.nan,
             cost_parts={
                 "stage": float(np.sum(evaluated["stage_cost"])),
                 "terminal": evaluated["terminal_cost"],
@@ -418,7 +451,7 @@ class Transcription:
             time_s=np.arange(N + 1) * float(self.problem.dt_s),
             nodes=nodes,
             stages=stages,
-            metrics={**viol, "ipopt_status": outcome.status},
+            metrics={**viol, "ipopt_status": outcome.status, "objective": float(outcome.objective)},
             timings_s={"build": self.build_time_s, **dict(timings_s or {})},
             iterations=int(outcome.iterations),
             settings={

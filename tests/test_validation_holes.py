@@ -7,8 +7,10 @@ Every case is one line on stderr naming the option, file or key, and exit 2
 
 from __future__ import annotations
 
+import math
 import time
 
+import numpy as np
 import pytest
 
 from hevopt.cli import main
@@ -158,3 +160,130 @@ def test_the_memory_estimate_is_a_lower_bound_of_a_real_solve(monkeypatch):
     monkeypatch.setattr(hev_grid, "available_memory_bytes", lambda: estimate - 1)
     with pytest.raises(ValueError, match="needs at least"):
         solve(problem, "exact", grid=grid, threads=1)
+
+
+# ------------------------------------------------------------------ vehicles at the door
+
+
+def _vehicle(tmp_path, capsys, replace: dict[str, str]) -> str:
+    """The default vehicle file with some sections replaced (a section's full text)."""
+    car = tmp_path / "car.toml"
+    assert main(["vehicle", "write", str(car), "--force"]) == 0
+    capsys.readouterr()
+    text = car.read_text()
+    for header, body in replace.items():
+        start = text.index(f"[{header}]")
+        end = text.find("\n[", start + 1)
+        text = text[:start] + body + ("\n" + text[end + 1 :] if end >= 0 else "")
+    car.write_text(text)
+    return str(car)
+
+
+@pytest.mark.parametrize("points", [2, 3])
+def test_a_max_torque_curve_too_small_for_the_spline_is_refused(tmp_path, capsys, points):
+    rows = "".join(f"{w},{80 + 0.1 * w}\n" for w in np.linspace(100.0, 640.0, points))
+    (tmp_path / "mt.csv").write_text("speed_radps,torque_Nm\n" + rows)
+    body = '[engine.max_torque_curve]\nkind = "table"\nfile = "mt.csv"\n'
+    car = _vehicle(tmp_path, capsys, {"engine.max_torque_curve": body})
+    err = _refused(capsys, ["vehicle", "check", car])
+    assert "mt.csv" in err and f"{points} value(s) of 'speed_radps'" in err
+    assert "at least 4 per axis" in err
+    err = _refused(capsys, ["compare", "--quick", "--vehicle", car, "--out", str(tmp_path / "o")])
+    assert "at least 4 per axis" in err and "casadi" not in err.lower()
+
+
+def test_a_fuel_map_with_two_speeds_is_refused(tmp_path, capsys):
+    rows = [f"{w},{t},{0.1 + 1e-5 * w * t}" for w in (100.0, 420.0) for t in (0, 50, 100, 150)]
+    (tmp_path / "fuel.csv").write_text("speed_radps,torque_Nm,fuel_rate_gps\n" + "\n".join(rows))
+    body = '[engine.fuel_map]\nkind = "table"\nfile = "fuel.csv"\n'
+    car = _vehicle(tmp_path, capsys, {"engine.fuel_map": body})
+    err = _refused(capsys, ["vehicle", "check", car])
+    assert "fuel.csv" in err and "2 value(s) of 'speed_radps'" in err
+
+
+def test_an_ocv_falling_with_soc_is_refused(tmp_path, capsys):
+    car = tmp_path / "car.toml"
+    assert main(["vehicle", "write", str(car), "--force"]) == 0
+    text = car.read_text()
+    assert "ocv_coefficients_V = [3.4, 0.55, 0.15]" in text
+    # 268 V falling to about 252 V over the window (72 cells)
+    car.write_text(text.replace("[3.4, 0.55, 0.15]", "[3.9444, -0.5556]"))
+    err = _refused(capsys, ["vehicle", "check", str(car)])
+    assert "battery.ocv_coefficients_V" in err and "falls with SOC" in err
+    assert "SOC 0.4" in err and "SOC 0.8" in err
+
+
+def test_a_flat_ocv_is_still_accepted():
+    from hevopt.model.components import Battery
+
+    assert Battery(ocv_coefficients_V=(3.7,)).open_circuit_voltage_V(0.6) == pytest.approx(266.4)
+
+
+# ------------------------------------------------------------------ the library API
+
+
+def _generic_problem(cost):
+    from hevopt.problem import ContinuousState, Control, Problem, StageOutput
+
+    def model(x, u, w, dt_s):
+        return StageOutput(next_state={"x": 0.9 * x["x"] + 0.5 * u["u"]}, cost=cost(x, u))
+
+    return Problem(
+        model=model,
+        states=[ContinuousState("x", np.linspace(-5.0, 5.0, 21))],
+        controls=[Control("u", np.linspace(-1.0, 1.0, 11))],
+        n_stages=5,
+        initial_state={"x": 1.0},
+        name="toy",
+    )
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_nlp_of_a_nan_model_reports_no_cost_and_says_where(bad):
+    from hevopt.ocp import generic
+
+    sol = generic.solve(_generic_problem(lambda x, u: x["x"] ** 2 + bad * (1 + u["u"] ** 2)))
+    assert not sol.success
+    assert sol.cost is None or math.isnan(sol.cost)  # not the 0.0 Ipopt returned
+    assert "stage cost" in sol.message and "stage 0" in sol.message and "x=1" in sol.message
+
+
+def test_the_dp_of_a_nan_model_names_the_stage_state_and_control():
+    from hevopt.dp import engine
+    from hevopt.dp.options import DPModelError
+
+    with pytest.raises(DPModelError, match=r"stage \d+: .*NaN .*stage cost at state \(x="):
+        engine.solve(_generic_problem(lambda x, u: x["x"] * math.nan))
+
+
+def test_the_dp_names_a_cost_of_the_wrong_shape():
+    from hevopt.dp import engine
+    from hevopt.dp.options import DPModelError
+
+    with pytest.raises(DPModelError, match=r"stage cost has shape \(3,\).*one value per"):
+        engine.solve(_generic_problem(lambda x, u: np.zeros(3)))
+
+
+def test_a_problem_without_states_or_controls_is_refused_at_construction():
+    from hevopt.problem import ContinuousState, Control, Problem, StageOutput
+
+    def model(x, u, w, dt_s):
+        return StageOutput(next_state={"x": x["x"]}, cost=0.0)
+
+    common = {"model": model, "n_stages": 3, "initial_state": {"x": 0.0}}
+    state = ContinuousState("x", [0.0, 1.0])
+    with pytest.raises(ValueError, match="states is empty"):
+        Problem(states=[], controls=[Control("u", [0.0, 1.0])], **common)
+    with pytest.raises(ValueError, match="controls is empty"):
+        Problem(states=[state], controls=[], **common)
+    with pytest.raises(ValueError, match="controls must be Control, got str"):
+        Problem(states=[state], controls=["u"], **common)
+
+
+def test_a_state_grid_of_strings_names_the_state():
+    from hevopt.problem import ContinuousState, Control
+
+    with pytest.raises(ValueError, match="state 'x': grid must be numbers"):
+        ContinuousState("x", ["a", "b"])
+    with pytest.raises(ValueError, match="control 'u': grid must be numbers"):
+        Control("u", ["a"])
