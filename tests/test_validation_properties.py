@@ -446,3 +446,150 @@ def test_accepted_vehicles_give_possible_figures(workdir, capsys, change):
 
         battery = load_vehicle(path).battery
         assert battery.soc_min <= data["soc_final"] <= battery.soc_max
+
+
+# ------------------------------------------------ issue 25: small tables, OCV, grids
+
+
+def _with_section(workdir: Path, header: str, body: str, name: str) -> Path:
+    """The module's vehicle with section ``header`` replaced by ``body`` (written as ``name``)."""
+    base = (workdir / "car.toml").read_text()
+    start = base.index(f"[{header}]\n")
+    end = base.find("\n[", start + 1)
+    text = base[:start] + body + ("\n" + base[end + 1 :] if end >= 0 else "")
+    path = workdir / name
+    path.write_text(text)
+    return path
+
+
+def _twice_differentiable(table) -> bool:
+    """The NLP's use of a table: CasADi's Hessian of its spline, evaluated, finite."""
+    import casadi as ca
+
+    names = table.names[:2] if hasattr(table, "names") else (table.x_name,)
+    args = [ca.MX.sym(n) for n in names]
+    value = table(*args)
+    hessian = ca.hessian(value, ca.vertcat(*args))[0]
+    axes = (table.x, table.y) if hasattr(table, "names") else (table.x,)
+    point = [0.5 * (a[0] + a[-1]) for a in axes]
+    out = ca.Function("h", [ca.vertcat(*args)], [hessian])(point)
+    return bool(np.all(np.isfinite(np.asarray(out, dtype=float))))
+
+
+@FAST
+@given(
+    n=st.integers(1, 7),
+    torques=st.lists(st.floats(1.0, 300.0), min_size=7, max_size=7),
+    interpolation=st.sampled_from(["spline", "linear"]),
+)
+def test_max_torque_tables_of_every_small_size(workdir, capsys, n, torques, interpolation):
+    """Accepted only with >= 4 breakpoints, and then the NLP can differentiate it twice."""
+    speeds = np.linspace(1000.0, 6000.0, n) * RPM
+    rows = "".join(f"{float(w)!r},{t!r}\n" for w, t in zip(speeds, torques, strict=False))
+    (workdir / "mt.csv").write_text("speed_radps,torque_Nm\n" + rows)
+    body = (
+        f'[engine.max_torque_curve]\nkind = "table"\nfile = "mt.csv"\n'
+        f'interpolation = "{interpolation}"\n'
+    )
+    path = _with_section(workdir, "engine.max_torque_curve", body, "torque.toml")
+    code, _, err = _outcome(capsys, ["vehicle", "check", path])
+    if n < 4:  # one point: the table's own refusal; two or three: the spline's minimum
+        assert code == 2 and "mt.csv" in err, err
+        assert n == 1 or "at least 4 per axis" in err, err
+    if code == 0:
+        from hevopt.model.vehicle_io import load_vehicle
+
+        assert n >= 4
+        assert _twice_differentiable(load_vehicle(path).engine.max_torque_curve)
+
+
+@FAST
+@given(n_speed=st.integers(1, 6), n_torque=st.integers(1, 6))
+def test_fuel_maps_of_every_small_size(workdir, capsys, n_speed, n_torque):
+    speeds = np.linspace(1000.0, 6000.0, n_speed) * RPM
+    torques = np.linspace(0.0, 150.0, n_torque)
+    rows = [
+        f"{float(w)!r},{float(t)!r},{0.1 + 2e-5 * float(w) * float(t)!r}"
+        for w in speeds
+        for t in torques
+    ]
+    (workdir / "fuel_s.csv").write_text(
+        "speed_radps,torque_Nm,fuel_rate_gps\n" + "\n".join(rows) + "\n"
+    )
+    body = '[engine.fuel_map]\nkind = "table"\nfile = "fuel_s.csv"\n'
+    path = _with_section(workdir, "engine.fuel_map", body, "fuel_s.toml")
+    code, _, err = _outcome(capsys, ["vehicle", "check", path])
+    if min(n_speed, n_torque) < 4:
+        assert code == 2 and "fuel_s.csv" in err, err
+    if code == 0:
+        from hevopt.model.vehicle_io import load_vehicle
+
+        assert _twice_differentiable(load_vehicle(path).engine.fuel_map)
+
+
+OCV_CELL = st.floats(2.5, 4.5)
+
+
+@FAST
+@given(
+    table=st.one_of(
+        st.none(),
+        st.lists(OCV_CELL, min_size=1, max_size=7),
+    ),
+    coefficients=st.lists(st.floats(-3.0, 5.0), min_size=1, max_size=3),
+)
+@example(table=None, coefficients=[3.9444, -0.5556])  # 268 V falling to 252 V
+def test_ocv_curves_accepted_only_when_rising(workdir, capsys, table, coefficients):
+    """An accepted OCV (coefficients or table) never falls with SOC over the window."""
+    base = (workdir / "car.toml").read_text()
+    text = base.replace("[3.4, 0.55, 0.15]", "[" + ", ".join(map(repr, coefficients)) + "]")
+    if table is not None:
+        soc = np.linspace(0.0, 1.0, len(table))
+        rows = "".join(f"{float(s)!r},{v!r}\n" for s, v in zip(soc, table, strict=True))
+        (workdir / "ocv.csv").write_text("soc,ocv_V\n" + rows)
+        text += '\n[battery.ocv_table]\nkind = "table"\nfile = "ocv.csv"\n'
+    path = workdir / "ocv.toml"
+    path.write_text(text)
+    code, _, err = _outcome(capsys, ["vehicle", "check", path])
+    if code == 0:
+        from hevopt.model.vehicle_io import load_vehicle
+
+        battery = load_vehicle(path).battery
+        soc = np.linspace(battery.soc_min, battery.soc_max, 1001)  # finer than the check's
+        v_oc = np.asarray(battery.open_circuit_voltage_V(soc), dtype=float)
+        assert np.all(v_oc > 0)
+        assert np.all(np.diff(v_oc) >= -1e-9 * v_oc[1:]), "an accepted OCV falls with SOC"
+    elif "falls with SOC" in err:
+        assert "battery.ocv" in err
+
+
+@settings(
+    max_examples=int(os.environ.get("HEVOPT_PROPERTY_EXAMPLES", "8")),
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    n_ratio=st.sampled_from(["2", "5", "11", "21", "22"]),
+    n_split=st.sampled_from(["2", "7", "11"]),
+    soc_step=st.sampled_from(["0.004", "0.01", "1e-7"]),
+    rate=st.sampled_from([None, "0.05", "0.099", "0.1", "0.5", "-1e-3"]),
+    tolerance=st.sampled_from(["1e-4", "0", "-1e-4", "0.01"]),
+)
+@example(n_ratio="21", n_split="11", soc_step="0.01", rate="0.099", tolerance="1e-4")
+def test_random_dp_grid_settings(workdir, capsys, n_ratio, n_split, soc_step, rate, tolerance):
+    """Grid and limit combinations: refused in one line, or a verdict on the problem posed."""
+    argv = ["dp", "--duration", "40", "--n-ratio", n_ratio, "--n-split", n_split]
+    argv += ["--soc-step", soc_step, "--soc-tolerance", tolerance, "--no-progress"]
+    if rate is not None:
+        argv += ["--ratio-rate-limit", rate]
+    code, out, err = _outcome(capsys, argv)
+    assert "nan" not in err.lower().replace("finite", "")
+    if code == 0 and rate is not None:
+        from hevopt.model.components import default_vehicle
+
+        cvt = default_vehicle().cvt
+        spacing = (cvt.ratio_max - cvt.ratio_min) / (int(n_ratio) - 1)
+        assert spacing <= float(rate) * (1 + 1e-9)  # the grid lets the ratio move
+    if float(tolerance) <= 0:
+        assert code == 2 and "--soc-tolerance" in err
