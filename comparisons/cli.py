@@ -6,9 +6,10 @@ outputs are written all the same), 2 for usage errors (bad arguments, unreadable
 files, a missing optional dependency, an output another command is writing).
 
 ``compare`` and ``reproduce`` write into a fresh directory beside ``--out`` and
-swap it into place at the end (:func:`hevopt.clitools.output_directory`), so
-``--out`` never mixes files of two runs; ``sweep`` keeps its directory (it
-resumes) and holds a lock on it while it runs.
+move their files into it at the end, replacing only the files they wrote there
+before (:func:`hevopt.outputs.output_directory`), so ``--out`` never mixes files
+of two runs and keeps every file of the user's; ``sweep`` keeps its directory
+(it resumes) and holds a lock on it while it runs.
 """
 
 from __future__ import annotations
