@@ -170,12 +170,13 @@ def _map_case(tmp_path, name):
         words = ["engine.fuel_map", "fuel.csv", "torque 15 N m", "must be > 0"]
     elif name == "spline_below_zero":
         # positive at every node of work, but the fitted spline dips below zero between
-        # them (found by the property test: a minimum BSFC of -16.9 g/kWh passed)
-        fuel = {(0, 0): 0.0, (0, 1): 1.0, (0, 2): 1.0, (1, 0): 0.0, (1, 1): 0.125, (1, 2): 1.0}
+        # them (found by the property test: a minimum BSFC of -16.9 g/kWh passed); 4 x 4
+        # nodes, the least a table may have (the NLP's cubic spline)
+        profile = [0.0, 1.0, 0.05, 1.0]
         rows = [
-            f"{w!r},{t!r},{fuel[i, j]!r}"
-            for i, w in enumerate([1000.0 * RPM, 6000.0 * RPM])
-            for j, t in enumerate([0.0, 75.0, 150.0])
+            f"{float(w)!r},{t!r},{profile[j]!r}"
+            for w in np.array([1000.0, 2500.0, 4000.0, 6000.0]) * RPM
+            for j, t in enumerate([0.0, 50.0, 100.0, 150.0])
         ]
         csv.write_text("speed_radps,torque_Nm,fuel_rate_gps\n" + "\n".join(rows) + "\n")
         words = ["engine.fuel_map", "fitted map", "g/kWh", 'interpolation = "linear"']
