@@ -125,6 +125,7 @@ def run_compare(args: argparse.Namespace) -> int:
         args.duration = QUICK_DURATION_S
     grid_name = args.grid or ("coarse" if args.quick else "default")
     problem = with_limit_arguments(problem_from_args(args), args)
+    _check_grids(problem, GRIDS[grid_name], args.refine)
     with output_directory(args.out) as tmp:
         result = compare(
             problem,
@@ -161,6 +162,17 @@ def run_compare(args: argparse.Namespace) -> int:
         print(f"FAILED checks: {failed}")
         return 1
     return 0
+
+
+def _check_grids(problem, grid, refine: bool) -> None:
+    """Refuse before any solve a grid (or its refinement) the DP cannot use (memory, limits)."""
+    from hevopt.comparisons.compare import formulation_for
+    from hevopt.dp.hev_grid import check_grid, check_memory
+
+    formulation = formulation_for(problem)
+    check_grid(problem, grid, formulation, "a finer --grid")
+    if refine:
+        check_memory(problem, grid.refined(2), formulation)
 
 
 # ------------------------------------------------------------------ sweep

@@ -7,6 +7,7 @@ import argparse
 
 from hevopt.clitools import add_problem_arguments, print_summary, problem_from_args, write_outputs
 from hevopt.dp.hev import FORMULATIONS, HEVGrid, solve
+from hevopt.dp.hev_grid import check_grid
 from hevopt.model.ems import EMSProblem
 from hevopt.model.validation import POSITIVE, check_number
 
@@ -63,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     problem = with_limit_arguments(
         problem_from_args(args, weighted=args.formulation != "basic"), args
     )
+    check_grid(problem, grid, args.formulation, "--n-ratio")  # before any table is made
     solution = solve(
         problem, args.formulation, grid, forward=args.forward, progress=not args.no_progress
     )

@@ -58,7 +58,13 @@ import time
 import numpy as np
 
 from hevopt.dp import hev_limits, hev_report
-from hevopt.dp.hev_grid import HEVGrid, StageTables, check_grid, stage_tables
+from hevopt.dp.hev_grid import (
+    HEVGrid,
+    StageTables,
+    check_memory,
+    rate_limit_conflict,
+    stage_tables,
+)
 from hevopt.dp.hev_stages import HEVStages
 from hevopt.dp.options import DPInfeasibleError
 from hevopt.dp.tabled import TabledRecursion
@@ -126,10 +132,14 @@ def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads,
     if not np.isfinite(ctg0):
         first = stages.first_unreachable_stage(rec.maps, s0)
         b = rec.maps[0]
+        at_start = (
+            f"feasible at stage 0: [{b.lower[0]:.4f}, {b.upper[0]:.4f}]"
+            if np.isfinite(b.lower[0]) and np.isfinite(b.upper[0])
+            else "no SOC is feasible at stage 0"  # not the [nan, nan] of an empty interval
+        )
         raise DPInfeasibleError(
             f"the initial SOC {s0} cannot reach the terminal set: the feasible SOC "
-            f"interval at stage {first} excludes every SOC reachable from it "
-            f"(feasible at stage 0: [{b.lower[0]:.4f}, {b.upper[0]:.4f}])"
+            f"interval at stage {first} excludes every SOC reachable from it ({at_start})"
         )
     t2 = time.perf_counter()
     backtracks = 0
@@ -210,7 +220,7 @@ def solve(
     check_solver_supports(problem, f"DP {formulation}")
     hev_limits.check_limits_supported(problem, formulation, forward)
     grid = grid or HEVGrid()
-    check_grid(problem, grid, formulation)  # memory and a rate limit the grid cannot meet
+    check_memory(problem, grid, formulation)  # before any table: a MemoryError comes late
     if formulation == "basic":
         problem = problem.with_weights(0.0, 0.0)
     timings: dict[str, float] = {}
@@ -227,6 +237,9 @@ def solve(
         # pre-check names the first stage no control can drive, if there is one
         found = first_infeasible_stage(problem)
         message = str(error) if found is None else f"{found['message']} ({error})"
+        conflict = rate_limit_conflict(problem, grid)
+        if conflict is not None:  # the grid, not the problem, is then the likely cause
+            message = f"{conflict}; {message}"
         timings["total"] = time.perf_counter() - t0
         return Solution(
             solver="dp",

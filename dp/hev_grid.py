@@ -317,18 +317,14 @@ def _gib(n_bytes: float) -> str:
     return f"{n_bytes / 2**30:.3g} GiB"
 
 
-def check_grid(problem: EMSProblem, grid: HEVGrid, formulation: str = "exact") -> None:
-    """Refuse, before any table is made, a grid the solve cannot use (one line).
+def check_memory(problem: EMSProblem, grid: HEVGrid, formulation: str = "exact") -> None:
+    """Refuse, before any table is made, a grid needing more memory than is available.
 
     Raises
     ------
     ValueError
-        * the grid needs more memory than the machine has available
-          (:func:`memory_needed_bytes` against :func:`available_memory_bytes`),
-          with both figures;
-        * a ratio-rate limit below the ratio grid spacing: every ratio change
-          would be forbidden and the DP would answer a fixed-ratio problem (or
-          none); the message gives the number of ratios that allows one step.
+        :func:`memory_needed_bytes` exceeds :func:`available_memory_bytes`; the
+        message gives both figures.
     """
     needed = memory_needed_bytes(problem, grid, formulation)
     available = available_memory_bytes()
@@ -339,26 +335,65 @@ def check_grid(problem: EMSProblem, grid: HEVGrid, formulation: str = "exact") -
             f"needs at least {_gib(needed)} of memory; {_gib(available)} available: use "
             "fewer splits or ratios, a larger SOC step or a shorter cycle"
         )
+
+
+def rate_limit_conflict(problem: EMSProblem, grid: HEVGrid, every: bool = False) -> str | None:
+    """Why the ratio-rate limit cannot be met between neighbouring ratio nodes, or None.
+
+    A limit below the ratio grid spacing forbids every ratio change: the DP
+    then answers a fixed-ratio problem (an upper bound, far from the optimum)
+    or none at all. A limit equal to the spacing forbids the steps the grid's
+    rounding makes a hair longer (``every=True`` ignores that case). The text
+    names the limit, the spacing and the number of ratios that allows one step.
+    """
     limit = problem.ratio_rate_limit_1ps
     if limit is None:
-        return
+        return None
     ratios = grid.ratios(problem)
     dt = problem.cycle.dt_s
-    if not _every_step_allowed(ratios, dt, limit):
-        span = float(ratios[-1] - ratios[0])
-        needed_ratios = max(3, int(span / (limit * dt)))
-        while not _every_step_allowed(np.linspace(ratios[0], ratios[-1], needed_ratios), dt, limit):
-            needed_ratios += 1  # the margin itself decides, as in the recursion
-        step = float(np.max(np.diff(ratios)))
-        shown = f"{step:g}" if f"{step:g}" != f"{limit * dt:g}" else repr(step)
-        every = "every ratio change" if step - limit * dt > 1e-9 * step else "some ratio changes"
-        raise ValueError(
-            f"the ratio-rate limit {limit:g} 1/s allows a ratio change of at most "
-            f"{limit * dt:g} per {dt:g} s stage, less than the ratio grid spacing {shown} "
-            f"({grid.n_ratio} ratios on [{float(ratios[0]):g}, {float(ratios[-1]):g}]): it "
-            f"forbids {every} on this grid; {needed_ratios} ratios or more "
-            "(--n-ratio) allow one step"
-        )
+    if _every_step_allowed(ratios, dt, limit):
+        return None
+    if every and _some_step_allowed(ratios, dt, limit):
+        return None
+    span = float(ratios[-1] - ratios[0])
+    needed_ratios = max(3, int(span / (limit * dt)))
+    while not _every_step_allowed(np.linspace(ratios[0], ratios[-1], needed_ratios), dt, limit):
+        needed_ratios += 1  # the margin itself decides, as in the recursion
+    step = float(np.max(np.diff(ratios)))
+    shown = f"{step:g}" if f"{step:g}" != f"{limit * dt:g}" else repr(step)
+    every = "every ratio change" if step - limit * dt > 1e-9 * step else "some ratio changes"
+    return (
+        f"the ratio-rate limit {limit:g} 1/s allows a ratio change of at most "
+        f"{limit * dt:g} per {dt:g} s stage, less than the ratio grid spacing {shown} "
+        f"({grid.n_ratio} ratios on [{float(ratios[0]):g}, {float(ratios[-1]):g}]): it "
+        f"forbids {every} on this grid; {needed_ratios} ratios or more allow one step"
+    )
+
+
+def check_grid(
+    problem: EMSProblem, grid: HEVGrid, formulation: str = "exact", option: str = "--n-ratio"
+) -> None:
+    """The command line's check of the grid a user asked for (before any solve).
+
+    :func:`check_memory`, and a ratio-rate limit that forbids every ratio change
+    (:func:`rate_limit_conflict`; ``option`` is how the user sets the ratios).
+
+    Raises
+    ------
+    ValueError
+        One line naming the figure at fault.
+    """
+    check_memory(problem, grid, formulation)
+    conflict = rate_limit_conflict(problem, grid, every=True)
+    if conflict is not None:
+        raise ValueError(f"{conflict} ({option})")
+
+
+def _some_step_allowed(ratios: np.ndarray, dt_s: float, limit_1ps: float) -> bool:
+    from hevopt.model import driveline
+
+    low, high = driveline.ratio_rate_limit_margin(ratios[:-1], ratios[1:], dt_s, limit_1ps)
+    return bool(np.any((np.asarray(low) >= 0) & (np.asarray(high) >= 0)))
 
 
 def _every_step_allowed(ratios: np.ndarray, dt_s: float, limit_1ps: float) -> bool:

@@ -76,13 +76,27 @@ def write_text(path: str | Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        with interrupt_guard(tmp):
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def interrupt_guard(tmp: str | Path):
+    """While the block runs, the command line's Ctrl-C handler removes ``tmp``.
+
+    Only when :mod:`hevopt.outputs` is loaded (the command line's outputs): a
+    library caller has no such handler, and this module does not import it.
+    """
+    import contextlib
+    import sys
+
+    outputs = sys.modules.get("hevopt.outputs")
+    return outputs.removed_if_interrupted(tmp) if outputs else contextlib.nullcontext()
 
 
 def write_json(path: str | Path, data: Any) -> Path:

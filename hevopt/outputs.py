@@ -110,6 +110,16 @@ def remove_temporaries() -> None:
         _TEMPORARIES.discard(path)
 
 
+@contextlib.contextmanager
+def removed_if_interrupted(path: str | Path) -> Iterator[None]:
+    """Register ``path`` for :func:`remove_temporaries` while the block runs."""
+    register_temporary(Path(path))
+    try:
+        yield
+    finally:
+        forget_temporary(Path(path))
+
+
 def interrupt_deferred() -> bool:
     """True while files are being moved into place: the interrupt is taken after."""
     if _STATE["committing"]:

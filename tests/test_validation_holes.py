@@ -123,10 +123,38 @@ def test_a_rate_limit_below_the_ratio_spacing_says_so(capsys):
     argv += ["--duration", "300", "--no-progress", "--ratio-rate-limit"]
     err = _refused(capsys, [*argv, "0.099"])
     assert "forbids every ratio change on this grid" in err
-    assert "22 ratios or more (--n-ratio)" in err and "nan" not in err
+    assert "22 ratios or more allow one step (--n-ratio)" in err and "nan" not in err
     # the grid it names does allow the limit (a solve, not a refusal)
     assert main([*argv, "0.099", "--n-ratio", "22"]) == 0
     assert "success" in capsys.readouterr().out
+
+
+def test_a_rate_limit_equal_to_the_spacing_is_solved_and_explained(capsys):
+    """0.1 1/s on 21 ratios spaced 0.1 up to rounding: a solve, whose failure says why.
+
+    The grid's rounding makes some steps a hair longer than 0.1 and the limit
+    forbids those; the DP is then infeasible on this cycle (it printed "[nan,
+    nan]"), and the verdict names the spacing and a grid that allows the limit.
+    """
+    argv = ["dp", "--n-ratio", "21", "--soc-step", "0.005", "--n-split", "21"]
+    code = main([*argv, "--duration", "300", "--no-progress", "--ratio-rate-limit", "0.1"])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "forbids some ratio changes on this grid" in out and "22 ratios or more" in out
+    assert "nan" not in out
+
+
+def test_the_library_dp_explains_an_infeasible_rate_limit():
+    from hevopt import cycles
+    from hevopt.dp.hev import HEVGrid, solve
+    from hevopt.model.ems import EMSProblem
+
+    problem = EMSProblem(cycles.load("udds").head(300)).with_limits(0.099, None)
+    grid = HEVGrid(soc_step=0.005, n_split=21, n_ratio=21)
+    solution = solve(problem, "exact", grid, progress=False)
+    assert not solution.success
+    assert "forbids every ratio change on this grid" in solution.message
+    assert "nan" not in solution.message
 
 
 def test_a_grid_too_large_for_memory_is_refused_with_the_estimate(capsys):
