@@ -6,9 +6,10 @@ outputs are written all the same), 2 for usage errors (bad arguments, unreadable
 files, a missing optional dependency, an output another command is writing).
 
 ``compare`` and ``reproduce`` write into a fresh directory beside ``--out`` and
-swap it into place at the end (:func:`hevopt.clitools.output_directory`), so
-``--out`` never mixes files of two runs; ``sweep`` keeps its directory (it
-resumes) and holds a lock on it while it runs.
+move their files into it at the end, replacing only the files they wrote there
+before (:func:`hevopt.outputs.output_directory`), so ``--out`` never mixes files
+of two runs and keeps every file of the user's; ``sweep`` keeps its directory
+(it resumes) and holds a lock on it while it runs.
 """
 
 from __future__ import annotations
@@ -124,6 +125,7 @@ def run_compare(args: argparse.Namespace) -> int:
         args.duration = QUICK_DURATION_S
     grid_name = args.grid or ("coarse" if args.quick else "default")
     problem = with_limit_arguments(problem_from_args(args), args)
+    _check_grids(problem, GRIDS[grid_name], args.refine)
     with output_directory(args.out) as tmp:
         result = compare(
             problem,
@@ -160,6 +162,17 @@ def run_compare(args: argparse.Namespace) -> int:
         print(f"FAILED checks: {failed}")
         return 1
     return 0
+
+
+def _check_grids(problem, grid, refine: bool) -> None:
+    """Refuse before any solve a grid (or its refinement) the DP cannot use (memory, limits)."""
+    from hevopt.comparisons.compare import formulation_for
+    from hevopt.dp.hev_grid import check_grid, check_memory
+
+    formulation = formulation_for(problem)
+    check_grid(problem, grid, formulation, "a finer --grid")
+    if refine:
+        check_memory(problem, grid.refined(2), formulation)
 
 
 # ------------------------------------------------------------------ sweep
@@ -320,8 +333,11 @@ def _register_reproduce(subparsers) -> None:
 
 def run_reproduce(args: argparse.Namespace) -> int:
     """Handler of ``hevopt reproduce``."""
+    from hevopt import cycles
     from hevopt.comparisons.report import REPORT_CYCLES, reproduce
 
+    for name in args.cycles or ():  # an unknown or bad cycle is refused before any solve
+        cycles.load(name)
     with output_directory(args.out, marker="report.json") as tmp:
         path, passed = reproduce(
             tmp,
