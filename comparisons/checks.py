@@ -10,17 +10,24 @@ whatever the solver believed.
 Checks
 ------
 ``terminal_soc[<solver>]``
-    ``|s_N - s_0| <= 1e-3`` after replay (:data:`TERMINAL_SOC_TOLERANCE`; the
-    solvers themselves aim at the problem's tighter box, 1e-4 by default).
+    ``|s_N - s_target| <= soc_tolerance`` after replay, with the problem's own
+    tolerance (the one DP and NLP impose, 1e-4 by default), by the model's rule
+    :func:`hevopt.model.rules.terminal_soc_holds`.
 ``feasible[<solver>]``
     No model margin violated in the replay (value: largest violation).
 ``dp_nlp_gap``
     ``gap_rel = (J_nlp - J_dp) / J_dp`` of the replayed costs, ``|gap_rel| <=``
-    :data:`GAP_TOLERANCE_REL`; the note says which is lower.
+    :data:`GAP_TOLERANCE_REL` (:data:`COARSE_GAP_TOLERANCE_REL` on the coarse grid,
+    :func:`gap_tolerance_for`); the note says which is lower.
 ``nlp_no_worse_than_dp``
     ``J_nlp - J_dp <= grid_error``: a local NLP started from the DP optimum should
     not end worse than the DP by more than the DP's own discretisation error,
     estimated by :func:`grid_study`.
+
+The two comparison checks judge feasible answers only: with either replay not
+feasible (a margin violated, the terminal SOC outside its set, the solver failed)
+they FAIL, value kept, the note saying the comparison does not apply and why; a
+cost of an infeasible answer below the DP's is no evidence of anything.
 ``dp_grid_convergence``
     The estimated relative discretisation error of the DP optimum is at most
     :data:`GRID_TOLERANCE_REL`.
@@ -45,10 +52,8 @@ import math
 from dataclasses import asdict, dataclass, field
 
 from hevopt.jsonio import to_jsonable
+from hevopt.model.rules import terminal_soc_holds
 from hevopt.solution import Solution
-
-TERMINAL_SOC_TOLERANCE = 1e-3
-"""``|s_N - s_0|`` allowed after replay (the cross-check of ``docs/formulation.md``)."""
 
 GAP_TOLERANCE_REL = 0.01
 """Largest relative disagreement ``|J_nlp - J_dp| / J_dp`` between the two optima.
@@ -59,6 +64,20 @@ literature; at the default grid the gap is 0.4-0.7 % on the four cycles.
 
 COARSE_GAP_TOLERANCE_REL = 0.05
 """The same on the coarse grid of ``--quick`` runs (DP grid error of a few %)."""
+
+GAP_TOLERANCE_BY_GRID = {"coarse": COARSE_GAP_TOLERANCE_REL}
+"""The gap tolerance of a named DP grid where it is not :data:`GAP_TOLERANCE_REL`.
+
+The one place that says how coarse-grid results are judged: ``compare --quick``,
+``reproduce --quick`` and ``compare --grid coarse`` all read it
+(:func:`gap_tolerance_for`).
+"""
+
+
+def gap_tolerance_for(grid_name: str | None) -> float:
+    """The DP-NLP gap tolerance for results on the named DP grid."""
+    return GAP_TOLERANCE_BY_GRID.get(grid_name or "", GAP_TOLERANCE_REL)
+
 
 GRID_TOLERANCE_REL = 0.03
 """Largest estimated relative discretisation error of the DP optimum."""
@@ -104,16 +123,34 @@ class Check:
 # ------------------------------------------------------------------ per solution
 
 
+def problem_soc_tolerance(solution: Solution) -> float:
+    """The terminal tolerance of the problem a solution was replayed against (``nan``: unknown)."""
+    value = solution.metrics.get("soc_tolerance")
+    if value is None:
+        value = (solution.settings.get("problem") or {}).get("soc_tolerance")
+    return math.nan if value is None else float(value)
+
+
 def terminal_soc(
-    solution: Solution, label: str | None = None, tolerance: float = TERMINAL_SOC_TOLERANCE
+    solution: Solution, label: str | None = None, tolerance: float | None = None
 ) -> Check:
-    """``|s_N - s_0| <= tolerance`` on the replayed trajectory."""
+    """``|s_N - s_target| <= tolerance`` on the replayed trajectory.
+
+    ``tolerance`` defaults to the problem's own (:func:`problem_soc_tolerance`), the
+    terminal set both solvers impose; the rule is the model's
+    (:func:`hevopt.model.rules.terminal_soc_holds`).
+    """
     label = label or solution.solver
     name = f"terminal_soc[{label}]"
+    tolerance = problem_soc_tolerance(solution) if tolerance is None else float(tolerance)
     error = solution.metrics.get("soc_error")
     if error is None or not math.isfinite(error):
         return Check(name, math.nan, tolerance, False, f"{label}: no replayed trajectory")
-    passed = abs(error) <= tolerance
+    if not math.isfinite(tolerance):
+        return Check(
+            name, abs(float(error)), tolerance, False, f"{label}: no terminal tolerance known"
+        )
+    passed = terminal_soc_holds(error, tolerance)
     return Check(
         name,
         abs(float(error)),
@@ -191,11 +228,35 @@ def lower_of(dp: Solution, nlp: Solution, rel_tie: float = 1e-9) -> str:
     return "nlp" if gap < 0 else "dp"
 
 
+def not_feasible(solutions: dict[str, Solution]) -> str:
+    """Why a comparison of these answers does not apply (empty when every one is feasible).
+
+    An answer is feasible when its replay succeeded: the solver's success, every
+    model margin and the terminal SOC (``Solution.success`` after
+    :func:`hevopt.comparisons.replay.replay`).
+    """
+    reasons = []
+    for label, s in solutions.items():
+        if not s.success:
+            why = s.message.split("; replay: ")[-1] if s.message else s.status
+            reasons.append(f"the {label} answer is not feasible after replay ({why})")
+    return "; ".join(reasons)
+
+
+def _not_applicable(name: str, value: float, tolerance: float, reason: str, what: str) -> Check:
+    note = f"not applicable, counted as a failure: {reason}; {what}"
+    return Check(name, value, tolerance, False, note)
+
+
 def cost_gap(dp: Solution, nlp: Solution, tolerance_rel: float = GAP_TOLERANCE_REL) -> Check:
-    """The two replayed optima agree: ``|gap_rel| <= tolerance_rel``."""
+    """The two replayed optima agree: ``|gap_rel| <= tolerance_rel`` (both feasible)."""
     gap = relative_gap(dp, nlp)
     if not math.isfinite(gap):
         return Check("dp_nlp_gap", math.nan, tolerance_rel, False, "a replayed cost is missing")
+    reason = not_feasible({"dp": dp, "nlp": nlp})
+    if reason:
+        what = f"gap {gap:+.3%} between an infeasible answer and the other says nothing"
+        return _not_applicable("dp_nlp_gap", gap, tolerance_rel, reason, what)
     lower = lower_of(dp, nlp)
     words = {
         "tie": "equal costs",
@@ -212,7 +273,11 @@ def cost_gap(dp: Solution, nlp: Solution, tolerance_rel: float = GAP_TOLERANCE_R
 
 
 def nlp_no_worse(dp: Solution, nlp: Solution, grid_error_g: float, source: str = "") -> Check:
-    """``J_nlp <= J_dp + grid_error``: the NLP does not lose to the DP beyond its grid error."""
+    """``J_nlp <= J_dp + grid_error``: the NLP does not lose to the DP beyond its grid error.
+
+    Both answers must be feasible after replay: a low cost of an infeasible NLP
+    answer is not a pass (the check fails and says why).
+    """
     excess = float(nlp.cost) - float(dp.cost)
     if not math.isfinite(excess) or not math.isfinite(grid_error_g):
         return Check(
@@ -222,6 +287,10 @@ def nlp_no_worse(dp: Solution, nlp: Solution, grid_error_g: float, source: str =
             False,
             "a replayed cost or the DP grid error is missing",
         )
+    reason = not_feasible({"dp": dp, "nlp": nlp})
+    if reason:
+        what = f"J_nlp - J_dp = {excess:+.4f} g compares a cost of no feasible answer"
+        return _not_applicable("nlp_no_worse_than_dp", excess, grid_error_g, reason, what)
     passed = excess <= grid_error_g
     note = f"J_nlp - J_dp = {excess:+.4f} g {'<=' if passed else '>'} DP grid error "
     note += f"{grid_error_g:.4f} g" + (f" ({source})" if source else "")

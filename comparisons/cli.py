@@ -47,6 +47,17 @@ def _name_list(text: str) -> list[str]:
     return names
 
 
+def _add_terminal_tolerance(parser) -> None:
+    parser.add_argument(
+        "--terminal-tolerance",
+        type=float,
+        default=None,
+        metavar="TOL",
+        help="terminal SOC check |SOC_N - SOC_0| <= TOL (default: --soc-tolerance, the "
+        "problem's own terminal set)",
+    )
+
+
 def _progress(args) -> bool:
     return not args.no_progress
 
@@ -101,9 +112,7 @@ def _register_compare(subparsers) -> None:
         default=None,
         help=f"processes (default {default_jobs()}): the grid-study DPs run in parallel",
     )
-    parser.add_argument(
-        "--terminal-tolerance", type=float, default=ck.TERMINAL_SOC_TOLERANCE, metavar="TOL"
-    )
+    _add_terminal_tolerance(parser)
     parser.add_argument(
         "--gap-tolerance",
         type=float,
@@ -133,13 +142,7 @@ def run_compare(args: argparse.Namespace) -> int:
             bound=not args.no_bound,
             relaxation=args.relaxation,
             terminal_tolerance=args.terminal_tolerance,
-            gap_tolerance_rel=(
-                args.gap_tolerance
-                if args.gap_tolerance is not None
-                else ck.COARSE_GAP_TOLERANCE_REL
-                if grid_name == "coarse"
-                else ck.GAP_TOLERANCE_REL
-            ),
+            gap_tolerance_rel=args.gap_tolerance,  # None: the grid's (compare.grid_gap_tolerance)
             grid_tolerance_rel=args.grid_tolerance,
             jobs=args.jobs,
             progress=_progress(args),
@@ -352,14 +355,7 @@ def _register_replay(subparsers) -> None:
     )
     parser.add_argument("controls", type=Path, help="CSV file of controls")
     add_problem_arguments(parser)
-    parser.add_argument(
-        "--terminal-tolerance",
-        type=float,
-        default=None,
-        metavar="TOL",
-        help="terminal SOC check |SOC_N - SOC_0| <= TOL (default: --soc-tolerance, the "
-        "problem's own terminal set)",
-    )
+    _add_terminal_tolerance(parser)
     parser.add_argument("--json", type=Path, help="write the summary here (series beside it)")
     parser.set_defaults(handler=run_replay)
 

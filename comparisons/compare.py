@@ -63,6 +63,8 @@ __all__ = [
     "default_jobs",
     "format_table",
     "formulation_for",
+    "grid_gap_tolerance",
+    "grid_name",
     "maps_note",
     "solution_record",
     "solve_bound",
@@ -81,6 +83,17 @@ reference grid of the DP, ``fine`` its refinement by two."""
 
 QUICK_DURATION_S = 300.0
 """``--quick``: the first 300 s of the cycle, on the ``coarse`` grid."""
+
+
+def grid_name(grid: HEVGrid) -> str | None:
+    """The name of ``grid`` in :data:`GRIDS` (``None`` for a grid of the user's)."""
+    return next((name for name, g in GRIDS.items() if g == grid), None)
+
+
+def grid_gap_tolerance(grid: HEVGrid) -> float:
+    """The DP-NLP gap tolerance for a DP on ``grid`` (:func:`~hevopt.comparisons.checks.
+    gap_tolerance_for` of its name): ``compare`` and ``reproduce`` judge alike."""
+    return ck.gap_tolerance_for(grid_name(grid))
 
 
 def formulation_for(problem: EMSProblem) -> str:
@@ -255,8 +268,8 @@ def compare(
     relaxation: str = "smooth+polish",
     nlp_options: Any = None,
     coarser_check: bool = True,
-    terminal_tolerance: float = ck.TERMINAL_SOC_TOLERANCE,
-    gap_tolerance_rel: float = ck.GAP_TOLERANCE_REL,
+    terminal_tolerance: float | None = None,
+    gap_tolerance_rel: float | None = None,
     grid_tolerance_rel: float = ck.GRID_TOLERANCE_REL,
     jobs: int | None = None,
     progress: bool = False,
@@ -281,7 +294,10 @@ def compare(
     coarser_check : bool
         Solve on :func:`coarsened` ``(grid)`` to estimate the grid error (cheap).
     terminal_tolerance, gap_tolerance_rel, grid_tolerance_rel : float
-        Tolerances of the checks (defaults in :mod:`hevopt.comparisons.checks`).
+        Tolerances of the checks. Defaults: the problem's own ``soc_tolerance`` (the
+        terminal set both solvers impose), :func:`grid_gap_tolerance` of ``grid``
+        (looser on the coarse grid) and :data:`~hevopt.comparisons.checks.
+        GRID_TOLERANCE_REL`.
     jobs : int, optional
         Processes to use (default :func:`default_jobs`): with 2 or more, the
         bound runs in a worker process of its own while this one solves DP and
@@ -298,6 +314,10 @@ def compare(
     """
     grid = grid or GRIDS["default"]
     formulation = formulation or formulation_for(problem)
+    if terminal_tolerance is None:
+        terminal_tolerance = problem.soc_tolerance
+    if gap_tolerance_rel is None:
+        gap_tolerance_rel = grid_gap_tolerance(grid)
     settings: dict[str, Any] = {
         "formulation": formulation,
         "grid": asdict(grid),

@@ -171,7 +171,7 @@ def evaluate(
             }
 
     soc_error = float(soc[-1] - problem.soc_target)
-    terminal_ok = abs(soc_error) <= problem.soc_tolerance * (1 + 1e-9)
+    terminal_ok = rules.terminal_soc_holds(soc_error, problem.soc_tolerance)
     battery = vehicle.battery
     delta_energy_J = (
         soc_error
@@ -207,6 +207,7 @@ def evaluate(
         "violated_margins": len(violations),
         "feasible": not violations,
         "terminal_ok": bool(terminal_ok),
+        "soc_tolerance": float(problem.soc_tolerance),
         **driveline.jerk_metrics(jerk["jerk_mps3"], dt, _report_limit(problem, jerk_limit_mps3)),
     }
     message = (

@@ -28,6 +28,7 @@ from typing import Any
 
 from hevopt.model.components import ENGINE_ON_MARGINS, Battery, Vehicle
 from hevopt.model.maps import Table1D, Table2D
+from hevopt.model.rules import ENGINE_ON_MIN_TORQUE_NM
 
 BATTERY_MARGINS = (
     "battery_power_discriminant",
@@ -227,6 +228,24 @@ def _table_kinds(vehicle: Vehicle) -> dict[str, MarginKind]:
             kinds[f"{prefix}_soc_low"] = lower_bound("soc", table.x[0], soc_dependent=True)
             kinds[f"{prefix}_soc_high"] = upper_bound("soc", table.x[-1], soc_dependent=True)
     return kinds
+
+
+def engine_running_torque_min_Nm(vehicle: Vehicle) -> float:
+    """Least torque of a running engine (N m): where the engine-on torque set starts.
+
+    The largest of :data:`~hevopt.model.rules.ENGINE_ON_MIN_TORQUE_NM` and every
+    engine-on lower bound on ``T_e`` the model's margins state (the lower edge of a
+    measured fuel table under ``extrapolation = "infeasible"``: a bench map that
+    starts at 8.54 N m makes "engine on" mean ``T_e >= 8.54`` N m). With ``T_e = 0``
+    off, the engine torque is semi-continuous, ``T_e = 0`` or ``T_e >= floor``: every
+    solver that gives a running engine a torque reads the floor here.
+    """
+    floor = ENGINE_ON_MIN_TORQUE_NM
+    for kind in _table_kinds(vehicle).values():
+        if kind.engine_on_only and kind.variable == "engine_torque_Nm":
+            if math.isfinite(kind.lower):
+                floor = max(floor, kind.lower)
+    return float(floor)
 
 
 def margin_kinds(vehicle: Vehicle, margins: dict[str, Any]) -> dict[str, MarginKind]:

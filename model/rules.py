@@ -39,6 +39,35 @@ either way).
 """
 
 
+TERMINAL_SOC_ROUND_OFF_REL = 1e-9
+"""Relative slack on the terminal tolerance a replay allows for round-off."""
+
+SOLVER_TERMINAL_SOC_MARGIN_REL = 1e-3
+"""Fraction of the terminal tolerance a continuous solver leaves unused at each side.
+
+The NLP bounds its last SOC node to the terminal set shrunk by this fraction: its
+replay integrates the SOC again from the torques, and the defect rows' residuals
+(about 1e-10 in SOC over a cycle) must not carry an answer that sits on the edge
+of the set out of it. At the default tolerance (1e-4) that is 1e-7 of SOC.
+"""
+
+
+def terminal_soc_holds(soc_error, tolerance: float) -> bool:
+    """The hard terminal constraint ``|s_N - s_target| <= tolerance`` (up to round-off).
+
+    One rule for the replay and every check that judges a terminal SOC.
+    """
+    return bool(abs(float(soc_error)) <= tolerance * (1.0 + TERMINAL_SOC_ROUND_OFF_REL))
+
+
+def terminal_soc_interval(
+    target: float, tolerance: float, margin_rel: float = 0.0
+) -> tuple[float, float]:
+    """The terminal set ``[target - tol, target + tol]``, shrunk by ``margin_rel`` of ``tol``."""
+    half = tolerance * (1.0 - margin_rel)
+    return target - half, target + half
+
+
 def is_traction(input_torque_Nm):
     """Traction at the CVT input: ``T_in >= 0`` (braking below).
 

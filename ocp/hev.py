@@ -47,6 +47,7 @@ import numpy as np
 
 from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
+from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.powertrain import input_shaft_demand
 from hevopt.model.validation import check_solver_supports
 from hevopt.ocp.hev_nlp import PRODUCT_TORQUE_REFERENCE_NM, HEVTranscription, transcribe
@@ -82,6 +83,7 @@ from hevopt.ocp.relaxations import (
     default_speed_relaxation,
     fixed_solve,
     replay,
+    with_model_tolerances,
 )
 from hevopt.ocp.transcription import status_word
 from hevopt.progress import Progress
@@ -205,7 +207,7 @@ def solve(
             f"NLP {relaxation}: the input-side inertia (vehicle inertia = 'on') is modelled "
             f"by the relaxations {', '.join(INERTIA_RELAXATIONS)} only"
         )
-    options = options or IpoptOptions()
+    options = with_model_tolerances(options or IpoptOptions())
     start = time.perf_counter()
     guess, source = guess_from(problem, warm_start)
     settings: dict[str, Any] = {
@@ -220,7 +222,7 @@ def solve(
         ),
         "braking_rule": "model's is_traction(T_in); ratio-dependent stages: at the start ratio",
         "rounding_threshold": ROUNDING_THRESHOLD,
-        "engine_on_min_torque_Nm": ENGINE_ON_MIN_TORQUE_NM,
+        "engine_on_min_torque_Nm": engine_running_torque_min_Nm(problem.vehicle),
         "warm_start": source,
         "ipopt": options.as_dict(),
         "problem": problem.describe(),

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
-from hevopt.ocp.hev_problem import ENGINE_ON_MIN_TORQUE_NM, StageClasses, exogenous
+from hevopt.model.margins import engine_running_torque_min_Nm
+from hevopt.ocp.hev_problem import StageClasses, exogenous
 
 GUESS_KEYS = ("soc", "engine_torque_Nm", "em_torque_Nm", "ratio")
 """The variable blocks a starting point gives (SOC at the nodes, controls per stage)."""
@@ -64,17 +66,25 @@ def variable_bounds(problem, model, classes, engine_free, gated_bounds, use_slac
         low, high = model.bound_values(name, exo)
         stages = np.arange(n) if not kind.engine_on else np.flatnonzero(engine_free)
         _tighten(problem, lower, upper, kind.bound_of, stages, low[stages], high[stages], name)
-    for node, value, what in (
-        (0, problem.soc_initial, "initial"),
-        (n, problem.soc_target, "terminal"),
+    # s_0 fixed; s_N in the problem's terminal set (its tolerance, not an equality),
+    # shrunk by the margin its replay needs (hevopt.model.rules)
+    terminal = rules.terminal_soc_interval(
+        problem.soc_target, problem.soc_tolerance, rules.SOLVER_TERMINAL_SOC_MARGIN_REL
+    )
+    for node, (low, high), what in (
+        (0, (problem.soc_initial, problem.soc_initial), "initial"),
+        (n, terminal, "terminal"),
     ):
-        if not lower["soc"][node] - 1e-12 <= value <= upper["soc"][node] + 1e-12:
+        low, high = max(low, lower["soc"][node]), min(high, upper["soc"][node])
+        if not low <= high + 1e-12:
             raise ValueError(
-                f"transcribe: {what} SOC {value} outside the window "
-                f"[{lower['soc'][node]:g}, {upper['soc'][node]:g}] the model's margins give"
+                f"transcribe: {what} SOC {problem.soc_initial if node == 0 else terminal} "
+                f"outside the window [{lower['soc'][node]:g}, {upper['soc'][node]:g}] "
+                "the model's margins give"
             )
-        lower["soc"][node] = upper["soc"][node] = value
-    te_floor = ENGINE_ON_MIN_TORQUE_NM if gated_bounds else 0.0
+        lower["soc"][node], upper["soc"][node] = low, max(low, high)
+    # a fixed schedule's on stages run the engine: its torque is in the on-mode set
+    te_floor = engine_running_torque_min_Nm(problem.vehicle) if gated_bounds else 0.0
     lower["engine_torque_Nm"] = np.where(
         engine_free, np.maximum(lower["engine_torque_Nm"], te_floor), 0.0
     )

@@ -1,9 +1,11 @@
 # SPDX-License-Identifier: MIT
 """The HEV NLP of one relaxation, built from the generic transcription pieces.
 
-Decision variables: SOC at the N+1 nodes (``s_0`` and ``s_N = s_target`` fixed),
-engine torque ``T_e``, EM torque ``T_m`` and CVT ratio ``i`` per stage, and (smoothed
-relaxation with ``alpha > 0``) one event slack per stage whose engine indicator can
+Decision variables: SOC at the N+1 nodes (``s_0`` fixed, ``s_N`` in the problem's
+terminal set ``|s_N - s_target| <= soc_tolerance``, :func:`hevopt.model.rules.
+terminal_soc_interval`, never an equality the DP does not impose), engine torque
+``T_e``, EM torque ``T_m`` and CVT ratio ``i`` per stage, and (smoothed relaxation
+with ``alpha > 0``) one event slack per stage whose engine indicator can
 change. Entries that nothing can move are constants
 (:class:`~hevopt.ocp.transcription.FreeVariables`): ``T_e = 0`` where the engine is
 off or cannot run, ``T_e = T_m = 0`` at rest, the ratio at its upper bound at rest

@@ -12,7 +12,8 @@ combination of its two modes, engine on and engine off, with a multiplier
 * the fuel is the on mode's, weighted: ``sigma mdot(T_e, omega)`` (the model's own
   engine-on factor), and the engine-on-only margins are those of the on mode, gated:
   ``sigma m(T_e, i) >= 0`` (void with the engine off); ``T_e`` keeps the running
-  floor :data:`~hevopt.model.rules.ENGINE_ON_MIN_TORQUE_NM` and is capped by the
+  floor :func:`~hevopt.model.margins.engine_running_torque_min_Nm` (where the
+  on-mode torque set starts, the lower edge of a bench map) and is capped by the
   largest full-load torque over the engine's speed range (which every binary
   answer meets, so the relaxation stays a relaxation);
 * events are ``|sigma_k - sigma_k-1|``, by slacks, as in the smoothed relaxation.
@@ -38,13 +39,13 @@ import numpy as np
 
 from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
+from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.ocp.hev_bounds import GUESS_KEYS, variable_bounds
 from hevopt.ocp.hev_nlp import (
     HEVTranscription,
     assemble,
 )
 from hevopt.ocp.hev_problem import (
-    ENGINE_ON_MIN_TORQUE_NM,
     FRICTION_MARGIN,
     StageClasses,
     exogenous,
@@ -106,7 +107,7 @@ def _bounds(problem, model, classes, engine_free, use_slacks, slack_stages):
                 upper["engine_torque_Nm"][free], high[free]
             )
     lower["engine_torque_Nm"][free] = np.maximum(
-        lower["engine_torque_Nm"][free], ENGINE_ON_MIN_TORQUE_NM
+        lower["engine_torque_Nm"][free], engine_running_torque_min_Nm(problem.vehicle)
     )
     # a cap on the on mode's torque: its full-load margin is gated by sigma, and with
     # sigma -> 0 an unbounded T_e would reach the fuel map's extrapolation (negative
@@ -224,24 +225,25 @@ def transcribe_convexified(
     )
 
 
-def applied_torques(values: Mapping[str, np.ndarray], schedule: np.ndarray) -> dict:
+def applied_torques(
+    values: Mapping[str, np.ndarray], schedule: np.ndarray, floor_Nm: float
+) -> dict:
     """Torques of a binary schedule from a convexified answer, keeping the torque balance.
 
     On stages: the on mode's ``T_e`` and the EM's ``T_m`` less the torque the
     multiplier withheld, ``(1 - sigma) T_e``; off stages: the EM also takes the
-    applied ``sigma T_e``.
+    applied ``sigma T_e``. ``floor_Nm`` is the model's least running torque.
     """
     te = np.asarray(values["engine_torque_Nm"], dtype=float)
     tm = np.asarray(values["em_torque_Nm"], dtype=float)
     sigma = np.asarray(values[MULTIPLIER_KEY], dtype=float)
     on = np.asarray(schedule) > 0.5
     applied = sigma * te
+    running = np.maximum(te, floor_Nm)  # the on mode's torque set starts at the floor
     return {
         "soc": np.asarray(values["soc"], dtype=float),
-        "engine_torque_Nm": np.where(on, np.maximum(te, ENGINE_ON_MIN_TORQUE_NM), 0.0),
-        "em_torque_Nm": np.where(
-            on, tm + applied - np.maximum(te, ENGINE_ON_MIN_TORQUE_NM), tm + applied
-        ),
+        "engine_torque_Nm": np.where(on, running, 0.0),
+        "em_torque_Nm": np.where(on, tm + applied - running, tm + applied),
         "ratio": np.asarray(values["ratio"], dtype=float),
         "engine_on": on.astype(float),
     }

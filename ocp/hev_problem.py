@@ -46,8 +46,9 @@ import numpy as np
 from hevopt.model import rules
 from hevopt.model.components import ENGINE_ON_MARGINS
 from hevopt.model.ems import EMSProblem
+from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
-from hevopt.model.rules import ENGINE_ON_MIN_TORQUE_NM
+from hevopt.model.rules import ENGINE_ON_MIN_TORQUE_NM  # noqa: F401 (re-exported)
 from hevopt.ocp.transcription import affine_bound
 
 STAGE_VARIABLES = ("soc", "engine_torque_Nm", "em_torque_Nm", "ratio", "soc_next")
@@ -217,7 +218,8 @@ class StageClasses:
         is the rule at the starting ratio, kept by a row on the sign of ``T_in``.
     engine_reachable : numpy.ndarray of bool
         Some ratio of the grid, or the starting ratio, is in traction and meets every
-        engine-on margin with the engine running at :data:`ENGINE_ON_MIN_TORQUE_NM`.
+        engine-on margin with the engine running at its least torque
+        (:func:`~hevopt.model.margins.engine_running_torque_min_Nm`).
     """
 
     at_rest: np.ndarray
@@ -284,7 +286,7 @@ class RatioGrid:
     moving : numpy.ndarray of bool
         Per stage, the model's ``moving`` flag.
     engine_runs : numpy.ndarray of bool
-        Every engine-on margin holds with the engine at :data:`ENGINE_ON_MIN_TORQUE_NM`.
+        Every engine-on margin holds with the engine at its least running torque.
     engine_off_holds : dict
         Engine-on margin name -> does it hold with ``T_e = 0`` (EM supplying ``T_in``)?
     """
@@ -301,8 +303,13 @@ _GRIDS: dict[int, tuple[EMSProblem, RatioGrid]] = {}
 
 
 def _engine_runs(problem: EMSProblem, demand) -> np.ndarray:
-    """Where every engine-on margin holds with the engine at its least running torque."""
-    floor = ENGINE_ON_MIN_TORQUE_NM
+    """Where every engine-on margin holds with the engine at its least running torque.
+
+    The least running torque is the model's (:func:`~hevopt.model.margins.
+    engine_running_torque_min_Nm`): with a bench map that starts above zero torque,
+    no engine runs below the map, and a stage is reachable only where it can run there.
+    """
+    floor = engine_running_torque_min_Nm(problem.vehicle)
     t_in = np.asarray(demand.input_torque_Nm, dtype=float)
     dt, soc = problem.cycle.dt_s, problem.soc_initial
     running = powertrain_stage(problem.vehicle, demand, floor, t_in - floor, soc, dt, 1.0)

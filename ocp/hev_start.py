@@ -17,9 +17,9 @@ import numpy as np
 
 from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import evaluate
+from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.powertrain import input_shaft_demand
 from hevopt.ocp.hev_bounds import GUESS_KEYS
-from hevopt.ocp.hev_problem import ENGINE_ON_MIN_TORQUE_NM
 from hevopt.solution import Solution
 
 HEURISTIC_ENGINE_POWER_W = 8000.0
@@ -72,7 +72,9 @@ def heuristic_start(
         & (omega >= engine.min_speed_radps)
         & (omega <= engine.max_speed_radps)
     )
-    engine_torque = np.where(runs, np.clip(torque, ENGINE_ON_MIN_TORQUE_NM, full_load), 0.0)
+    engine_torque = np.where(
+        runs, np.clip(torque, engine_running_torque_min_Nm(vehicle), full_load), 0.0
+    )
     em_torque = np.where(moving, np.clip(torque - engine_torque, -em_limit, em_limit), 0.0)
     return {
         "soc": np.full(cycle.n_stages + 1, problem.soc_initial),

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.ocp.costate import PricingGrid, balanced_schedules, soc_costate_g
 from hevopt.ocp.hev_poc import MULTIPLIER_KEY, applied_torques, transcribe_convexified
 from hevopt.ocp.hev_problem import StageClasses
@@ -111,7 +112,9 @@ def convexified(run: Run, guess, relaxation: str, t_values, bar) -> dict[str, An
         outcome, record = step
         values = tr.unpack(outcome.x)
         schedule = rounded_schedule(run, tr, values)
-        answer = applied_torques(values, schedule)
+        answer = applied_torques(
+            values, schedule, engine_running_torque_min_Nm(run.problem.vehicle)
+        )
         _note_replay(record, replay(run.problem, answer, relaxation))
         sigma = np.asarray(values[MULTIPLIER_KEY], dtype=float)
         final.update(values=values, sigma=sigma, rounded=answer, torques=answer, eps=t)
@@ -163,7 +166,8 @@ def costate_improved(run: Run, final: dict[str, Any], bar, rounds: int = COSTATE
                 continue
             tried.append(schedule)
             try:
-                candidate = fixed_solve(run, rounded(values, schedule), schedule, True, "costate")
+                start = rounded(values, schedule, engine_running_torque_min_Nm(run.problem.vehicle))
+                candidate = fixed_solve(run, start, schedule, True, "costate")
             except ValueError:  # a schedule the fixed NLP refuses
                 continue
             bar.update()

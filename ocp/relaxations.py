@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 
 from hevopt.model.ems import EMSProblem
-from hevopt.model.evaluate import evaluate
+from hevopt.model.evaluate import VIOLATION_TOLERANCE, evaluate
+from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.ocp.hev_nlp import HEVTranscription, transcribe
-from hevopt.ocp.hev_problem import ENGINE_ON_MIN_TORQUE_NM
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
 from hevopt.ocp.transcription import phase_record
 from hevopt.solution import Solution
@@ -59,6 +59,21 @@ WARM_FIXED_IPOPT = {"bound_push": 1e-6, "bound_frac": 1e-6}
 Such a start (a DP answer, a rounded smoothed one) sits on many of its bounds (the
 engine-speed limits are ratio bounds there); Ipopt's default push of 1e-2 moves it
 away, and on UDDS the polish then needs about 50 % more iterations.
+"""
+
+MODEL_TOLERANCE_IPOPT = {
+    "constr_viol_tol": 0.1 * VIOLATION_TOLERANCE,
+    "acceptable_constr_viol_tol": 0.1 * VIOLATION_TOLERANCE,
+}
+"""Ipopt's absolute constraint tolerances, added (unless set by the user) to every solve.
+
+The replay counts a margin as met down to
+:data:`hevopt.model.evaluate.VIOLATION_TOLERANCE` in its own units; Ipopt's
+defaults (``constr_viol_tol = 1e-4``) let a converged NLP end outside that (a
+friction brake of 1.5e-6 N m in traction with a 1e-6 m/s^3 jerk limit), so the
+NLP's rows are held to a tenth of the replay's tolerance: an answer Ipopt calls
+solved is one the replay accepts. Rows the NLP scales (the drivability limits, by
+their limit) are then within a tenth of the tolerance relative to the limit.
 """
 
 CONTINUATION_IPOPT = {
@@ -109,6 +124,11 @@ def default_speed_relaxation(eps_schedule, exact_last: bool = False) -> list[flo
     return deltas
 
 
+def with_model_tolerances(options: IpoptOptions) -> IpoptOptions:
+    """``options`` with :data:`MODEL_TOLERANCE_IPOPT` (user ``extra`` entries win)."""
+    return replace(options, extra={**MODEL_TOLERANCE_IPOPT, **options.extra})
+
+
 def first_options(options: IpoptOptions, primed: bool, fixed: bool = False) -> IpoptOptions:
     """Options of a first solve: a small initial barrier when the start is already good."""
     if not primed:
@@ -124,15 +144,23 @@ def continuation_options(options: IpoptOptions) -> IpoptOptions:
     )
 
 
-def rounded(values: Mapping[str, np.ndarray], sigma: np.ndarray) -> dict[str, np.ndarray]:
-    """Torques with the indicator rounded: below the threshold ``T_e`` moves to the EM."""
+def rounded(
+    values: Mapping[str, np.ndarray], sigma: np.ndarray, floor_Nm: float
+) -> dict[str, np.ndarray]:
+    """Torques with the indicator rounded, keeping the torque balance ``T_e + T_m``.
+
+    Below the threshold ``T_e`` moves to the EM; above it the engine runs at least at
+    ``floor_Nm`` (the model's least running torque, :func:`hevopt.model.margins.
+    engine_running_torque_min_Nm`), the EM giving back what the engine adds.
+    """
     on = sigma > ROUNDING_THRESHOLD
     te = np.asarray(values["engine_torque_Nm"], dtype=float)
     tm = np.asarray(values["em_torque_Nm"], dtype=float)
+    running = np.maximum(te, floor_Nm)
     return {
         "soc": np.asarray(values["soc"], dtype=float),
-        "engine_torque_Nm": np.where(on, np.maximum(te, ENGINE_ON_MIN_TORQUE_NM), 0.0),
-        "em_torque_Nm": np.where(on, tm, tm + np.maximum(te, 0.0)),
+        "engine_torque_Nm": np.where(on, running, 0.0),
+        "em_torque_Nm": np.where(on, tm + te - running, tm + np.maximum(te, 0.0)),
         "ratio": np.asarray(values["ratio"], dtype=float),
         "engine_on": on.astype(float),
     }
@@ -206,7 +234,7 @@ def continuation(run: Run, guess, eps_values, deltas, bar) -> dict[str, Any]:
         outcome, record = step
         values = tr.unpack(outcome.x)
         sigma = tr.report(outcome.x, eps)["engine_indicator"]
-        answer = rounded(values, sigma)
+        answer = rounded(values, sigma, engine_running_torque_min_Nm(run.problem.vehicle))
         _note_replay(record, replay(run.problem, answer, "smooth"))
         final.update(values=values, sigma=sigma, rounded=answer, torques=answer, eps=eps)
         x0 = outcome.x

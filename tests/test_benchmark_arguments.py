@@ -31,6 +31,8 @@ CASES = [
     ("bench_nlp.py", ["--cold-repeat", "0"], "--cold-repeat = 0"),
     ("bench_nlp.py", ["--duration", "0"], "--duration = 0.0"),
     ("bench_relax.py", ["--duration", "nan"], "--duration = nan"),
+    ("bench_measured.py", ["--cycles", "udds,nope"], "unknown cycle 'nope'"),
+    ("bench_measured.py", ["--vehicle", "no_such.toml"], "--vehicle: no_such.toml"),
     ("tradeoff.py", ["--alpha", "0.5,x"], "expected comma-separated numbers"),
     ("tradeoff.py", ["--beta", "1e9"], "--beta = 1000000000.0"),
 ]

@@ -156,7 +156,7 @@ def test_terminal_check_on_a_replayed_trajectory(problem, dp_solution):
     check = ck.terminal_soc(bad, "dp")
     assert not check.passed
     assert check.value == pytest.approx(0.01, abs=2e-4)
-    assert check.tolerance == ck.TERMINAL_SOC_TOLERANCE
+    assert check.tolerance == problem.soc_tolerance  # the problem's own terminal set
     assert check.name == "terminal_soc[dp]" and "exceeds" in check.note
     assert not bad.success
     # no trajectory at all (a failed solve) fails, it does not pass by default
@@ -359,7 +359,7 @@ def test_replay_cli_exit_codes(tmp_path, problem, dp_solution):
     assert main(args + [str(path), "--json", str(tmp_path / "bad.json")]) == 1
     record = json.loads((tmp_path / "bad.json").read_text())
     terminal = next(c for c in record["checks"] if c["name"] == "terminal_soc[replay]")
-    assert not terminal["passed"] and terminal["value"] > ck.TERMINAL_SOC_TOLERANCE
+    assert not terminal["passed"] and terminal["value"] > problem.soc_tolerance
     # an unreadable file is a usage error
     bad = tmp_path / "bad.csv"
     bad.write_text("foo,bar\n1,2\n")

@@ -22,13 +22,13 @@ import pytest
 from hevopt import cycles
 from hevopt.cli import main
 from hevopt.dp import hev as dp_hev
+from hevopt.model import rules
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
 from hevopt.ocp import hev
 from hevopt.ocp.ipopt import IpoptOptions
 from hevopt.solution import Solution
 
 COST_RTOL = 1e-6
-SOC_NLP_TOL = 1e-6
 SOC_REPLAY_TOL = 1e-4
 DURATION_S = 250
 COARSE = dp_hev.HEVGrid(soc_step=0.005, n_split=21, n_ratio=21)
@@ -92,7 +92,10 @@ def test_terminal_soc_and_success(name, request):
     assert solution.success, solution.message
     assert solution.status == "solved"
     assert solution.metrics["ipopt_status"] == "Solve_Succeeded"
-    assert abs(solution.metrics["soc_error_nlp"]) <= SOC_NLP_TOL
+    # the NLP's last node lies in the terminal set (not on s_0: the DP has the same set),
+    # inside by the margin its replay needs
+    inner = SOC_REPLAY_TOL * (1 - rules.SOLVER_TERMINAL_SOC_MARGIN_REL)
+    assert abs(solution.metrics["soc_error_nlp"]) <= inner * (1 + 1e-9)
     assert abs(solution.metrics["soc_error"]) <= SOC_REPLAY_TOL
     assert solution.diagnostics["violations"] == {}
     assert solution.solver == "nlp"
@@ -199,11 +202,15 @@ def test_standstill_and_unreachable_stages_are_constants(problem):
     assert still.any() and (classes.moving & ~classes.engine_reachable).any()
     np.testing.assert_array_equal(values["engine_torque_Nm"][~tr.engine_free], 0.0)
     np.testing.assert_array_equal(values["em_torque_Nm"][still], 0.0)
-    # fixed entries are not NLP variables: SOC at both ends, torques at standstill
+    # fixed entries are not NLP variables: SOC at the start (the last node moves in the
+    # terminal set), torques at standstill
     n = problem.cycle.n_stages
-    expected = 4 * n + 1 - 2 - int(still.sum()) - int((~tr.engine_free).sum())
+    expected = 4 * n + 1 - 1 - int(still.sum()) - int((~tr.engine_free).sum())
     assert tr.n_variables == expected + tr.slack_stages.size
-    assert values["soc"][0] == problem.soc_initial and values["soc"][-1] == problem.soc_target
+    low, high = rules.terminal_soc_interval(
+        problem.soc_target, problem.soc_tolerance, rules.SOLVER_TERMINAL_SOC_MARGIN_REL
+    )
+    assert values["soc"][0] == problem.soc_initial and low <= values["soc"][-1] <= high
     assert tr.dropped_rows["margin:em_power_max"] == int(still.sum())
 
 
