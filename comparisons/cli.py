@@ -355,6 +355,7 @@ def _register_replay(subparsers) -> None:
     )
     parser.add_argument("controls", type=Path, help="CSV file of controls")
     add_problem_arguments(parser)
+    add_limit_arguments(parser)  # the replay judges the limits the problem sets
     _add_terminal_tolerance(parser)
     parser.add_argument("--json", type=Path, help="write the summary here (series beside it)")
     parser.set_defaults(handler=run_replay)
@@ -366,7 +367,7 @@ def run_replay(args: argparse.Namespace) -> int:
     from hevopt.comparisons.replay import replay_csv, replay_text
 
     _check_controls_header(args.controls)
-    problem = problem_from_args(args, feasibility=False)
+    problem = with_limit_arguments(problem_from_args(args, feasibility=False), args)
     solution = replay_csv(problem, args.controls)
     tolerance = (
         problem.soc_tolerance if args.terminal_tolerance is None else args.terminal_tolerance

@@ -17,6 +17,7 @@ from pathlib import Path
 from hevopt.clitools import add_problem_arguments, output_directory, problem_from_args
 from hevopt.comparisons.compare import GRIDS, default_jobs
 from hevopt.comparisons.relax_study import DEFAULT_RELAXATIONS, STARTS, relax_study
+from hevopt.dp.cli import add_limit_arguments, with_limit_arguments
 from hevopt.ocp.hev import RELAXATIONS
 from hevopt.ocp.ipopt import IpoptOptions
 
@@ -34,6 +35,7 @@ def register(subparsers) -> None:
         "error.",
     )
     add_problem_arguments(parser)
+    add_limit_arguments(parser)
     parser.add_argument("--out", required=True, type=Path, help="output directory")
     parser.add_argument(
         "--relaxations",
@@ -91,7 +93,7 @@ def run_relax(args: argparse.Namespace) -> int:
         relaxations = _relaxations(args.relaxations)
     except argparse.ArgumentTypeError as error:
         raise ValidationError(str(error)) from None
-    problem = problem_from_args(args)
+    problem = with_limit_arguments(problem_from_args(args), args)
     with output_directory(args.out, marker="relax.json") as tmp:
         study = relax_study(
             problem,

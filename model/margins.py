@@ -241,8 +241,12 @@ def engine_running_torque_min_Nm(vehicle: Vehicle) -> float:
     solver that gives a running engine a torque reads the floor here.
     """
     floor = ENGINE_ON_MIN_TORQUE_NM
-    for kind in _table_kinds(vehicle).values():
-        if kind.engine_on_only and kind.variable == "engine_torque_Nm":
+    kinds = _table_kinds(vehicle)
+    # the margins the tables state (none under "clamp" or "linear"), at any point
+    stated = engine_table_margins(vehicle, vehicle.engine.min_speed_radps, floor)
+    for name in stated:
+        kind = kinds.get(name)
+        if kind and kind.engine_on_only and kind.variable == "engine_torque_Nm":
             if math.isfinite(kind.lower):
                 floor = max(floor, kind.lower)
     return float(floor)
