@@ -218,7 +218,8 @@ def solve(
         "event_abs": "slacks t_k >= +-(sigma_k - sigma_k-1)",
         "engine_on_margins": (
             "smooth: plain where they hold with the engine off, else "
-            "(T_e / T_ref) margin >= -delta; fixed: plain on on stages, T_e = 0 on off stages"
+            "(T_e / T_ref) margin >= -delta; fixed: plain on on stages, T_e = 0 on off stages; "
+            "on stages run at least at engine_on_min_torque_Nm (the map's edge)"
         ),
         "braking_rule": "model's is_traction(T_in); ratio-dependent stages: at the start ratio",
         "rounding_threshold": ROUNDING_THRESHOLD,
