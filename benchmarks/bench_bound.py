@@ -11,6 +11,7 @@ Targets: gap <= 0.5 % with alpha = beta = 0 and <= 2 % with the default
 weights on every cycle; LB time <= exact-DP time at the default grid. Run::
 
     python benchmarks/bench_bound.py [--cycles udds hwfet nedc wltc] [--weights both]
+        [--vehicle tests/data/advisor_prius/prius.toml]
         [--json out.json] [--reference earlier.json]
 
 ``--reference`` takes the DP and NLP figures of an earlier run (the expensive
@@ -32,6 +33,7 @@ from hevopt import cycles
 from hevopt.comparisons.lower_bound import lower_bound
 from hevopt.dp.hev import solve as dp_solve
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
+from hevopt.model.vehicle_io import load_vehicle
 from hevopt.ocp.hev import solve as nlp_solve
 
 WEIGHTS = {"fuel": (0.0, 0.0), "default": (DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2)}
@@ -54,12 +56,19 @@ def _upper_bounds(problem: EMSProblem) -> dict:
     }
 
 
-def run(cycle_name: str, weights: str, duration_s: float | None, reference: dict | None) -> dict:
+def run(
+    cycle_name: str,
+    weights: str,
+    duration_s: float | None,
+    reference: dict | None,
+    vehicle=None,
+) -> dict:
     cycle = cycles.load(cycle_name)
     if duration_s:
         cycle = cycle.head(duration_s)
     alpha, beta = WEIGHTS[weights]
-    problem = EMSProblem(cycle, alpha_g=alpha, beta_g_s2=beta)
+    extra = {} if vehicle is None else {"vehicle": vehicle}
+    problem = EMSProblem(cycle, alpha_g=alpha, beta_g_s2=beta, **extra)
     t0 = time.perf_counter()
     bound = lower_bound(problem)
     t_lb = time.perf_counter() - t0
@@ -69,6 +78,7 @@ def run(cycle_name: str, weights: str, duration_s: float | None, reference: dict
     below = [name for name, j in feasible.items() if j < bound.value_g]
     return {
         "cycle": cycle_name,
+        "vehicle": problem.vehicle.name,
         "weights": weights,
         "alpha_g": alpha,
         "beta_g_s2": beta,
@@ -95,6 +105,9 @@ def main(argv=None) -> int:
     parser.add_argument("--cycles", nargs="+", default=["udds", "hwfet", "nedc", "wltc"])
     parser.add_argument("--weights", choices=["fuel", "default", "both"], default="both")
     parser.add_argument("--duration", type=float, default=None, help="first S seconds only")
+    parser.add_argument(
+        "--vehicle", default=None, help="vehicle TOML file (default: the default vehicle)"
+    )
     parser.add_argument("--json", default=None, help="write the rows to this file")
     parser.add_argument(
         "--reference",
@@ -107,13 +120,21 @@ def main(argv=None) -> int:
         args,
         cycle_names=args.cycles,
         outputs=[("--json", args.json)],
-        inputs=[("--reference", args.reference)],
+        inputs=[("--reference", args.reference), ("--vehicle", args.vehicle)],
     )
+    vehicle = None
+    if args.vehicle:
+        try:
+            vehicle = load_vehicle(args.vehicle)
+        except ValueError as error:
+            parser.error(f"--vehicle {args.vehicle}: {error}")
     reference = {}
     if args.reference:
         try:
             with open(args.reference) as f:
-                reference = {(r["cycle"], r["weights"]): r for r in json.load(f)}
+                reference = {
+                    (r.get("vehicle", "default"), r["cycle"], r["weights"]): r for r in json.load(f)
+                }
         except (ValueError, KeyError, TypeError) as error:
             parser.error(
                 f"--reference {args.reference}: not a --json file of this script ({error})"
@@ -127,7 +148,8 @@ def main(argv=None) -> int:
     rows, failed = [], False
     for name in args.cycles:
         for w in weights:
-            row = run(name, w, args.duration, reference.get((name, w)))
+            label = "default" if vehicle is None else vehicle.name
+            row = run(name, w, args.duration, reference.get((label, name, w)), vehicle)
             rows.append(row)
             ok = row["gap_rel"] <= row["target_rel"] and not row["below_lb"]
             failed |= bool(row["below_lb"])

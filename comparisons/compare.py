@@ -168,6 +168,14 @@ class Comparison:
         """``(UB - LB) / UB``; ``nan`` without a bound or a feasible answer."""
         return ck.certified_gap_rel(self.best_upper_bound[0], self.lower_bound_g)
 
+    def _bound_missing_reason(self) -> str | None:
+        """Why there is no finite certified bound (None when there is one or none was asked)."""
+        if self.bound is None:
+            return self.settings.get("bound_skipped")
+        if not math.isfinite(self.bound.value_g):
+            return self.bound.message
+        return None
+
     @property
     def passed(self) -> bool:
         return ck.all_passed(self.checks)
@@ -212,7 +220,12 @@ class Comparison:
         """The comparison as a plain-text table, then the map note and the checks."""
         notes = [
             maps_note(self.settings.get("maps_differ_between_solvers", [])),
-            bracket_note(self.lower_bound_g, *self.best_upper_bound, self.certified_gap_rel),
+            bracket_note(
+                self.lower_bound_g,
+                *self.best_upper_bound,
+                self.certified_gap_rel,
+                skipped=self._bound_missing_reason(),
+            ),
         ]
         return format_table(
             self.solutions(), self.checks, self.gap_rel, self.lower, [n for n in notes if n]
@@ -369,10 +382,21 @@ def solve_bound(problem: EMSProblem) -> tuple[LowerBound | None, str | None]:
         return None, str(error)
 
 
-def bracket_note(lower_g: float, upper_g: float, upper_solver: str, gap_rel: float) -> str:
-    """One line: ``LB <= J* <= UB`` and the certified gap (empty without a bound)."""
+def bracket_note(
+    lower_g: float,
+    upper_g: float,
+    upper_solver: str,
+    gap_rel: float,
+    skipped: str | None = None,
+) -> str:
+    """One line: ``LB <= J* <= UB`` and the certified gap, or why there is no bound.
+
+    ``skipped`` is the reason the bound was not computed (or is not finite); the
+    line then says so, so that the screen and ``summary.json`` tell the same story.
+    Empty when there is no bound and no reason (the bound was not requested).
+    """
     if not math.isfinite(lower_g):
-        return ""
+        return f"bracket: no certified lower bound: {skipped}" if skipped else ""
     upper = f"{upper_g:.3f} g ({upper_solver})" if math.isfinite(upper_g) else "none feasible"
     gap = f"; certified gap (UB - LB) / UB = {gap_rel:.3%}" if math.isfinite(gap_rel) else ""
     return f"bracket: LB = {lower_g:.3f} g <= J* <= UB = {upper}{gap}"

@@ -2,60 +2,64 @@
 """A certified lower bound LB <= J* of the HEV energy-management problem.
 
 ``J* = min sum_k [fuel_k dt + alpha |e_k - e_k-1| + beta ((i_k - i_k-1)/dt)^2]``
-over continuous SOC in ``[s_min, s_max]``, continuous controls within the
-model's limits, ``e_-1 = engine_on_initial``, ``i_-1 = ratio_previous`` and the
-hard terminal set ``|s_N - s_target| <= soc_tolerance``. The bound holds for
-that whole band, so it is below every feasible replayed J any solver finds
-(DP, NLP, a user's file), whatever their grids or relaxations.
+over continuous SOC in ``[s_min, s_max]``, continuous controls in the stage's
+admissible set (engine on only where ``T_in >= 0``, no friction in traction,
+engine off means ``T_e = 0``, every limit and map envelope), ``e_-1 =
+engine_on_initial``, ``i_-1 = ratio_previous`` and the hard terminal set
+``|s_N - s_target| <= soc_tolerance``.
 
-The bound is a Lagrangian relaxation of the battery's chemical energy balance
-(a potential ``mu 3600 Q F(s)``, ``F' = V_oc``, added and subtracted along the
-trajectory), maximised over the multiplier ``mu >= 0`` (g/J). Every step keeps
-``LB <= J`` for every feasible trajectory:
+Theorem. For every ``mu >= 0`` the value ``L(mu)`` this module computes
+satisfies ``L(mu) <= J`` for every feasible trajectory, as the model evaluates
+J in float64 (the replay's J); the bound reported is the best ``L(mu)`` found.
+It holds for the whole terminal band, so it is below every feasible replayed J
+any solver finds (DP, NLP, a user's file), whatever their grids or relaxations.
+
+The proof is a chain of lemmas, each keeping ``L <= J`` (each has a test in
+``tests/test_lower_bound*.py`` that fails if it is false):
 
 1. **Energy telescoping** (an identity). ``J = sum_k [c_k + mu D_k] + mu 3600 Q
-   (F(s_N) - F(s_0))`` with ``D_k = 3600 Q (F(s_k) - F(s_k+1))`` the chemical
-   energy stage k draws (:mod:`~hevopt.comparisons.lower_bound_battery`).
-2. **Terminal band**: ``F(s_N) - F(s_0)`` is replaced by its least value over
-   ``s_N >= max(s_target - tol, s_min)`` (``F`` increases; ``V_oc`` bounded on
-   the window), a lower bound for every ``s_N`` in the band.
-3. **SOC relaxed to the window**: ``D_k`` is replaced by ``D_lo(P_b)``, a lower
-   bound valid at every SOC of the window (``mu >= 0``, so a smaller ``D`` can
-   only lower the sum). This removes the coupling between stages through the
-   SOC; the SOC-dependent battery limits (current, power, next SOC in the
-   window) and the envelopes of tabulated maps are dropped, which only
-   enlarges the set minimised over.
-4. **Controls**: traction ``T_e + T_m = T_in`` with the engine on only where
-   ``T_in >= 0``, engine off with ``T_m >= T_in`` (friction braking), every
-   engine and EM limit, ratio in its range (:mod:`~hevopt.comparisons.lower_bound_stage`).
-   This contains the DP's split-factor set; the NLP's friction brake with the
-   engine on while ``T_in >= 0`` is left out because it never lowers J when
-   the fuel rate does not fall with engine torque and the EM's electric power
-   does not fall with motoring torque (true of the default parametric maps,
-   and of any physical map): lowering ``T_e``, then ``T_m``, removes the friction.
-5. **Inner minimum** per stage, engine state and ratio cell: a grid minimum
-   minus a cell-wise interpolation error, which is below the true minimum
-   (:mod:`~hevopt.comparisons.lower_bound_stage`).
-6. **Drivability terms kept** by a recursion over (engine state, ratio cell):
+   (F(s_N) - F(s_0))``, ``F' = V_oc``, ``D_k = 3600 Q (F(s_k) - F(s_k+1))`` the
+   chemical energy stage k draws (:mod:`~hevopt.comparisons.lower_bound_battery`).
+2. **Battery window** (lemma of :func:`~.lower_bound_battery.battery_window`):
+   ``V_oc``, ``R`` and ``|V_oc'|`` on the SOC window lie in proved ranges
+   (polynomial extremes at the ends and the real roots of the derivative, or the
+   convex hull of a tabulated curve's B-spline coefficients).
+3. **Terminal band**: ``F(s_N) - F(s_0)`` is replaced by its least value over
+   ``s_N >= max(s_target - tol, s_min)`` (``F`` increases; ``V_oc`` in its range).
+4. **SOC relaxed to the window**: ``D_k >= D_lo(P_b)``, valid at every SOC of the
+   window (``mu >= 0``); the SOC-dependent battery limits are dropped, except
+   ``I <= I_max`` inside ``D_lo``. ``D_lo`` is C1 and piecewise smooth in ``P``
+   (no kink at the current limits or where a discriminant reaches zero).
+5. **Controls**: the stage's admissible set above, the maps' envelopes included
+   (:mod:`~hevopt.comparisons.lower_bound_stage`: the parametrisation by ratio and
+   torque fraction covers it exactly; its nodes are checked against every model
+   margin that does not depend on the SOC). The braking stages keep friction and
+   the engine-off traction stages allow ``T_m >= T_in``: a larger set.
+6. **Inner minimum** per stage, engine state and ratio cell: the cell-bound
+   lemma of :mod:`~hevopt.comparisons.lower_bound_stage` (corners minus
+   curvature from proved second-derivative enclosures, or a proved value
+   enclosure), with the kink lemma for the torque interval's switches.
+7. **Drivability terms kept** by a recursion over (engine state, ratio cell):
    the event term exactly, the ratio-rate term as ``beta (gap / dt)^2`` with
    ``gap`` the distance between the two ratio cells (0 for the same or
-   neighbouring cells), which is below ``beta ((i_k - i_k-1) / dt)^2`` for any
-   ratios in those cells. With ``beta = 0`` the ratio state is dropped.
-7. **Dual maximisation**: every ``mu >= 0`` gives a valid bound; the function
+   neighbouring cells), below ``beta ((i_k - i_k-1) / dt)^2`` for any ratios in
+   those cells. With ``beta = 0`` the ratio state is dropped.
+8. **Rounding** (derived, no chosen tolerance): one float64 multiplier in every
+   term; float32 storage rounded in the safe direction; an allowance for each
+   sub-cell's float64 operations (:data:`~.lower_bound_kernels.ROUND64`), for the
+   model's float64 evaluation (:data:`~.lower_bound_stage.MODEL_ROUNDING_REL`),
+   and for the recursion's sum of N stages (``(N + 2) 2^-53`` times the sum of
+   the stage terms' magnitudes).
+9. **Dual maximisation**: every ``mu >= 0`` gives a valid bound; the function
    is concave (a minimum of functions affine in ``mu``), maximised by golden
    section; the best value found is reported.
 
-What is estimated rather than proved
-------------------------------------
-Two quantities come from sampling the model instead of a proof: the ranges of
-``V_oc`` and ``R`` and the Lipschitz constant of ``V_oc`` over the SOC window
-(4001 samples, widened; exact for the default maps) and, in step 5, the
-curvature of each cell (``safety`` times the largest sampled second difference
-nearby). On all four bundled cycles, on a ratio x torque grid four times
-coarser than the default, every cell bound lies below the minimum of a grid
-eight times finer with ``safety = 4`` (the default); with ``safety = 1`` a few
-cells in 10^5 do not, which is why the factor is there. Everything else is
-exact up to round-off.
+What the proof does not cover is refused with the reason (``ValueError``,
+which ``compare`` prints as ``bracket: no certified lower bound: <reason>``):
+the input-side inertia (it couples a stage to the previous ratio), tables with
+linear interpolation (the two solvers see different maps), and tables whose
+extrapolation is not ``"infeasible"`` (the bound's spline enclosures cover the
+table's grid only).
 
 The problem is the one of the study at doi 10.1177/1687814018824811 (dynamic
 programming with drivability penalties for a CVT pre-transmission parallel HEV).
@@ -74,18 +78,21 @@ from hevopt.comparisons import lower_bound_kernels
 from hevopt.comparisons.lower_bound_battery import battery_window, terminal_energy_lower_J
 from hevopt.comparisons.lower_bound_stage import ModeTable, cell_bounds, mode_tables, ratio_cells
 from hevopt.model.ems import EMSProblem
-from hevopt.model.maps import vehicle_maps_differ_between_backends
+from hevopt.model.maps import vehicle_maps_differ_between_backends, vehicle_tables
 from hevopt.model.rules import drivability_penalty_g
 
 RELAXATION_STEPS = (
     "energy telescoping: J = sum(c_k + mu D_k) + mu 3600Q (F(s_N) - F(s_0)), an identity",
+    "battery window: V_oc, R, |V_oc'| in proved ranges (roots of derivatives, spline hulls)",
     "terminal band: F(s_N) - F(s_0) by its least value over the tolerance band",
     "SOC relaxed to the window: D_k >= D_lo(P_b) at every SOC; battery limits dropped",
-    "controls: the model's limits, traction equality, engine off when braking",
-    "inner minimum: grid minimum minus a cell-wise interpolation error",
+    "controls: the stage's admissible set with the maps' envelopes",
+    "inner minimum: corners minus proved curvature, or a proved enclosure, per sub-cell",
     "drivability: events exact, ratio rate by the distance between ratio cells",
+    "rounding: directed float32 storage, derived float64 allowances, one float64 mu",
     "dual: best mu >= 0 by golden section (any mu is a valid bound)",
 )
+RATE_STEP = 6  # position of the drivability step in RELAXATION_STEPS
 
 GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 DUAL_DOUBLINGS = 6  # widenings of the mu search before the dual is declared unbounded
@@ -144,7 +151,6 @@ def lower_bound(
     *,
     n_ratio: int = 40,
     n_theta: int = 24,
-    safety: float = 4.0,
     keep_ratio_rate: bool = True,
     dual_iterations: int = 30,
     mu_max_g_per_J: float | None = None,
@@ -159,8 +165,6 @@ def lower_bound(
         Ratio cells (the recursion's ratio states when ``beta > 0``).
     n_theta : int
         Torque steps within the exact torque interval at each ratio.
-    safety : float
-        Factor on the sampled second differences in the cell error (>= 1).
     keep_ratio_rate : bool
         Keep the ratio-rate term (False drops it: still a bound, looser).
     dual_iterations : int
@@ -183,38 +187,31 @@ def lower_bound(
     Raises
     ------
     ValueError
-        For options out of range, a vehicle with linearly interpolated maps, or a
-        vehicle with the input-side inertia on.
+        For options out of range, or a model outside what the proof covers
+        (:func:`unsupported_reason`).
     """
-    if n_ratio < 1 or n_theta < 2 or safety < 1 or dual_iterations < 1:
+    if n_ratio < 1 or n_theta < 2 or dual_iterations < 1:
         raise ValueError(
-            f"lower_bound: need n_ratio >= 1, n_theta >= 2, safety >= 1, dual_iterations >= 1; "
-            f"got {n_ratio}, {n_theta}, {safety}, {dual_iterations}"
+            f"lower_bound: need n_ratio >= 1, n_theta >= 2, dual_iterations >= 1; "
+            f"got {n_ratio}, {n_theta}, {dual_iterations}"
         )
-    linear = vehicle_maps_differ_between_backends(problem.vehicle)
-    if linear:
-        raise ValueError(
-            f"lower_bound: map(s) {linear} use linear interpolation; the cell bounds need "
-            "smooth maps (parametric or spline tables)"
-        )
-    if getattr(problem.vehicle, "inertia", "off") != "off":
-        # the inertia torque couples a stage to the previous ratio, which the cell
-        # bounds do not model: refuse rather than report a bound that is not one
-        raise ValueError(
-            "lower_bound: vehicle inertia = 'on' is not supported (the cell bounds omit "
-            "the input-side inertia torque); use inertia = 'off'"
-        )
+    reason = unsupported_reason(problem)
+    if reason:
+        raise ValueError(f"lower_bound: {reason}")
     start = time.perf_counter()
     battery = problem.vehicle.battery
     window = battery_window(battery)
     n = problem.cycle.n_stages
     blocks = [slice(k, min(k + block_stages, n)) for k in range(0, n, block_stages)]
     tables = _Tables(
-        on=[mode_tables(problem, window, b, True, n_ratio, n_theta, safety) for b in blocks],
-        off=[mode_tables(problem, window, b, False, n_ratio, n_theta, safety) for b in blocks],
+        on=[mode_tables(problem, window, b, True, n_ratio, n_theta) for b in blocks],
+        off=[mode_tables(problem, window, b, False, n_ratio, n_theta) for b in blocks],
         blocks=blocks,
     )
     t_tables = time.perf_counter() - start
+    sizes = [t.fuel_error_g.size for t in tables.on + tables.off]
+    shares = [t.proved_share for t in tables.on + tables.off]
+    proved_share = float(np.average(shares, weights=sizes)) if sum(sizes) else 1.0
 
     soc_low = max(problem.soc_target - problem.soc_tolerance, battery.soc_min)
     terminal_J = terminal_energy_lower_J(problem.soc_initial, soc_low, window)
@@ -222,7 +219,13 @@ def lower_bound(
     penalty = _ratio_penalty(problem, n_ratio) if with_rate else None
 
     def dual(mu: float, rigorous: bool = True) -> float:
-        return _recursion(problem, tables, mu, penalty, rigorous) + mu * terminal_J
+        value, size = _recursion(problem, tables, mu, penalty, rigorous)
+        total = value + mu * terminal_J
+        if rigorous:
+            # the recursion's float64 sums: (N + 2) roundings of partial sums no
+            # larger than the sum of the magnitudes of its terms
+            total -= (n + 2) * 2.0**-53 * (size + abs(mu * terminal_J) + abs(total))
+        return total
 
     mu_hi = mu_max_g_per_J or 1.0 / (0.05 * problem.vehicle.engine.lower_heating_value_J_per_g)
     evaluations: dict[float, float] = {}
@@ -257,9 +260,9 @@ def lower_bound(
         RELAXATION_STEPS
         if with_rate
         else (
-            RELAXATION_STEPS[:5]
+            RELAXATION_STEPS[:RATE_STEP]
             + ("drivability: events exact, ratio-rate term dropped",)
-            + RELAXATION_STEPS[6:]
+            + RELAXATION_STEPS[RATE_STEP + 1 :]
         )
     )
     if problem.has_limits:
@@ -281,7 +284,7 @@ def lower_bound(
         options={
             "n_ratio": n_ratio,
             "n_theta": n_theta,
-            "safety": safety,
+            "proved_share": proved_share,
             "keep_ratio_rate": bool(with_rate),
             "dual_iterations": dual_iterations,
         },
@@ -289,6 +292,35 @@ def lower_bound(
         n_dual_evaluations=len(evaluations) + 1,
         timings_s={"tables": t_tables, "dual": elapsed - t_tables, "total": elapsed},
     )
+
+
+def unsupported_reason(problem: EMSProblem) -> str | None:
+    """Why the proof does not cover this problem's model, or None (module docstring)."""
+    vehicle = problem.vehicle
+    if getattr(vehicle, "inertia", "off") != "off":
+        # the inertia torque couples a stage to the previous ratio, which the cell
+        # bounds do not model: refuse rather than report a bound that is not one
+        return (
+            "vehicle inertia = 'on' is not supported (the cell bounds omit the "
+            "input-side inertia torque); use inertia = 'off'"
+        )
+    linear = vehicle_maps_differ_between_backends(vehicle)
+    if linear:
+        return (
+            f"map(s) {linear} use linear interpolation; the proof covers smooth maps "
+            "(parametric or spline tables)"
+        )
+    outside = [
+        role
+        for role, table in vehicle_tables(vehicle).items()
+        if table.extrapolation != "infeasible"
+    ]
+    if outside:
+        return (
+            f"map(s) {outside} extrapolate beyond their grid; the proof's spline "
+            "enclosures cover a table's grid only (extrapolation = 'infeasible')"
+        )
+    return None
 
 
 def _golden_section(f, low: float, high: float, iterations: int) -> float:
@@ -322,17 +354,39 @@ def _ratio_penalty(problem: EMSProblem, n_ratio: int):
     return between, first
 
 
-def _recursion(problem: EMSProblem, tables: _Tables, mu: float, penalty, rigorous: bool) -> float:
-    """Forward recursion over (engine state, ratio cell) of the relaxed problem."""
+def _magnitude(g_on: np.ndarray, g_off: np.ndarray, penalty, event: float) -> float:
+    """Sum over the stages of the largest finite stage term and transition penalty."""
+
+    def largest(g):
+        finite = np.where(np.isfinite(g), np.abs(g), 0.0)
+        return finite.max(axis=1) if finite.size else np.zeros(g.shape[0])
+
+    per_stage = np.maximum(largest(g_on), largest(g_off))
+    worst_penalty = event
+    if penalty is not None:
+        for p in penalty:
+            finite = p[np.isfinite(p)]
+            worst_penalty += float(finite.max()) if finite.size else 0.0
+    return float(per_stage.sum() + g_on.shape[0] * worst_penalty)
+
+
+def _recursion(problem: EMSProblem, tables: _Tables, mu: float, penalty, rigorous: bool):
+    """Forward recursion over (engine state, ratio cell) of the relaxed problem.
+
+    Returns ``(least value, magnitude)``: the magnitude bounds every partial sum
+    (for the rounding allowance of the theorem's step 8).
+    """
     alpha = problem.alpha_g
     event = drivability_penalty_g(alpha, 0.0, 1.0, 0.0)
     e0 = problem.engine_on_initial
     if lower_bound_kernels.available():
         return _compiled_recursion(tables, mu, penalty, rigorous, event, e0)
     value = None
+    size = 0.0
     for block, on_table, off_table in zip(tables.blocks, tables.on, tables.off, strict=True):
         g_on = cell_bounds(on_table, mu, rigorous=rigorous)
         g_off = cell_bounds(off_table, mu, rigorous=rigorous)
+        size += _magnitude(g_on, g_off, penalty, event)
         if penalty is None:
             g_on, g_off = g_on.min(axis=1, keepdims=True), g_off.min(axis=1, keepdims=True)
         for j in range(block.stop - block.start):
@@ -347,17 +401,18 @@ def _recursion(problem: EMSProblem, tables: _Tables, mu: float, penalty, rigorou
             if penalty is not None:
                 switched = (switched[:, :, None] + penalty[0][None, :, :]).min(axis=1)
             value = stage + switched
-    return float(value.min())
+    return float(value.min()), size
 
 
-def _compiled_recursion(tables: _Tables, mu: float, penalty, rigorous: bool, event, e0) -> float:
+def _compiled_recursion(tables: _Tables, mu: float, penalty, rigorous: bool, event, e0):
     """:func:`_recursion` with the stage loop compiled (same operations, same value)."""
     g_on = [cell_bounds(t, mu, rigorous=rigorous) for t in tables.on]
     g_off = [cell_bounds(t, mu, rigorous=rigorous) for t in tables.off]
     g_on, g_off = np.concatenate(g_on), np.concatenate(g_off)
+    size = _magnitude(g_on, g_off, penalty, event)
     if penalty is None:
         g_on, g_off = g_on.min(axis=1, keepdims=True), g_off.min(axis=1, keepdims=True)
         between, first = np.zeros((1, 1)), np.zeros(1)
     else:
         between, first = penalty
-    return lower_bound_kernels.recursion(g_off, g_on, between, first, event, e0)
+    return lower_bound_kernels.recursion(g_off, g_on, between, first, event, e0), size

@@ -19,18 +19,27 @@ battery's terminal power ``P`` alone, valid for every SOC in the window:
    decreases with ``x`` for ``P < 0``, so over the box ``[V_min, V_max] x
    [R_min, R_max]`` of the window its least value is at ``(V_max, R_min)``: the
    battery frozen at that corner, evaluated by the model's ``battery_step``;
-3. ``|I| <= I_u(P)``: the frozen battery at ``(V_min, R_max)`` for ``P >= 0``
-   (the current grows as ``V`` falls and ``R`` rises) and at ``(V_min, R_min)``
-   for ``P < 0``, capped by the pack's current limits (which every feasible
-   point meets).
+3. ``|I| <= I_u(P)`` at every feasible point: ``I = P / (V - R I)`` (the circuit),
+   so for ``P >= 0`` (``0 <= I <= I_max``) ``I <= P / (V_min - R_max I_max)``
+   and for ``P < 0`` (``I < 0``) ``|I| <= |P| / V_min``. ``I_u^2`` is C1 in ``P``
+   (both pieces vanish with their slope at 0) and piecewise quadratic, so the
+   bound ``D_lo`` has no kink where the current limits or the discriminant would
+   put one: its only non-smooth point, ``P = V_max^2 / (4 R_min)``, lies beyond
+   every power the pack can deliver at any SOC of the window. The pack's
+   current limits enter only through ``I <= I_max`` here (a relaxation).
 
-The window's ranges of ``V`` and ``R`` and ``L_V`` come from
-:func:`battery_window`: ``n_samples`` model evaluations over ``[s_min, s_max]``,
-each range widened by the largest change between neighbouring samples and
-``L_V`` taken as the largest sampled slope plus the largest sampled change of
-slope. That is exact for monotone maps (the default's ``V`` is monotone; its
-``R`` is a parabola whose extremes are samples) and for any map whose slope
-varies less than its sampled change between neighbouring samples.
+Lemma (battery window, :func:`battery_window`). ``V_min``, ``V_max``, ``R_min``,
+``R_max`` enclose ``V_oc`` and ``R`` on ``[s_min, s_max]`` and ``L_V`` bounds
+``|V_oc'|`` there. *Proof*: for the polynomial OCV the extremes of a
+polynomial on an interval are at its ends or at real roots of its derivative
+(so the range is attained), and ``|V'|`` likewise with the roots of ``V''``; the
+parametric resistance is a parabola (ends and its vertex). For a tabulated
+curve, the convex hull of its B-spline's coefficients on the window encloses
+it and the hull of its derivative's coefficients encloses the slope
+(:class:`~hevopt.comparisons.lower_bound_interval.SplineBoxes`); the model's
+values at the window's ends are added, which covers the table's extension
+outside its grid (linear or constant, so monotone between the edge and the
+window's end). Each end is moved outwards by four units in the last place.
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from hevopt.comparisons.lower_bound_interval import SplineBoxes, Taylor, choose
 from hevopt.model.components import Battery
 from hevopt.model.powertrain import battery_step
 
@@ -64,23 +74,61 @@ class BatteryWindow:
         }
 
 
-def battery_window(battery: Battery, n_samples: int = 4001) -> BatteryWindow:
-    """Ranges of ``V_oc`` and ``R`` and a Lipschitz constant of ``V_oc`` on the window."""
-    soc = np.linspace(battery.soc_min, battery.soc_max, n_samples)
-    v = np.asarray(battery.open_circuit_voltage_V(soc), dtype=float)
-    r = np.asarray(battery.internal_resistance_ohm(soc), dtype=float)
-    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(r)) and v.min() > 0 and r.min() > 0):
+def _polynomial_extremes(coefficients, low: float, high: float, order: int) -> np.ndarray:
+    """The ends and the real roots in ``(low, high)`` of the ``order``-th derivative."""
+    poly = np.polynomial.Polynomial(coefficients).deriv(order)
+    points = [low, high]
+    if poly.degree() >= 1:
+        roots = poly.roots()
+        real = roots[np.abs(roots.imag) <= 1e-12 * (1 + np.abs(roots.real))].real
+        points += [float(r) for r in real if low < r < high]
+    return np.array(points)
+
+
+def _curve_range(model, table, coefficients, low: float, high: float, scale: float):
+    """``(min, max, max |slope|)`` of a battery curve on ``[low, high]`` (proved, lemma)."""
+    ends = np.asarray(model(np.array([low, high])), dtype=float)
+    if table is None:
+        candidates = _polynomial_extremes(coefficients, low, high, 1)
+        values = np.asarray(model(candidates), dtype=float)
+        slope_points = _polynomial_extremes(coefficients, low, high, 2)
+        slope = np.polynomial.Polynomial(coefficients).deriv(1)(slope_points)
+        return float(values.min()), float(values.max()), float(np.abs(slope).max())
+    boxes = SplineBoxes(table.spline)
+    inside = (max(low, boxes.lower[0]), min(high, boxes.upper[0]))
+    v_lo, v_hi = boxes.enclose((), [np.array(inside[0])], [np.array(inside[1])])
+    d_lo, d_hi = boxes.enclose((0,), [np.array(inside[0])], [np.array(inside[1])])
+    lowest = min(float(v_lo) * scale, float(ends.min()))
+    highest = max(float(v_hi) * scale, float(ends.max()))
+    return lowest, highest, abs(scale) * max(abs(float(d_lo)), abs(float(d_hi)))
+
+
+def battery_window(battery: Battery) -> BatteryWindow:
+    """Proved ranges of ``V_oc`` and ``R`` and a Lipschitz constant of ``V_oc`` on the window.
+
+    See the module docstring (lemma); the polynomial ranges are attained.
+    """
+    low, high = battery.soc_min, battery.soc_max
+    n = battery.n_series
+    ocv = tuple(n * c for c in battery.ocv_coefficients_V)
+    d = battery.resistance_reference_soc
+    r0, r2 = battery.resistance_ohm, battery.resistance_curvature_ohm
+    resistance = (n * (r0 + r2 * d * d), -2.0 * n * r2 * d, n * r2)
+    v_min, v_max, lipschitz = _curve_range(
+        battery.open_circuit_voltage_V, battery.ocv_table, ocv, low, high, n
+    )
+    r_min, r_max, _ = _curve_range(
+        battery.internal_resistance_ohm, battery.resistance_table, resistance, low, high, n
+    )
+    if not (np.isfinite([v_min, v_max, r_min, r_max]).all() and v_min > 0 and r_min > 0):
         raise ValueError("lower_bound: V_oc and R must be finite and positive over the window")
-    h = soc[1] - soc[0]
-    dv, dr = np.abs(np.diff(v)), np.abs(np.diff(r))
-    slope = dv / h
-    slope_change = np.abs(np.diff(np.diff(v))) / h if v.size > 2 else np.zeros(1)
+    widen = 4.0 * np.finfo(float).eps
     return BatteryWindow(
-        voltage_min_V=float(v.min() - dv.max()),
-        voltage_max_V=float(v.max() + dv.max()),
-        resistance_min_ohm=float(max(r.min() - dr.max(), 0.5 * r.min())),
-        resistance_max_ohm=float(r.max() + dr.max()),
-        voltage_lipschitz_V=float(slope.max() + slope_change.max()),
+        voltage_min_V=v_min * (1 - widen),
+        voltage_max_V=v_max * (1 + widen),
+        resistance_min_ohm=r_min * (1 - widen),
+        resistance_max_ohm=r_max * (1 + widen),
+        voltage_lipschitz_V=lipschitz * (1 + widen),
         charge_C=3600.0 * battery.capacity_Ah,
     )
 
@@ -109,35 +157,36 @@ def frozen_battery(battery: Battery, voltage_V: float, resistance_ohm: float) ->
     return frozen
 
 
-def energy_drawn_lower_J(
-    battery: Battery, window: BatteryWindow, power_W: np.ndarray, dt_s: float
-) -> np.ndarray:
-    """A lower bound of the chemical energy a stage draws, for any SOC in the window.
+def discharge_voltage_V(battery: Battery, window: BatteryWindow) -> float:
+    """``V_min - R_max I_max``: the least ``V - R I`` of a feasible discharge (step 3)."""
+    return window.voltage_min_V - window.resistance_max_ohm * battery.current_max_A
 
-    See the module docstring (steps 1-3). Non-decreasing in ``power_W`` wherever
-    the currents stay below ``V / (2 L_V dt / 3600 Q)``, i.e. always in practice.
+
+def energy_drawn_lower_J(battery: Battery, window: BatteryWindow, power_W, dt_s: float):
+    """A lower bound ``D_lo(P)`` of the chemical energy a stage draws, for any SOC in the window.
+
+    See the module docstring (steps 1-3). ``power_W`` is an array or a
+    :class:`~hevopt.comparisons.lower_bound_interval.Taylor` enclosure (the same
+    expressions evaluate on both). Returns ``(D_lo, discriminant)``: the frozen
+    battery's discriminant, which must be positive for ``D_lo`` to be smooth there.
     """
-    p = np.asarray(power_W, dtype=float)
     best = frozen_battery(battery, window.voltage_max_V, window.resistance_min_ohm)
-    chemical_W = window.voltage_max_V * np.asarray(battery_step(best, 0.5, p, dt_s).current_A)
-
-    high = battery_step(
-        frozen_battery(battery, window.voltage_min_V, window.resistance_max_ohm), 0.5, p, dt_s
-    )
-    low = battery_step(
-        frozen_battery(battery, window.voltage_min_V, window.resistance_min_ohm), 0.5, p, dt_s
-    )
-    discharge_A = np.where(
-        np.asarray(high.discriminant_V2) >= 0,
-        np.minimum(np.asarray(high.current_A), battery.current_max_A),
-        battery.current_max_A,
-    )
-    charge_A = np.minimum(np.abs(np.asarray(low.current_A)), -battery.current_min_A)
-    current_bound_A = np.where(p >= 0, discharge_A, charge_A)
-    correction_J = (
-        window.voltage_lipschitz_V * (current_bound_A * dt_s) ** 2 / (2.0 * window.charge_C)
-    )
-    return chemical_W * dt_s - correction_J
+    step = battery_step(best, 0.5, power_W, dt_s)
+    chemical_J = window.voltage_max_V * step.current_A * dt_s
+    v_discharge = discharge_voltage_V(battery, window)
+    if v_discharge <= 0:
+        raise ValueError(
+            "lower_bound: V_min - R_max I_max <= 0 over the SOC window; the current "
+            "bound of the proof needs a positive terminal voltage at the current limit"
+        )
+    scaled = power_W * (1.0 / v_discharge), power_W * (1.0 / window.voltage_min_V)
+    if isinstance(power_W, Taylor):
+        current_sq = choose(power_W, scaled[0] * scaled[0], scaled[1] * scaled[1])
+    else:
+        p = np.asarray(power_W, dtype=float)
+        current_sq = np.where(p >= 0, scaled[0] ** 2, scaled[1] ** 2)
+    k = window.voltage_lipschitz_V * dt_s * dt_s / (2.0 * window.charge_C)
+    return chemical_J - k * current_sq, step.discriminant_V2
 
 
 def terminal_energy_lower_J(soc_initial: float, soc_low: float, window: BatteryWindow) -> float:

@@ -5,13 +5,15 @@ The dual function of :func:`hevopt.comparisons.lower_bound.lower_bound` is
 evaluated some thirty times, and each evaluation makes two passes over the stage
 tables: the cell bounds (:func:`hevopt.comparisons.lower_bound_stage.cell_bounds`,
 a minimum of ``fuel + mu D`` over the four corners of every sub-cell, less the
-error terms) and the forward recursion over (engine state, ratio cell). In numpy
+error terms, or the enclosure's bound where larger) and the forward recursion
+over (engine state, ratio cell). In numpy
 the first is half a dozen passes over tables of ``(stages, 241, 25)`` with
 temporaries, the second a Python loop over the stages. Here each is one pass.
 
-The kernels repeat the numpy operations in the same float32 order (product, sum,
-corner minimum, then the two error terms subtracted in turn), so the bound is
-the same number on either path; ``tests/test_lower_bound.py`` checks it. numba
+The kernels repeat the numpy operations in the same float64 order (product, sum,
+corner minimum, the two error terms subtracted in turn, the rounding allowance,
+the enclosure's bound), so the bound is the same number on either path;
+``tests/test_lower_bound.py`` checks it. numba
 is optional: without it, or with ``HEVOPT_DP_NUMBA=0`` (the switch of
 :mod:`hevopt.dp.kernels`), the numpy path runs.
 """
@@ -33,23 +35,53 @@ def available() -> bool:
     return dp_kernels.AVAILABLE
 
 
-def _cell_bounds_py(fuel, energy, fuel_error, energy_error, mu32, rigorous, group, out):
+ROUND64 = 8.0 * 2.0**-53
+"""Relative allowance for the float64 operations of one sub-cell bound (eight of them,
+each within half a unit in the last place of a term no larger than the allowance's
+base: the corner sizes plus the errors)."""
+
+
+def _cell_bounds_py(
+    fuel, energy, fuel_error, energy_error, fuel_low, energy_low, mu, rigorous, group, out
+):
     # out[k, c] = min over the `group` sub-cells of cell c and every theta step of
-    # (min of the 4 corner values of fuel + mu energy) - errors, as numpy does it
+    # max(B1, B2): B1 the least corner of fuel + mu energy less the errors, B2 the
+    # enclosure's lower end (see lower_bound_stage), in float64 as numpy does it
     n, rows, cols = fuel.shape
     for k in range(n):
         for c in range(out.shape[1]):
-            best = np.float32(np.inf)
+            best = np.inf
             for s in range(c * group, (c + 1) * group):
                 for t in range(cols - 1):
-                    a = energy[k, s, t] * mu32 + fuel[k, s, t]
-                    b = energy[k, s, t + 1] * mu32 + fuel[k, s, t + 1]
-                    d = energy[k, s + 1, t] * mu32 + fuel[k, s + 1, t]
-                    e = energy[k, s + 1, t + 1] * mu32 + fuel[k, s + 1, t + 1]
-                    value = min(min(a, b), min(d, e))
-                    if rigorous:
-                        value = value - fuel_error[k, s, t]
-                        value = value - mu32 * energy_error[k, s, t]
+                    e00, e01 = float(energy[k, s, t]), float(energy[k, s, t + 1])
+                    e10, e11 = float(energy[k, s + 1, t]), float(energy[k, s + 1, t + 1])
+                    f00, f01 = float(fuel[k, s, t]), float(fuel[k, s, t + 1])
+                    f10, f11 = float(fuel[k, s + 1, t]), float(fuel[k, s + 1, t + 1])
+                    value = min(
+                        min(e00 * mu + f00, e01 * mu + f01), min(e10 * mu + f10, e11 * mu + f11)
+                    )
+                    if float(fuel_low[k, s, t]) == np.inf:
+                        value = np.inf  # proved empty
+                    elif rigorous:
+                        big = max(
+                            max(abs(e00) * mu + abs(f00), abs(e01) * mu + abs(f01)),
+                            max(abs(e10) * mu + abs(f10), abs(e11) * mu + abs(f11)),
+                        )
+                        b1 = value - float(fuel_error[k, s, t])
+                        b1 = b1 - mu * float(energy_error[k, s, t])
+                        if b1 > -np.inf:
+                            b1 = b1 - ROUND64 * (big + abs(value - b1))
+                        if mu > 0:
+                            b2 = float(fuel_low[k, s, t]) + mu * float(energy_low[k, s, t])
+                        else:
+                            b2 = float(fuel_low[k, s, t])
+                        if abs(b2) < np.inf:
+                            b2 = b2 - ROUND64 * abs(b2)
+                        if b1 != b1:
+                            b1 = -np.inf
+                        if b2 != b2:
+                            b2 = -np.inf
+                        value = max(b1, b2)
                     if value < best:
                         best = value
             out[k, c] = best
@@ -97,15 +129,17 @@ def _kernel(name: str):
 
 
 def cell_minima(table, mu: float, rigorous: bool, group: int) -> np.ndarray:
-    """``(n, cells)`` float32 minima of the sub-cell bounds, ``group`` sub-cells per cell."""
+    """``(n, cells)`` float64 minima of the sub-cell bounds, ``group`` sub-cells per cell."""
     n, rows, _ = table.fuel_g.shape
-    out = np.empty((n, (rows - 1) // group), dtype=np.float32)
+    out = np.empty((n, (rows - 1) // group), dtype=float)
     _kernel("_cell_bounds")(
         table.fuel_g,
         table.energy_J,
         table.fuel_error_g,
         table.energy_error_J,
-        np.float32(mu),
+        table.fuel_low_g,
+        table.energy_low_J,
+        float(mu),
         bool(rigorous),
         int(group),
         out,

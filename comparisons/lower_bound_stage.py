@@ -4,52 +4,82 @@
 For every stage, engine state ``e`` and ratio cell, the lower bound needs a number
 below ``min [fuel dt + mu D_lo(P_b)]`` over every feasible control in the cell
 (``D_lo``: :func:`~hevopt.comparisons.lower_bound_battery.energy_drawn_lower_J`).
-Both terms are tabulated here once (they do not depend on ``mu``), with the
-error terms that turn a grid minimum into a bound.
+Both terms are tabulated here once (they do not depend on ``mu``), with proved
+error terms and enclosures that turn a grid minimum into a bound.
 
 Parametrisation (aligned with the torque limits, so no cell straddles one)
 --------------------------------------------------------------------------
 The ratio range is cut into ``n_ratio`` cells; each cell is clipped to the
 stage's admissible ratio interval of the mode (``omega_in = i omega_out`` is
-linear in ``i``, so the speed limits are exact intervals), then cut into
-:data:`SEGMENTS` pieces at the ratios where the torque interval below switches
-branch (located by bisection; the tabulated functions are smooth between
-them), each piece evaluated at its ends and midpoint. At every ratio ``i`` the torque is a fraction
-``theta`` in ``[0, 1]`` of an exact interval:
+linear in ``i``, so the speed limits and the speed sides of the maps' envelopes
+are exact intervals), then cut into :data:`SEGMENTS` pieces at the ratios where
+the torque interval below switches branch (located by bisection; only
+tightness depends on where they fall, the proof checks every piece), each piece
+evaluated at its ends and midpoint. At every ratio ``i`` the torque is a
+fraction ``theta`` in ``[0, 1]`` of an exact interval (:func:`torque_interval`):
 
-* engine on: ``T_e = lo + theta (hi - lo)``, ``lo = max(0, T_in - T_m,hi)``,
-  ``hi = min(T_e,max(omega), T_in - T_m,lo)``, ``T_m = T_in - T_e`` (traction:
-  ``T_e + T_m = T_in``), with ``[T_m,lo, T_m,hi]`` the EM's torque and power
-  limits at ``omega`` (the model's ``em_*`` margins solved for the torque);
+* engine on: ``T_e = lo + theta (hi - lo)``, ``lo = max(0, T_fuel,0, T_in - T_m,hi)``,
+  ``hi = min(T_e,max(omega), T_fuel,n, T_in - T_m,lo)``, ``T_m = T_in - T_e``
+  (traction without friction), ``[T_m,lo, T_m,hi]`` the EM's torque and power
+  limits at ``omega`` intersected with the torque range of its loss table, and
+  ``[T_fuel,0, T_fuel,n]`` the torque range of a tabulated fuel map (the
+  envelope: a map that starts at 8.5 N m makes "on" mean ``T_e >= 8.5``);
 * engine off: ``T_m = a + theta (b - a)``, ``a = max(T_in, T_m,lo)``,
-  ``b = T_m,hi``: the EM alone, friction brakes taking ``T_m - T_in >= 0``.
+  ``b = T_m,hi``: the EM alone, friction brakes taking ``T_m - T_in >= 0``
+  (in traction the problem allows no friction: this set contains it).
 
-The only conditions left as margins in ``i`` are the traction rule (engine on
-only where ``T_in >= 0``, :func:`hevopt.model.rules.is_traction`) and a
-non-empty torque interval. A cell is discarded only if a margin is negative
-at all its nodes by more than its interpolation error: nothing feasible is
-thrown away. The model's own margins are evaluated at every tabulated node that
-meets these conditions, and an error is raised if one is broken (the
-parametrised set must stay inside the model's).
+This is the stage's admissible set without the SOC-dependent battery limits:
+the engine on only where ``T_in >= 0``, off means ``T_e = 0``, every limit and
+map envelope. The model's own margins (every one that does not depend on the
+SOC) are evaluated at each tabulated node of that set, and an error is raised
+if one is broken: the parametrisation must stay inside the model's set.
 
-Cell bound
-----------
-On a sub-cell (half a piece times one ``theta`` step) of widths
-``(h_i, h_t)``, the bilinear interpolant of a C2 function ``f`` differs from it
-by at most ``(h_i^2 max|f_ii| + h_t^2 max|f_tt|) / 8``, and a bilinear function
-takes its least value at a corner, so
+Cell bound (lemma)
+------------------
+Let ``g(i, theta)`` be the stage cost (``fuel`` or ``D_lo``) as the model
+evaluates it on a sub-cell ``[i_a, i_b] x [t_a, t_b]`` (half a piece times one
+``theta`` step, widths ``h_i``, ``h_t``). Then
 
-    min over the sub-cell of f  >=  min of the 4 corner values - that error.
+    min over the sub-cell of g  >=  max(B1, B2),
+    B1 = min of the 4 corner values - h_i^2/8 S_i - h_t^2/8 S_t - K,
+    B2 = the lower end of an enclosure of g over the sub-cell,
 
-``max|f_ii|`` and ``max|f_tt|`` are taken as ``safety`` times the largest
-second difference of ``f`` over the sub-cell's piece and its neighbours (the
-one estimated quantity in the inner minimisation; with the C-infinity
-parametric maps and C2 splines of :mod:`hevopt.model` the second derivative
-varies far less than a factor of ``safety`` between neighbouring cells, and
-``tests/test_lower_bound.py`` checks each cell bound against a grid eight
-times finer). The error of ``fuel + mu D`` is at most ``err(fuel) + mu
-err(D)`` (triangle inequality), so both are stored separately. The tables
-are stored in float32 and the error includes an allowance for that rounding.
+with ``S_i >= sup (d2g/di2)^+`` and ``S_t >= sup (d2g/dtheta2)^+`` over the
+sub-cell and ``K`` the kinks' allowance. *Proof sketch*: with ``I_i``, ``I_t``
+the linear interpolations along each axis, ``g = I_i I_t g + (g - I_i g) +
+I_i (g - I_t g)``; the bilinear ``I_i I_t g`` is at least its least corner, and
+by the Peano kernel of linear interpolation (``g - I g = -int G g''``, ``0 <= G
+<= min(x - a, b - x) <= h/4``) each remainder is at least ``-h^2/8`` times the
+largest *positive* second derivative (concave parts and concave kinks only
+raise ``g`` above its chord). A kink of ``lo(i)`` or ``hi(i)`` at ``i*`` (the
+same for every ``theta``) adds ``G(x, i*)`` times the jump of ``dg/di``, at most
+``delta`` times the width of the enclosure of ``dg/di``: the proof accepts a
+kink only within ``delta`` of a piece end (the switching function is monotone
+on the sub-cell, its enclosure of the slope excludes 0, and it has one sign at
+``i_a + delta``, the middle and ``i_b - delta``), or none (its value
+enclosure excludes 0). ``S`` and the enclosures come from interval Taylor
+arithmetic on the model's own expressions (:mod:`.lower_bound_interval`:
+the CVT loss, the parametric maps, the battery step, and for tabulated maps
+the convex hull of their B-spline coefficients and of their derivatives'
+coefficients). Where some part is not proved (an undecided kink inside a
+sub-cell, a box reaching outside a table, a spline of degree 1) ``B1`` is
+replaced by the first-order ``min corner - (h_i L_i + h_t L_t) / 2`` (every
+point is within half a width of a corner in each direction; ``L`` from the
+slope enclosures, valid across kinks since ``g`` is continuous), and ``B2`` is
+valid wherever the value enclosure is.
+
+``fuel + mu D`` has ``S <= S(fuel) + mu S(D)`` and an enclosure from the two
+enclosures (``mu >= 0``), so both are stored separately. A sub-cell whose
+enclosures prove it empty (``T_in < 0`` throughout for the engine on, or
+``hi < lo`` throughout) gets ``+inf``.
+
+Rounding (derived): the node values are stored in float32 rounded *down*, the
+errors rounded *up*, the enclosures' lower ends rounded down, so the storage
+only lowers the bound. The model's float64 evaluation of a node and the
+replay's of a trajectory differ from exact arithmetic by at most
+:data:`MODEL_ROUNDING_REL` of the stage cost (a chain of under 64 roundings,
+each at most one unit ``2^-53`` of a term no larger than four times the
+cost), charged twice (node and replay).
 """
 
 from __future__ import annotations
@@ -60,34 +90,25 @@ import numpy as np
 
 from hevopt.comparisons import lower_bound_kernels
 from hevopt.comparisons.lower_bound_battery import BatteryWindow, energy_drawn_lower_J
+from hevopt.comparisons.lower_bound_interval import Taylor, choose
 from hevopt.model.ems import EMSProblem
+from hevopt.model.maps import Table1D, Table2D
 from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
 from hevopt.model.rules import is_traction
 
-SEGMENTS = 3
-"""Pieces of each ratio cell (split at up to two switches of the torque interval)."""
+SEGMENTS = 4
+"""Pieces of each ratio cell (split at up to three switches of the torque interval)."""
 
-NEIGHBOUR_MIN_WIDTH = 0.1
-"""Relative width below which a neighbouring piece's curvature is not borrowed."""
+KINK_OFFSET_REL = 2.0**-26
+"""``delta`` of the kink lemma, relative to the cell width: the bisection places a
+piece end within ``2^-31`` cell widths of its switch, well inside ``delta``."""
 
-FLOAT32_ALLOWANCE = 1e-6
-"""Relative allowance for the float32 storage of the tables (16 times its epsilon)."""
+MODEL_ROUNDING_REL = 2.0 * 64 * 4 * 2.0**-53
+"""Relative allowance for the float64 evaluation of a stage (module docstring)."""
 
-MODELLED_MARGINS = (
-    "engine_torque_min",
-    "engine_torque_max",
-    "engine_speed_min",
-    "engine_speed_max",
-    "em_torque_max",
-    "em_torque_min",
-    "em_power_max",
-    "em_power_min",
-    "em_speed_max",
-    "friction_brake",
-)
-"""The model's margins the bound's control set is built from. Any other margin
-(the battery's, which depend on the SOC, and the envelopes of tabulated maps) is
-dropped: a relaxation, which can only lower the bound."""
+THETA_GROUPS = 4
+"""Groups of theta steps that share one enclosure (a sup over a larger box is a
+valid bound for each step; fewer enclosures, a little looser)."""
 
 MARGIN_CHECK_TOL = 1e-6
 """Model margins (N m, W, rad/s) at the tabulated nodes must be above -this."""
@@ -98,14 +119,18 @@ class ModeTable:
     """One engine state's tables for a block of stages.
 
     Shapes: nodes ``(n, 2 SEGMENTS n_ratio + 1, n_theta + 1)``, sub-cells
-    ``(n, 2 SEGMENTS n_ratio, n_theta)``, cells ``(n, n_ratio)``.
+    ``(n, 2 SEGMENTS n_ratio, n_theta)``, cells ``(n, n_ratio)``. float32: nodes
+    and enclosure ends rounded down, errors rounded up.
     """
 
     fuel_g: np.ndarray
     energy_J: np.ndarray
     fuel_error_g: np.ndarray
     energy_error_J: np.ndarray
+    fuel_low_g: np.ndarray
+    energy_low_J: np.ndarray
     kept: np.ndarray
+    proved_share: float = 1.0
 
 
 def ratio_cells(problem: EMSProblem, n_ratio: int) -> np.ndarray:
@@ -114,88 +139,146 @@ def ratio_cells(problem: EMSProblem, n_ratio: int) -> np.ndarray:
     return np.linspace(cvt.ratio_min, cvt.ratio_max, n_ratio + 1)
 
 
-def _em_torque_range(em, omega):
-    """``[T_m,lo, T_m,hi]`` from ``|T_m| <= T_peak`` and ``|T_m| omega <= P_peak``."""
-    with np.errstate(divide="ignore"):
-        power_limit = np.where(omega > 0, em.peak_power_W / np.where(omega > 0, omega, 1.0), np.inf)
-    top = np.minimum(em.peak_torque_Nm, power_limit)
-    return -top, top
+def _table_range(table, axis: int):
+    """``(low, high)`` of a table's axis, or ``(-inf, inf)`` for a parametric map."""
+    if isinstance(table, Table1D | Table2D):
+        grid = table.x if axis == 0 else table.y
+        return float(grid[0]), float(grid[-1])
+    return -np.inf, np.inf
 
 
-def _with_neighbours(d2: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """Each piece's curvature estimate raised to its neighbours' (along axis 1).
+def speed_range(vehicle, engine_on: bool) -> tuple[float, float]:
+    """Input-shaft speeds the mode allows: machine limits and the maps' speed envelopes."""
+    engine, em = vehicle.engine, vehicle.em
+    low, high = _table_range(em.loss_map, 0)
+    low, high = max(low, 0.0), min(high, em.max_speed_radps)
+    if engine_on:
+        for table in (engine.fuel_map, engine.max_torque_curve):
+            t_low, t_high = _table_range(table, 0)
+            low, high = max(low, t_low), min(high, t_high)
+        low = max(low, engine.min_speed_radps)
+        high = min(high, engine.max_speed_radps)
+    return low, high
 
-    A neighbour counts only if it is at least :data:`NEIGHBOUR_MIN_WIDTH` times
-    as wide: the second difference of a sliver (a switch a hair from a cell
-    end, or a cell clipped to a sliver) is dominated by round-off.
+
+def _scalar(x) -> bool:
+    return not isinstance(x, Taylor) and np.ndim(x) == 0
+
+
+class _Branches:
+    """``min``/``max`` that record their switching functions (the kinks of the interval).
+
+    With ``signs`` (per switching function, its point signs at ``i_a + delta``,
+    the middle and ``i_b - delta`` of each piece), a Taylor evaluation over the
+    shrunk piece ``[i_a + delta, i_b - delta]`` takes the branch those signs
+    prove: the function is monotone there (its slope enclosure excludes 0) with
+    one sign at both ends and the middle, so it keeps that sign. ``near_end``
+    counts the switches so placed (each lies in a sliver of width ``delta``),
+    ``failed`` marks pieces where neither the value enclosure nor that argument
+    decides a branch.
     """
-    near = d2.copy()
-    left_ok = widths[:, :-1] >= NEIGHBOUR_MIN_WIDTH * widths[:, 1:]
-    right_ok = widths[:, 1:] >= NEIGHBOUR_MIN_WIDTH * widths[:, :-1]
-    near[:, 1:] = np.maximum(near[:, 1:], np.where(left_ok, d2[:, :-1], 0.0))
-    near[:, :-1] = np.maximum(near[:, :-1], np.where(right_ok, d2[:, 1:], 0.0))
-    return near
+
+    def __init__(self, signs=None):
+        self.deciders = []
+        self.signs = signs
+        self.near_end = 0.0
+        self.failed = False
+
+    def _pick(self, decider, keep, other):
+        """``keep`` where ``decider >= 0``, else ``other`` (arrays or Taylor)."""
+        if not isinstance(decider, Taylor) and not isinstance(keep, Taylor):
+            if not isinstance(other, Taylor):
+                return None
+        if not isinstance(decider, Taylor):
+            decider = Taylor.constant(decider)
+        if self.signs is None:
+            return choose(decider, keep, other)
+        j = len(self.deciders) - 1
+        low_sign, mid_sign, high_sign = self.signs[j]
+        decided = (decider.lo >= 0) | (decider.hi < 0)
+        monotone = (decider.d[0] > 0) | (decider.d[1] < 0)
+        same = (low_sign == mid_sign) & (mid_sign == high_sign) & (mid_sign != 0)
+        forced = ~decided & monotone & same
+        positive = np.where(decided, decider.lo >= 0, mid_sign > 0)
+        self.near_end = self.near_end + forced
+        self.failed = self.failed | (~decided & ~forced)
+        sign = Taylor.constant(np.where(positive, 1.0, -1.0))
+        return choose(sign, keep, other)
+
+    def upper(self, *terms):
+        terms = [t for t in terms if not (_scalar(t) and np.isinf(t))]  # absent limits
+        out = terms[0]
+        for t in terms[1:]:
+            if _scalar(t) and _scalar(out):
+                out = min(out, t)
+                continue
+            self.deciders.append(t - out)  # >= 0: the running minimum stays
+            picked = self._pick(self.deciders[-1], out, t)
+            out = np.minimum(out, t) if picked is None or self.signs is None else picked
+        return out
+
+    def lower(self, *terms):
+        terms = [t for t in terms if not (_scalar(t) and np.isinf(t))]
+        out = terms[0]
+        for t in terms[1:]:
+            if _scalar(t) and _scalar(out):
+                out = max(out, t)
+                continue
+            self.deciders.append(out - t)  # >= 0: the running maximum stays
+            picked = self._pick(self.deciders[-1], out, t)
+            out = np.maximum(out, t) if picked is None or self.signs is None else picked
+        return out
 
 
-def _second_difference_bound(values: np.ndarray, widths: np.ndarray, safety: float):
-    """Curvature estimates along the ratio axis (axis 1) and theta axis (axis 2).
+def torque_interval(vehicle, demand, engine_on: bool, standstill=0.0, branches=None):
+    """Exact torque interval at each ratio: ``(low, high, switching functions)``.
 
-    ``values`` has nodes ``(n, 2 m + 1, t + 1)`` (each of the ``m`` pieces of the
-    ratio axis has its ends and midpoint); ``widths`` the piece widths ``(n, m)``.
-    Returns ``(M_i, M_t)`` on the sub-cells ``(n, 2 m, t)``.
-    """
-    n, nodes, nt1 = values.shape
-    m = (nodes - 1) // 2
-    half = 0.5 * widths[:, :, None]
-    d2 = np.abs(values[:, 0:-2:2] - 2.0 * values[:, 1:-1:2] + values[:, 2::2])
-    d2 = np.where(half > 0, d2 / np.where(half > 0, half * half, 1.0), 0.0)  # (n, m, t+1)
-    near = _with_neighbours(d2, widths[:, :, None])
-    near = np.maximum(near[:, :, :-1], near[:, :, 1:])  # over the two theta nodes
-    m_i = safety * np.repeat(near, 2, axis=1)  # (n, 2m, t)
-
-    step = 1.0 / (nt1 - 1)
-    if nt1 >= 3:
-        e2 = np.abs(values[:, :, :-2] - 2.0 * values[:, :, 1:-1] + values[:, :, 2:]) / step**2
-        pad = np.concatenate([e2[:, :, :1], e2, e2[:, :, -1:]], axis=2)  # (n, nodes, t+1)
-        theta_near = np.maximum(pad[:, :, :-1], pad[:, :, 1:])
-        theta_near = np.maximum(theta_near[:, :-1], theta_near[:, 1:])  # two ratio nodes
-        m_t = safety * theta_near
-    else:
-        m_t = np.zeros((n, 2 * m, nt1 - 1))
-    return m_i, m_t
-
-
-def _torque_interval(vehicle, demand, engine_on: bool):
-    """Exact torque interval at each ratio: ``(low, high, kink functions)``.
-
-    Engine on: the engine torque; off: the EM torque. The kink functions are
-    smooth in the ratio and change sign where ``low`` or ``high`` switch branch.
+    Engine on: the engine torque; off: the EM torque. Works on arrays and on
+    :class:`~hevopt.comparisons.lower_bound_interval.Taylor` enclosures.
+    ``standstill`` (1 where the output shaft stands still) keeps the EM's power
+    limit ``P / omega`` finite where ``omega = 0`` (it does not bind there).
     """
     engine, em = vehicle.engine, vehicle.em
-    omega = np.asarray(demand.input_speed_radps, float)
-    t_in = np.asarray(demand.input_torque_Nm, float)
-    tm_lo, tm_hi = _em_torque_range(em, omega)
-    corner = omega * em.peak_torque_Nm - em.peak_power_W  # EM: torque to power limit
+    omega = demand.input_speed_radps
+    t_in = demand.input_torque_Nm
+    branches = branches or _Branches()
+    power_limit = em.peak_power_W / (omega + standstill)
+    em_low, em_high = _table_range(em.loss_map, 1)
+    tm_hi = branches.upper(em.peak_torque_Nm, power_limit, em_high)
+    tm_lo = branches.lower(-em.peak_torque_Nm, -power_limit, em_low)
     if engine_on:
-        t_max = np.asarray(engine.max_torque_Nm(omega), float)
-        low = np.maximum(0.0, t_in - tm_hi)
-        high = np.minimum(t_max, t_in - tm_lo)
-        return low, high, [t_in - tm_hi, t_max - t_in + tm_lo, corner]
-    return np.maximum(t_in, tm_lo), tm_hi, [t_in - tm_lo, corner]
+        fuel_low, fuel_high = _table_range(engine.fuel_map, 1)
+        t_max = branches.upper(engine.max_torque_Nm(omega), fuel_high)
+        low = branches.lower(max(0.0, fuel_low), t_in - tm_hi)
+        high = branches.upper(t_max, t_in - tm_lo)
+    else:
+        low = branches.lower(t_in, tm_lo)
+        high = tm_hi
+    return low, high, branches.deciders
 
 
-def _kinks(vehicle, v, a, ends, engine_on: bool, iterations: int = 30):
+_torque_interval = torque_interval  # the name the tests used
+
+
+def _standstill(vehicle, v, a):
+    omega_out = np.asarray(input_shaft_demand(vehicle, v, a, 1.0).output_speed_radps, float)
+    return omega_out, np.where(omega_out > 0, 0.0, 1.0)
+
+
+def _kinks(vehicle, v, a, ends, engine_on: bool, iterations: int = 31):
     """Two break points per ratio cell at the switches of the torque interval.
 
-    The switches are located by bisection on every kink function; cells with
-    fewer than two are completed by even splits. Also returns the mask of
-    cells with more than two switches.
+    The switches are located by bisection on every switching function; cells
+    with fewer than two are completed by even splits. Where they fall decides
+    only the tightness: the cell bounds check every piece (module docstring).
     """
     left, right = ends[:, :-1], ends[:, 1:]
+    _, still = _standstill(vehicle, v, a)
 
     def functions(ratio):
         demand = input_shaft_demand(vehicle, v, a, ratio)
-        return _torque_interval(vehicle, demand, engine_on)[2]
+        found = torque_interval(vehicle, demand, engine_on, still)[2]
+        return [np.broadcast_to(np.asarray(f, float), ratio.shape) for f in found]
 
     f_left = np.stack(functions(left))  # (J, n, m)
     f_right = np.stack(functions(right))
@@ -204,22 +287,108 @@ def _kinks(vehicle, v, a, ends, engine_on: bool, iterations: int = 30):
     hi = np.broadcast_to(right, f_left.shape).copy()
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        values = functions(mid)  # J functions, each on the J stacked midpoints
-        own = np.stack([values[j][j] for j in range(len(values))])
+        own = np.stack([functions(mid[j])[j] for j in range(len(mid))])
         same = np.sign(own) == np.sign(f_left)
         lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
     roots = np.where(change, 0.5 * (lo + hi), np.nan)
-    roots = np.sort(np.stack(roots), axis=0)  # NaN last
-    count = np.isfinite(roots).sum(axis=0)
-    width = right - left
-    # two break points per cell: the first two switches, completed by even splits
-    first = np.where(count >= 1, roots[0], left + width / 3.0)
-    second = np.where(count >= 2, roots[min(1, len(roots) - 1)], left + 2.0 * width / 3.0)
-    one = count == 1
-    wide_left = first - left > right - first
-    second = np.where(one, np.where(wide_left, first, 0.5 * (first + right)), second)
-    first = np.where(one & wide_left, 0.5 * (left + first), first)
-    return np.stack([first, second], axis=-1), count > 2
+    roots = np.sort(roots, axis=0)  # NaN last
+    n_breaks = SEGMENTS - 1
+    chosen = roots[:n_breaks] if len(roots) >= n_breaks else roots
+    points = [left, *list(chosen), right]
+    points = np.sort(np.stack(points), axis=0)  # NaN (missing roots) last
+    # complete each cell to n_breaks breaks by halving its widest piece
+    have = np.isfinite(points).sum(axis=0) - 2
+    for _ in range(n_breaks):
+        finite = np.where(np.isfinite(points), points, right[None])
+        finite = np.sort(finite, axis=0)
+        gaps = np.diff(finite, axis=0)
+        widest = np.argmax(gaps, axis=0)
+        mid = 0.5 * (
+            np.take_along_axis(finite, widest[None], 0)[0]
+            + np.take_along_axis(finite, widest[None] + 1, 0)[0]
+        )
+        slot = np.isnan(points).argmax(axis=0)
+        need = have < n_breaks
+        idx = np.where(need, slot, 0)
+        cur = np.take_along_axis(points, idx[None], 0)[0]
+        np.put_along_axis(points, idx[None], np.where(need, mid, cur)[None], 0)
+        points = np.sort(points, axis=0)
+        have = have + need
+    return np.moveaxis(points[1:-1], 0, -1)
+
+
+def _mode_ratio_range(problem, v, a, engine_on):
+    """Admissible ratio interval of the mode per stage (exact: ``omega_in`` is linear in i)."""
+    vehicle = problem.vehicle
+    cvt = vehicle.cvt
+    omega_out, still = _standstill(vehicle, v, a)
+    low_speed, high_speed = speed_range(vehicle, engine_on)
+    moving = omega_out > 0
+    safe = np.where(moving, omega_out, 1.0)
+    lo_ratio = np.where(moving, np.maximum(cvt.ratio_min, low_speed / safe), cvt.ratio_min)
+    hi_ratio = np.where(moving, np.minimum(cvt.ratio_max, high_speed / safe), cvt.ratio_max)
+    standing_ok = (low_speed <= 0.0) & (0.0 <= high_speed)
+    hi_ratio = np.where(moving | standing_ok, hi_ratio, -np.inf)
+    return lo_ratio, hi_ratio, still
+
+
+def _stage_costs(problem, window, demand, low, high, theta, engine_on):
+    """Fuel (g) and ``D_lo`` (J) of the parametrised controls (arrays or enclosures)."""
+    vehicle, dt = problem.vehicle, problem.cycle.dt_s
+    t_in = demand.input_torque_Nm
+    if engine_on:
+        engine_torque = low + theta * (high - low)
+        em_torque = t_in - engine_torque
+    else:
+        em_torque = low + theta * (high - low)
+        engine_torque = 0.0 * em_torque
+    flag = 1.0 if engine_on else 0.0
+    result = powertrain_stage(
+        vehicle, demand, engine_torque, em_torque, problem.soc_initial, dt, flag
+    )
+    energy, discriminant = energy_drawn_lower_J(vehicle.battery, window, result.battery_power_W, dt)
+    return result, result.fuel_rate_gps * dt, energy, discriminant
+
+
+def _enclose(
+    problem, window, v, a, r_lo, r_hi, theta_lo, theta_hi, engine_on, along, still, signs=None
+):
+    """Enclosures over each sub-cell, with derivatives along ``along`` ("ratio" or "theta").
+
+    ``signs``: the switching functions' point signs, for the pass over the shrunk
+    pieces whose branches they decide (:class:`_Branches`).
+    """
+    ratio = (Taylor.variable if along == "ratio" else Taylor.constant)(r_lo, r_hi)
+    theta = (Taylor.variable if along == "theta" else Taylor.constant)(theta_lo, theta_hi)
+    demand = input_shaft_demand(problem.vehicle, v, a, ratio)
+    branches = _Branches(signs)
+    low, high, deciders = torque_interval(problem.vehicle, demand, engine_on, still, branches)
+    _, fuel, energy, discriminant = _stage_costs(
+        problem, window, demand, low, high, theta, engine_on
+    )
+    return {
+        "fuel": fuel,
+        "energy": energy,
+        "discriminant": discriminant,
+        "deciders": deciders,
+        "t_in": demand.input_torque_Nm,
+        "width": high - low,
+        "near_end": branches.near_end,
+        "failed": branches.failed,
+    }
+
+
+def _point_signs(problem, v, a, r_lo, r_hi, engine_on, still, offset):
+    """Signs of every switching function at ``i_a + offset``, the middle and ``i_b - offset``."""
+    points = [r_lo + offset, 0.5 * (r_lo + r_hi), r_hi - offset]
+    per_point = []
+    for ratio in points:
+        demand = input_shaft_demand(problem.vehicle, v, a, ratio)
+        values = torque_interval(problem.vehicle, demand, engine_on, still)[2]
+        per_point.append(
+            [np.sign(np.broadcast_to(np.asarray(f, float), ratio.shape)) for f in values]
+        )
+    return list(zip(*per_point, strict=True))
 
 
 def mode_tables(
@@ -229,119 +398,139 @@ def mode_tables(
     engine_on: bool,
     n_ratio: int,
     n_theta: int,
-    safety: float,
 ) -> ModeTable:
-    """Tabulate fuel, the energy bound and their cell errors for one engine state.
+    """Tabulate fuel, the energy bound, their proved errors and enclosures for one mode.
 
-    Each ratio cell is cut into :data:`SEGMENTS` pieces at the points where the
-    torque interval switches branch (kinks of the tabulated functions in the
-    ratio), completed by even splits; each piece is evaluated at its ends and
-    midpoint, so every second difference spans a smooth piece. A cell with more
-    switches than that adds a first-order term (``safety`` times the largest
-    change between neighbouring nodes) to its error.
+    See the module docstring (parametrisation, cell-bound lemma, rounding).
     """
     vehicle, cycle = problem.vehicle, problem.cycle
-    engine, em, cvt = vehicle.engine, vehicle.em, vehicle.cvt
-    dt = cycle.dt_s
     v = cycle.stage_mean_speed_mps[stages][:, None]
     a = cycle.stage_acceleration_mps2[stages][:, None]
     n = v.shape[0]
 
-    # admissible ratio interval of the mode (exact: omega_in is linear in i)
-    omega_out = np.asarray(input_shaft_demand(vehicle, v, a, 1.0).output_speed_radps, float)
-    with np.errstate(divide="ignore"):
-        inv = np.where(omega_out > 0, 1.0 / np.where(omega_out > 0, omega_out, 1.0), np.inf)
-    hi_speed = em.max_speed_radps
-    lo_ratio = np.full((n, 1), cvt.ratio_min)
-    if engine_on:
-        hi_speed = min(hi_speed, engine.max_speed_radps)
-        lo_ratio = np.maximum(lo_ratio, engine.min_speed_radps * inv)
-    hi_ratio = np.minimum(cvt.ratio_max, hi_speed * inv)
+    lo_ratio, hi_ratio, still = _mode_ratio_range(problem, v, a, engine_on)
+    cvt = vehicle.cvt
     edges = ratio_cells(problem, n_ratio)[None, :]
     clip_low = np.minimum(lo_ratio, cvt.ratio_max)  # finite even where the mode is empty
     ends = np.clip(edges, clip_low, np.maximum(hi_ratio, clip_low))
     intersects = (lo_ratio <= hi_ratio) & (edges[:, :-1] <= hi_ratio) & (edges[:, 1:] >= lo_ratio)
-    breaks, multiple = _kinks(vehicle, v, a, ends, engine_on)
+    breaks = _kinks(vehicle, v, a, ends, engine_on)
     bounds = np.concatenate([ends[:, :-1, None], breaks, ends[:, 1:, None]], axis=2)
     ratio = np.empty((n, n_ratio, 2 * SEGMENTS))
     ratio[:, :, 0::2] = bounds[:, :, :-1]
     ratio[:, :, 1::2] = 0.5 * (bounds[:, :, :-1] + bounds[:, :, 1:])
-    ratio = np.concatenate([ratio.reshape(n, -1), ends[:, -1:]], axis=1)
-    segments = np.diff(ratio[:, 0::2], axis=1)  # (n, SEGMENTS n_ratio)
+    ratio = np.concatenate([ratio.reshape(n, -1), ends[:, -1:]], axis=1)  # (n, nodes)
 
-    demand = input_shaft_demand(vehicle, v[:, :, None], a[:, :, None], ratio[:, :, None])
-    t_in = np.asarray(demand.input_torque_Nm, float)
-    low, high, _ = _torque_interval(vehicle, demand, engine_on)
+    # node values: the model's evaluation
+    v3, a3, still3 = v[:, :, None], a[:, :, None], still[:, :, None]
+    demand = input_shaft_demand(vehicle, v3, a3, ratio[:, :, None])
+    low, high, _ = torque_interval(vehicle, demand, engine_on, still3)
     theta = np.linspace(0.0, 1.0, n_theta + 1)[None, None, :]
-    if engine_on:
-        engine_torque = low + theta * (high - low)
-        em_torque = t_in - engine_torque
-        margins = [t_in[:, :, 0], (high - low)[:, :, 0]]
-    else:
-        em_torque = low + theta * (high - low)
-        engine_torque = 0.0 * em_torque
-        margins = [(high - low)[:, :, 0]]
-    on_flag = (1.0 if engine_on else 0.0) + 0.0 * em_torque
-    result = powertrain_stage(
-        vehicle, demand, engine_torque, em_torque, problem.soc_initial, dt, on_flag
-    )
-    fuel = np.broadcast_to(np.asarray(result.fuel_rate_gps, float) * dt, em_torque.shape).copy()
-    power = np.broadcast_to(np.asarray(result.battery_power_W, float), em_torque.shape)
-    energy = energy_drawn_lower_J(vehicle.battery, window, power, dt)
-
-    # the parametrised set must lie inside the model's: check its margins at the nodes
+    result, fuel, energy, _ = _stage_costs(problem, window, demand, low, high, theta, engine_on)
+    shape = np.broadcast(fuel, energy, theta).shape
+    fuel = np.broadcast_to(np.asarray(fuel, float), shape)
+    energy = np.broadcast_to(np.asarray(energy, float), shape)
+    t_in = np.asarray(demand.input_torque_Nm, float)
     node_ok = np.broadcast_to(lo_ratio <= hi_ratio, t_in.shape[:2]).copy()
-    for m in margins:
-        node_ok &= m >= 0
+    node_ok &= (high - low)[:, :, 0] >= 0
     if engine_on:
         node_ok &= np.asarray(is_traction(t_in[:, :, 0]))
-    _check_model_margins(result, node_ok[:, :, None] & np.ones_like(em_torque, dtype=bool))
+    _check_model_margins(result, node_ok[:, :, None] & np.ones(shape, dtype=bool))
 
-    h_i = np.repeat(0.5 * segments, 2, axis=1)[:, :, None]  # sub-cell widths
+    # enclosures over each piece times a group of theta steps, along the ratio and
+    # along theta (a sub-cell's bounds are its group's: a sup over a larger box)
+    group = max(1, -(-n_theta // THETA_GROUPS))
+    r_lo, r_hi = ratio[:, 0:-1:2, None], ratio[:, 2::2, None]
+    g_edges = theta[0, 0, ::group]
+    g_edges = np.append(g_edges, 1.0) if g_edges[-1] < 1.0 else g_edges
+    th_lo, th_hi = g_edges[None, None, :-1], g_edges[None, None, 1:]
+    with np.errstate(all="ignore"):
+        cell = (v3, a3, r_lo, r_hi, th_lo, th_hi, engine_on)
+        hull_i = _enclose(problem, window, *cell, "ratio", still3)
+        along_t = _enclose(problem, window, *cell, "theta", still3)
+        cell_width = np.repeat(np.diff(ends, axis=1), SEGMENTS, axis=1)[:, :, None]
+        offset = np.minimum(KINK_OFFSET_REL * cell_width, 0.25 * (r_hi - r_lo))
+        signs = _point_signs(problem, v3, a3, r_lo, r_hi, engine_on, still3, offset)
+        shrunk = (v3, a3, r_lo + offset, r_hi - offset, th_lo, th_hi, engine_on)
+        along_i = _enclose(problem, window, *shrunk, "ratio", still3, signs)
+    kink_count = along_i["near_end"]
+    valid = ~along_i["failed"] & (hull_i["discriminant"].lo > 0) & (along_t["discriminant"].lo > 0)
+    h_i = np.repeat(0.5 * (r_hi - r_lo), 2, axis=1)  # sub-cell widths
     h_t = 1.0 / n_theta
-    errors = []
-    for values in (fuel, energy):
-        m_i, m_t = _second_difference_bound(values, segments, safety)
-        error = (h_i**2 * m_i + h_t**2 * m_t) / 8.0
-        jumps = np.abs(np.diff(values, axis=1))  # (n, sub-cells, t + 1)
-        jumps = np.maximum(jumps[:, :, :-1], jumps[:, :, 1:])
-        cell_jump = jumps.reshape(n, n_ratio, 2 * SEGMENTS, -1).max(axis=2)
-        fallback = np.where(multiple[:, :, None], safety * cell_jump, 0.0)
-        fallback = np.repeat(fallback, 2 * SEGMENTS, axis=1)
-        # the tables are stored in float32: allow for its rounding (relative 6e-8)
-        corner_size = np.maximum(np.abs(values[:, :-1]), np.abs(values[:, 1:]))
-        corner_size = np.maximum(corner_size[:, :, :-1], corner_size[:, :, 1:])
-        errors.append((error + fallback + FLOAT32_ALLOWANCE * corner_size).astype(np.float32))
+    sub_shape = (n, ratio.shape[1] - 1, n_theta)
 
-    kept = intersects.copy()
-    for m in margins:
-        may = _margin_may_hold(m, segments, safety)
-        kept &= may.reshape(n, n_ratio, SEGMENTS).any(axis=2)
-    return ModeTable(fuel.astype(np.float32), energy.astype(np.float32), errors[0], errors[1], kept)
+    def spread(x):
+        """A piece-and-group array onto the sub-cells."""
+        x = np.broadcast_to(x, np.broadcast(x, r_lo, th_lo).shape)
+        return np.repeat(np.repeat(x, 2, axis=1), group, axis=2)[:, :, :n_theta]
+
+    errors, lows = [], []
+    with np.errstate(all="ignore"):  # inf * 0 where unbounded: NaN, then inf below
+        for key, nodes in (("fuel", fuel), ("energy", energy)):
+            gi, gt, hi_ = along_i[key], along_t[key], hull_i[key]
+            ok = spread(valid & gi.second_bounded() & gt.second_bounded() & hi_.second_bounded())
+            curvature = h_i**2 * spread(np.maximum(gi.dd[1], 0.0)) / 8.0
+            curvature = curvature + h_t**2 * spread(np.maximum(gt.dd[1], 0.0)) / 8.0
+            # each switch in a sliver of width delta: its kink (delta times the jump of the
+            # slope, within the hull's slope enclosure) and the sliver's curvature
+            sliver_curvature = np.maximum(np.abs(hi_.dd[0]), np.abs(hi_.dd[1]))
+            sliver = offset * (hi_.d[1] - hi_.d[0]) + offset * offset * sliver_curvature
+            kink = spread(kink_count * sliver)
+            corner = np.maximum(np.abs(nodes[:, :-1]), np.abs(nodes[:, 1:]))
+            corner = np.maximum(corner[:, :, :-1], corner[:, :, 1:])
+            # where the second-order proof fails: first order from the nearest corner
+            # (every point is within half a width of one), Lipschitz constants from the
+            # slope enclosures, which hold across kinks (the function is continuous)
+            slope_i = spread(np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1])))
+            slope_t = spread(np.maximum(np.abs(gt.d[0]), np.abs(gt.d[1])))
+            first_order = 0.5 * (h_i * slope_i + h_t * slope_t)
+            error = np.where(ok, curvature + kink, first_order) + MODEL_ROUNDING_REL * corner
+            low_end = spread(np.maximum(hi_.lo, gt.lo))
+            low_end = low_end - MODEL_ROUNDING_REL * np.abs(low_end)
+            errors.append(np.broadcast_to(np.where(np.isnan(error), np.inf, error), sub_shape))
+            lows.append(np.broadcast_to(np.where(np.isnan(low_end), -np.inf, low_end), sub_shape))
+    # sub-cells proved empty: no torque in the interval, or the engine on in braking
+    empty = hull_i["width"].hi < 0
+    if engine_on:
+        empty = empty | (hull_i["t_in"].hi < 0)
+    lows[0] = np.where(spread(empty), np.inf, lows[0])
+    proved = float(np.isfinite(errors[0]).mean()) if errors[0].size else 1.0
+    return ModeTable(
+        _round_down(fuel),
+        _round_down(energy),
+        _round_up(errors[0]),
+        _round_up(errors[1]),
+        _round_down(lows[0]),
+        _round_down(lows[1]),
+        intersects,
+        proved,
+    )
 
 
-def _margin_may_hold(margin: np.ndarray, widths: np.ndarray, safety: float) -> np.ndarray:
-    """Cells (n, m) where a margin of the ratio alone can be >= 0 somewhere.
+def _round_down(x) -> np.ndarray:
+    """float32 not above ``x`` (directed rounding of the storage)."""
+    x = np.asarray(x, dtype=float)
+    with np.errstate(over="ignore"):
+        y = x.astype(np.float32)
+    return np.where(y.astype(float) > x, np.nextafter(y, np.float32(-np.inf)), y).astype(np.float32)
 
-    ``margin`` at the cell nodes ``(n, 2 m + 1)``; the largest value on a cell is
-    at most the largest node value plus the interpolation error of its half-cells.
-    """
-    half = 0.5 * widths
-    d2 = np.abs(margin[:, 0:-2:2] - 2.0 * margin[:, 1:-1:2] + margin[:, 2::2])
-    d2 = np.where(half > 0, d2 / np.where(half > 0, half * half, 1.0), 0.0)
-    near = _with_neighbours(d2, widths)
-    best = np.maximum(np.maximum(margin[:, 0:-2:2], margin[:, 1:-1:2]), margin[:, 2::2])
-    return best + safety * near * half * half / 8.0 >= 0
+
+def _round_up(x) -> np.ndarray:
+    """float32 not below ``x``."""
+    x = np.asarray(x, dtype=float)
+    with np.errstate(over="ignore"):
+        y = x.astype(np.float32)
+    return np.where(y.astype(float) < x, np.nextafter(y, np.float32(np.inf)), y).astype(np.float32)
 
 
 def _check_model_margins(result, where: np.ndarray) -> None:
-    """Raise if a tabulated node breaks a margin of :data:`MODELLED_MARGINS`."""
+    """Raise if a tabulated node breaks a model margin that does not depend on the SOC."""
     margins = result.effective_margins()
-    missing = [name for name in MODELLED_MARGINS if name not in margins]
-    if missing:
-        raise RuntimeError(f"lower_bound: the model no longer reports the margins {missing}")
-    for name in MODELLED_MARGINS:
-        value = np.broadcast_to(margins[name], where.shape)
+    kinds = result.margin_set()
+    for name, value in margins.items():
+        if kinds[name].soc_dependent:
+            continue
+        value = np.broadcast_to(value, where.shape)
         bad = where & (value < -MARGIN_CHECK_TOL)
         if bad.any():
             raise RuntimeError(
@@ -355,19 +544,41 @@ def cell_bounds(table: ModeTable, mu: float, *, rigorous: bool = True) -> np.nda
     """``(n, n_ratio)`` lower bounds of ``fuel + mu D`` over each kept cell (+inf else).
 
     ``rigorous=False`` gives the plain grid minimum (for the reported error bound).
-    Compiled by :mod:`hevopt.comparisons.lower_bound_kernels` where numba is
-    available (the same float32 operations in the same order: the same bound).
+    One float64 multiplier in every term; compiled by
+    :mod:`hevopt.comparisons.lower_bound_kernels` where numba is available (the
+    same operations in the same order: the same bound).
     """
+    mu = float(mu)
     if lower_bound_kernels.available():
         cells = lower_bound_kernels.cell_minima(table, mu, rigorous, 2 * SEGMENTS)
-        return np.where(table.kept, cells.astype(float), np.inf)
-    c = table.energy_J * np.float32(mu)
-    c += table.fuel_g
+        return np.where(table.kept, cells, np.inf)
+    fuel, energy = table.fuel_g.astype(float), table.energy_J.astype(float)
+    c = energy * mu + fuel
+    size = np.abs(energy) * mu + np.abs(fuel)
     corners = np.minimum(c[:, :, :-1], c[:, :, 1:])
     corners = np.minimum(corners[:, :-1], corners[:, 1:])
     if rigorous:
-        corners -= table.fuel_error_g
-        corners -= np.float32(mu) * table.energy_error_J
+        corners = _rigorous_corners(table, mu, size, corners)
+    corners = np.where(table.fuel_low_g == np.inf, np.inf, corners)  # proved empty
     sub = corners.min(axis=2)  # (n, 2 SEGMENTS n_ratio)
-    cells = sub.reshape(sub.shape[0], -1, 2 * SEGMENTS).min(axis=2).astype(float)
+    cells = sub.reshape(sub.shape[0], -1, 2 * SEGMENTS).min(axis=2)
     return np.where(table.kept, cells, np.inf)
+
+
+@np.errstate(invalid="ignore")
+def _rigorous_corners(table: ModeTable, mu: float, size, corners):
+    """``max(B1, B2)`` per sub-cell (numpy path of the kernel, same operations)."""
+    big = np.maximum(size[:, :, :-1], size[:, :, 1:])
+    big = np.maximum(big[:, :-1], big[:, 1:])
+    b1 = corners - table.fuel_error_g.astype(float)
+    b1 = b1 - mu * table.energy_error_J.astype(float)
+    allowance = lower_bound_kernels.ROUND64 * (big + np.abs(corners - b1))
+    b1 = np.where(np.isfinite(b1), b1 - allowance, b1)
+    if mu > 0:
+        b2 = table.fuel_low_g.astype(float) + mu * table.energy_low_J.astype(float)
+    else:
+        b2 = table.fuel_low_g.astype(float)
+    b2 = np.where(np.isfinite(b2), b2 - lower_bound_kernels.ROUND64 * np.abs(b2), b2)
+    b1 = np.where(np.isnan(b1), -np.inf, b1)
+    b2 = np.where(np.isnan(b2), -np.inf, b2)
+    return np.maximum(b1, b2)

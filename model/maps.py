@@ -142,6 +142,11 @@ class Table1D:
     def __call__(self, x):
         return self._function(x)
 
+    @property
+    def spline(self):
+        """The fitted B-spline (read-only: knots, coefficients, degrees; for proofs on it)."""
+        return self._function.spline
+
     def margins(self, x, prefix: str, label: str) -> dict[str, Any]:
         """Envelope margins of the table (``extrapolation="infeasible"`` only)."""
         return self._function.margins((x,), prefix, (label,))
@@ -226,6 +231,11 @@ class Table2D:
 
     def __call__(self, x, y):
         return self._function(x, y)
+
+    @property
+    def spline(self):
+        """The fitted B-spline (read-only: knots, coefficients, degrees; for proofs on it)."""
+        return self._function.spline
 
     def margins(self, x, y, prefix: str, labels: tuple[str, str]) -> dict[str, Any]:
         """Envelope margins of the table (``extrapolation="infeasible"`` only)."""

@@ -124,6 +124,12 @@ class TableFunction:
     def __call__(self, *args):
         if len(args) != len(self.axes):
             raise TypeError(f"{self.name}: takes {len(self.axes)} argument(s)")
+        for a in args:
+            # an enclosure type (the lower bound's interval arithmetic) evaluates the
+            # spline itself from its coefficients: hand the table over
+            hook = getattr(a, "evaluate_table", None)
+            if hook is not None:
+                return hook(self, args)
         symbolic = bk.is_symbolic(*args)
         if self.interpolation == "linear" and not symbolic:
             return linear_interpolate(self.axes, self.values, args, self.extrapolation == "clamp")

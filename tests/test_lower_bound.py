@@ -51,7 +51,7 @@ def test_energy_bound_below_exact_chemical_energy():
     window = battery_window(battery)
     dt = 1.0
     for power in np.linspace(-40e3, 45e3, 37):
-        lower = float(energy_drawn_lower_J(battery, window, np.array(power), dt))
+        lower = float(energy_drawn_lower_J(battery, window, np.array(power), dt)[0])
         worst = np.inf
         for soc in np.linspace(battery.soc_min, battery.soc_max, 41):
             step = battery_step(battery, soc, power, dt)
@@ -76,8 +76,8 @@ def test_cell_bounds_below_a_finer_grid(engine_on):
     problem = EMSProblem(cycles.load("udds").head(120))
     window = battery_window(problem.vehicle.battery)
     stages = slice(0, 120)
-    coarse = mode_tables(problem, window, stages, engine_on, 10, 6, 4.0)
-    fine = mode_tables(problem, window, stages, engine_on, 80, 48, 4.0)
+    coarse = mode_tables(problem, window, stages, engine_on, 10, 6)
+    fine = mode_tables(problem, window, stages, engine_on, 80, 48)
     for mu in (0.0, 7e-5, 2e-4):
         low = cell_bounds(coarse, mu)
         grid = cell_bounds(fine, mu, rigorous=False).reshape(120, 10, 8).min(axis=2)
@@ -145,11 +145,15 @@ def _electric_cycle(n=6):
 
 
 def test_pure_electric_problem_is_tight():
-    """Engine cannot run: J* = 0 (wide terminal band), and LB = 0 exactly."""
+    """Engine cannot run: J* = 0 (wide terminal band), and LB = 0 to the rounding allowance.
+
+    The directed float32 storage and the float64 allowances move it below 0 by
+    less than 1e-12 g (measured 8e-45 g), never above.
+    """
     problem = EMSProblem(_electric_cycle(), soc_tolerance=0.05)
     bound = lower_bound(problem)
     assert bound.status == "solved"
-    assert bound.value_g == 0.0
+    assert -1e-12 <= bound.value_g <= 0.0
 
 
 def test_forced_engine_event_is_tight():
@@ -199,13 +203,12 @@ def test_brute_forced_optimum_is_bracketed(brute_force):
 
 
 def test_options_keep_the_bound_valid(brute_force):
-    """Coarser grids, no ratio-rate term, larger safety: all still below J, and lower."""
+    """Coarser grids, no ratio-rate term: all still below J, and lower."""
     problem, _, best = brute_force
     reference = lower_bound(problem).value_g
     for options in (
         {"n_ratio": 8, "n_theta": 4},
         {"keep_ratio_rate": False},
-        {"safety": 10.0},
     ):
         value = lower_bound(problem, **options).value_g
         _assert_below(value, best)
@@ -216,7 +219,7 @@ def test_record_is_json():
     bound = lower_bound(EMSProblem(_electric_cycle(), soc_tolerance=0.05))
     record = json.loads(json.dumps(bound.to_dict()))
     assert record["value_g"] == bound.value_g
-    assert len(record["relaxation_steps"]) == 7
+    assert len(record["relaxation_steps"]) == 9
 
 
 @pytest.mark.parametrize("weights", [(0.0, 0.0), (0.5, 0.2)])
@@ -289,7 +292,7 @@ def test_full_udds_fuel_only_below_dp_and_nlp():
 
 
 def test_compiled_and_numpy_paths_give_the_same_bound(monkeypatch):
-    """The numba kernels repeat the numpy float32 operations: the same numbers, bit for bit.
+    """The numba kernels repeat the numpy float64 operations: the same numbers, bit for bit.
 
     Both the cell bounds (rigorous and plain) and the whole bound on a 200 s head
     with both drivability terms (the recursion over ratio cells) and without
@@ -301,7 +304,7 @@ def test_compiled_and_numpy_paths_give_the_same_bound(monkeypatch):
         pytest.skip("numba not installed")
     problem = EMSProblem(cycles.load("udds").head(200), alpha_g=0.5, beta_g_s2=0.2)
     table = mode_tables(
-        problem, battery_window(problem.vehicle.battery), slice(0, 200), True, 10, 6, 4.0
+        problem, battery_window(problem.vehicle.battery), slice(0, 200), True, 10, 6
     )
     compiled = {
         (mu, rigorous): cell_bounds(table, mu, rigorous=rigorous)

@@ -1,0 +1,446 @@
+# SPDX-License-Identifier: MIT
+"""Enclosures for the certified lower bound: interval Taylor numbers and spline boxes.
+
+The cell bounds of :mod:`~hevopt.comparisons.lower_bound_stage` need, over each
+cell, a proved range of the stage cost and of its second derivative along one
+direction. Both come from evaluating the model's own expressions (the CVT loss,
+the parametric maps, the battery step) on :class:`Taylor` numbers instead of
+floats: each carries an interval for its value, its first and its second
+derivative with respect to one parameter (the CVT ratio, or the torque fraction
+``theta``) over a box of parameters.
+
+Lemma (interval Taylor arithmetic). If ``x`` and ``y`` enclose the values and
+first two derivatives of two C2 functions over a box, the results of ``+``,
+``-``, ``*``, ``/``, ``sqrt``, ``tanh`` and squaring enclose those of the sum,
+difference, product, quotient, ... over the same box. *Proof sketch*: the
+chain and product rules (``(fg)'' = f''g + 2f'g' + fg''``, ``h(f)'' = h''(f)
+f'^2 + h'(f) f''``) applied to interval arithmetic, which encloses the range of
+every elementary operation over its argument intervals (each bound of ``h``,
+``h'``, ``h''`` is taken at the ends of monotone pieces). Every computed end is
+moved outwards by ``2^-51`` of its size (at least two units in the last place;
+``tanh`` is within one ulp in libm, the other operations correctly rounded), so
+the float64 rounding of the arithmetic cannot shrink an enclosure.
+
+Lemma (convex hull of a B-spline). A tensor-product B-spline on a box is a
+convex combination of the coefficients whose basis functions do not vanish on
+the box, so its range there lies between their least and greatest value; its
+partial derivatives are B-splines of one degree less whose coefficients are
+differences of the original ones (de Boor), so the same holds for them.
+:class:`SplineBoxes` answers both for many boxes at once (a table of the
+coefficient extremes per knot span and a sparse range-minimum table over the
+spans). Only a spline of degree >= 2 along an axis has a bounded second
+derivative along it; along a lower degree it is reported unbounded.
+
+Where a second derivative is not bounded (a square root at 0, a reciprocal
+around 0, a spline of degree 1, a branch of ``min``/``max`` that the value
+intervals do not decide) the derivative intervals are infinite: the cell then
+falls back to its value enclosure, which is valid whatever the derivatives.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+INF = np.inf
+
+
+WIDEN = 2.0**-51
+"""Relative outward step after each operation: at least one unit in the last place
+of the result (``2^-52 |x|`` is one ulp or more), doubled for the rounding of the
+step itself and for ``tanh``, which libm gives within an ulp."""
+TINY = 1e-300  # the step where the result is 0 or subnormal
+
+
+def _clean(lo, hi):
+    """Outward-rounded interval; NaN (inf - inf, 0 * inf) becomes unbounded."""
+    # the step is capped so that an infinite end stays infinite (inf - inf is NaN)
+    lo = np.fmax(lo - np.minimum(np.abs(lo) * WIDEN + TINY, 1e300), -INF)  # fmax drops NaN
+    hi = np.fmin(hi + np.minimum(np.abs(hi) * WIDEN + TINY, 1e300), INF)
+    return lo, hi
+
+
+def iadd(a, b):
+    return _clean(a[0] + b[0], a[1] + b[1])
+
+
+def isub(a, b):
+    return _clean(a[0] - b[1], a[1] - b[0])
+
+
+def ineg(a):
+    return -a[1], -a[0]
+
+
+def imul(a, b):
+    with np.errstate(invalid="ignore"):
+        p = (a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1])
+    lo = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
+    hi = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+    return _clean(lo, hi)
+
+
+def iscale(a, c):
+    """``c a`` for a point value (array) ``c``."""
+    c = np.asarray(c, dtype=float)
+    with np.errstate(invalid="ignore"):
+        lo = np.where(c >= 0, c * a[0], c * a[1])
+        hi = np.where(c >= 0, c * a[1], c * a[0])
+    lo, hi = _clean(lo, hi)
+    # an exact zero factor (an engine-off flag) gives 0 even against an unbounded one
+    return np.where(c == 0, 0.0, lo), np.where(c == 0, 0.0, hi)
+
+
+def isq(a):
+    """``a^2`` (not ``a * a``: the square of an interval around 0 starts at 0)."""
+    lo2, hi2 = a[0] * a[0], a[1] * a[1]
+    straddle = (a[0] < 0) & (a[1] > 0)
+    lo = np.where(straddle, 0.0, np.minimum(lo2, hi2))
+    return _clean(lo, np.maximum(lo2, hi2))
+
+
+def ihull(a, b):
+    return np.minimum(a[0], b[0]), np.maximum(a[1], b[1])
+
+
+def point(x):
+    x = np.asarray(x, dtype=float)
+    return x, x
+
+
+ZERO = (np.float64(0.0), np.float64(0.0))
+
+
+class Taylor:
+    """Value, first and second derivative along one parameter, each as an interval.
+
+    ``v``, ``d``, ``dd`` are pairs ``(lo, hi)`` of broadcastable arrays. Supports
+    the arithmetic and the numpy functions the model's expressions use
+    (``sqrt``, ``tanh``, ``maximum``/``minimum``), so the model's own methods
+    evaluate on it (see the module docstring).
+    """
+
+    __array_priority__ = 1000
+
+    def __init__(self, v, d=ZERO, dd=ZERO):
+        self.v, self.d, self.dd = v, d, dd
+
+    @classmethod
+    def variable(cls, lo, hi) -> Taylor:
+        """The parameter itself over ``[lo, hi]`` (derivative 1)."""
+        return cls((np.asarray(lo, float), np.asarray(hi, float)), point(1.0), ZERO)
+
+    @classmethod
+    def constant(cls, lo, hi=None) -> Taylor:
+        """A quantity that does not depend on the parameter, in ``[lo, hi]``."""
+        hi = lo if hi is None else hi
+        return cls((np.asarray(lo, float), np.asarray(hi, float)), ZERO, ZERO)
+
+    @property
+    def lo(self):
+        return self.v[0]
+
+    @property
+    def hi(self):
+        return self.v[1]
+
+    def second_bounded(self):
+        """Where both derivative intervals are finite."""
+        return np.isfinite(self.d[0]) & np.isfinite(self.d[1]) & np.isfinite(self.dd[1])
+
+    # arithmetic -----------------------------------------------------------------------
+    def __add__(self, other):
+        if not isinstance(other, Taylor):
+            return Taylor(iadd(self.v, point(other)), self.d, self.dd)
+        return Taylor(iadd(self.v, other.v), iadd(self.d, other.d), iadd(self.dd, other.dd))
+
+    __radd__ = __add__
+
+    def __neg__(self):
+        return Taylor(ineg(self.v), ineg(self.d), ineg(self.dd))
+
+    def __sub__(self, other):
+        return self + (-other if isinstance(other, Taylor) else -np.asarray(other, float))
+
+    def __rsub__(self, other):
+        return (-self) + other
+
+    def __mul__(self, other):
+        if not isinstance(other, Taylor):
+            return Taylor(iscale(self.v, other), iscale(self.d, other), iscale(self.dd, other))
+        if other is self:
+            return self.square()
+        v = imul(self.v, other.v)
+        d = iadd(imul(self.d, other.v), imul(self.v, other.d))
+        cross = imul(self.d, other.d)
+        dd = iadd(iadd(imul(self.dd, other.v), iadd(cross, cross)), imul(self.v, other.dd))
+        return Taylor(v, d, dd)
+
+    __rmul__ = __mul__
+
+    def __truediv__(self, other):
+        if not isinstance(other, Taylor):
+            return self * (1.0 / np.asarray(other, float))
+        return self * other.reciprocal()
+
+    def __rtruediv__(self, other):
+        return self.reciprocal() * other
+
+    def __pow__(self, exponent):
+        if exponent != 2:
+            raise ValueError("Taylor: only the square is supported")
+        return self.square()
+
+    def square(self):
+        v = isq(self.v)
+        d = iscale(imul(self.v, self.d), 2.0)
+        dd = iscale(iadd(isq(self.d), imul(self.v, self.dd)), 2.0)
+        return Taylor(v, d, dd)
+
+    def _compose(self, f0, f1, f2):
+        """``h(self)`` from enclosures ``f0, f1, f2`` of ``h, h', h''`` over ``self.v``."""
+        d = imul(f1, self.d)
+        dd = iadd(imul(f2, isq(self.d)), imul(f1, self.dd))
+        return Taylor(f0, d, dd)
+
+    def reciprocal(self):
+        lo, hi = self.v
+        safe = (lo > 0) | (hi < 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f0 = (np.where(safe, 1.0 / hi, -INF), np.where(safe, 1.0 / lo, INF))
+            sq = isq(self.v)
+            f1 = (np.where(safe, -1.0 / sq[0], -INF), np.where(safe, -1.0 / sq[1], INF))
+            f2 = (np.where(safe, 2.0 / hi**3, -INF), np.where(safe, 2.0 / lo**3, INF))
+        return self._compose(_clean(*f0), _clean(*f1), _clean(*f2))
+
+    def sqrt(self):
+        lo, hi = self.v
+        positive = lo > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r_lo, r_hi = np.sqrt(np.maximum(lo, 0.0)), np.sqrt(np.maximum(hi, 0.0))
+            f1 = (np.where(positive, 0.5 / r_hi, -INF), np.where(positive, 0.5 / r_lo, INF))
+            f2 = (
+                np.where(positive, -0.25 / (lo * r_lo), -INF),
+                np.where(positive, -0.25 / (hi * r_hi), INF),
+            )
+        return self._compose(_clean(r_lo, r_hi), _clean(*f1), _clean(*f2))
+
+    def tanh(self):
+        t = _clean(*_clean(np.tanh(self.v[0]), np.tanh(self.v[1])))
+        f1 = isub(point(1.0), isq(t))
+        f2 = imul(iscale(t, -2.0), f1)
+        return self._compose(t, f1, f2)
+
+    def evaluate_table(self, table, args) -> Taylor:
+        """A tabulated map of Taylor arguments (the hook of ``TableFunction.__call__``)."""
+        return spline_boxes(table.spline).compose(*[_as(a) for a in args])
+
+    # numpy interoperation ---------------------------------------------------------------
+    def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
+        if method != "__call__" or kwargs:
+            return NotImplemented
+        unary = {np.sqrt: Taylor.sqrt, np.tanh: Taylor.tanh, np.negative: Taylor.__neg__}
+        if ufunc in unary:
+            return unary[ufunc](inputs[0])
+        if ufunc is np.square:
+            return inputs[0].square()
+        a, b = inputs
+        binary = {
+            np.add: lambda: _as(a) + b,
+            np.subtract: lambda: _as(a) - b,
+            np.multiply: lambda: _as(a) * b,
+            np.true_divide: lambda: _as(a) / b,
+            np.maximum: lambda: maximum(a, b),
+            np.fmax: lambda: maximum(a, b),
+            np.minimum: lambda: minimum(a, b),
+            np.fmin: lambda: minimum(a, b),
+        }
+        if ufunc in binary:
+            return binary[ufunc]()
+        return NotImplemented
+
+
+def _as(x) -> Taylor:
+    return x if isinstance(x, Taylor) else Taylor.constant(x)
+
+
+def choose(decider: Taylor, when_nonnegative, otherwise) -> Taylor:
+    """``when_nonnegative`` where ``decider >= 0``, else ``otherwise``, enclosed.
+
+    Where the decider's value interval does not settle the sign, the result is
+    the union of both branches for the value and each derivative (valid on every
+    smooth piece) and the location of the switch is the caller's business (it
+    is a kink); the derivative intervals are left finite for that reason only.
+    """
+    a, b = _as(when_nonnegative), _as(otherwise)
+    pos, neg = decider.lo >= 0, decider.hi < 0
+
+    def pick(x, y):
+        lo = np.where(pos, x[0], np.where(neg, y[0], np.minimum(x[0], y[0])))
+        hi = np.where(pos, x[1], np.where(neg, y[1], np.maximum(x[1], y[1])))
+        return lo, hi
+
+    return Taylor(pick(a.v, b.v), pick(a.d, b.d), pick(a.dd, b.dd))
+
+
+def maximum(a, b) -> Taylor:
+    """``max(a, b)``: a branch choice on ``a - b`` (a kink where they cross)."""
+    a, b = _as(a), _as(b)
+    out = choose(a - b, a, b)
+    out.v = (np.maximum(a.lo, b.lo), np.maximum(a.hi, b.hi))
+    return out
+
+
+def minimum(a, b) -> Taylor:
+    """``min(a, b)``: a branch choice on ``b - a``."""
+    a, b = _as(a), _as(b)
+    out = choose(b - a, a, b)
+    out.v = (np.minimum(a.lo, b.lo), np.minimum(a.hi, b.hi))
+    return out
+
+
+# B-spline boxes -----------------------------------------------------------------------
+class _RangeTable:
+    """Least and greatest coefficient over rectangles of knot spans (sparse tables)."""
+
+    def __init__(self, spline):
+        self.k = spline.degrees
+        self.breaks = []
+        self.spans = []  # per axis: index m of the knot interval of each span
+        for t, lo, hi in zip(spline.knots, spline.lower, spline.upper, strict=True):
+            b = np.unique(t[(t >= lo) & (t <= hi)])
+            self.breaks.append(b)
+            self.spans.append(np.searchsorted(t, b[:-1], side="right") - 1)
+        c = spline.coefficients
+        lo_c, hi_c = c.copy(), c.copy()
+        # extremes over the (k + 1) coefficients active on each span, axis by axis
+        for axis, (k, m) in enumerate(zip(self.k, self.spans, strict=True)):
+            idx = m[:, None] - k + np.arange(k + 1)[None, :]  # (spans, k+1)
+            lo_c = np.take(lo_c, idx, axis=axis).min(axis=axis + 1)
+            hi_c = np.take(hi_c, idx, axis=axis).max(axis=axis + 1)
+        self.levels_lo = self._sparse(lo_c, np.minimum)
+        self.levels_hi = self._sparse(hi_c, np.maximum)
+
+    @staticmethod
+    def _sparse(a, op):
+        """``levels[l0][l1][p, q]``: op over ``[p, p + 2^l0) x [q, q + 2^l1)``."""
+        axes_levels = []
+        current = [a]
+        for axis in range(a.ndim):
+            nxt = []
+            for base in current:
+                row = [base]
+                step = 1
+                while 2 * step <= a.shape[axis]:
+                    prev = row[-1]
+                    n = prev.shape[axis] - step
+                    lead = np.take(prev, np.arange(n), axis=axis)
+                    tail = np.take(prev, np.arange(step, step + n), axis=axis)
+                    row.append(op(lead, tail))
+                    step *= 2
+                nxt.append(row)
+            current = [x for row in nxt for x in row]
+            axes_levels.append(len(nxt[0]))
+        return current, axes_levels
+
+    def _span_range(self, axis, lo, hi):
+        b = self.breaks[axis]
+        first = np.clip(np.searchsorted(b, lo, side="right") - 1, 0, b.size - 2)
+        last = np.clip(np.searchsorted(b, hi, side="left") - 1, 0, b.size - 2)
+        return first, np.maximum(last, first)
+
+    def query(self, lows, highs):
+        """``(least, greatest)`` coefficient active on each box (arrays broadcast)."""
+        arrays = np.broadcast_arrays(*[np.asarray(x, float) for x in (*lows, *highs)])
+        n_ax = len(self.breaks)
+        levels, starts = [], []
+        for a in range(n_ax):
+            first, last = self._span_range(a, arrays[a], arrays[n_ax + a])
+            lev = np.floor(np.log2(last - first + 1)).astype(int)
+            levels.append(lev)
+            starts.append((first, last - (1 << lev) + 1))
+        out = []
+        for (tables, counts), op in ((self.levels_lo, np.minimum), (self.levels_hi, np.maximum)):
+            flat = levels[0] if n_ax == 1 else levels[0] * counts[1] + levels[1]
+            result = np.empty(flat.shape)
+            for li in np.unique(flat):
+                sel = flat == li
+                table = tables[li]
+                value = None
+                for combo in range(1 << n_ax):
+                    pos = tuple(starts[a][(combo >> a) & 1][sel] for a in range(n_ax))
+                    value = table[pos] if value is None else op(value, table[pos])
+                result[sel] = value
+            out.append(result)
+        return out[0], out[1]
+
+
+class SplineBoxes:
+    """Enclosures of a 1-D or 2-D B-spline and its partials (to second order) on boxes."""
+
+    def __init__(self, spline):
+        self.spline = spline
+        self.lower, self.upper = spline.lower, spline.upper
+        n = len(spline.knots)
+        self.tables = {(): _RangeTable(spline)}
+        first = {}
+        for a in range(n):
+            if spline.degrees[a] >= 1:
+                first[a] = spline.derivative(a)
+                self.tables[(a,)] = _RangeTable(first[a])
+        # the chain rule needs the spline C1 (degree >= 2 on every axis); a degree-1
+        # axis has kinks at its knots, whose second derivative is not bounded
+        if min(spline.degrees) >= 2:
+            for a in range(n):
+                for b in range(a, n):
+                    self.tables[(a, b)] = _RangeTable(first[a].derivative(b))
+
+    def enclose(self, key, lows, highs):
+        """``(lo, hi)`` of the partial ``key`` (axes tuple) over the boxes; unbounded if none."""
+        if key not in self.tables:
+            shape = np.broadcast(*lows).shape
+            return np.full(shape, -INF), np.full(shape, INF)
+        lo, hi = self.tables[key].query(list(lows), list(highs))
+        return _clean(lo, hi)
+
+    def compose(self, *args: Taylor) -> Taylor:
+        """The spline of Taylor arguments (chain rule on the partials' enclosures).
+
+        Boxes are clipped to the spline's domain, so the value enclosure holds for
+        every point inside it (the only points a table with ``extrapolation =
+        "infeasible"`` allows); where a box reaches outside, the derivatives are
+        reported unbounded (the model's extension there is not this spline).
+        """
+        lows = [
+            np.clip(a.lo, lo, hi) for a, lo, hi in zip(args, self.lower, self.upper, strict=True)
+        ]
+        highs = [
+            np.clip(a.hi, lo, hi) for a, lo, hi in zip(args, self.lower, self.upper, strict=True)
+        ]
+        inside = np.ones(np.broadcast(*lows).shape, dtype=bool)
+        for a, lo, hi in zip(args, self.lower, self.upper, strict=True):
+            inside &= (a.lo >= lo) & (a.hi <= hi)
+        v = self.enclose((), lows, highs)
+        d, dd = ZERO, ZERO
+        n = len(args)
+        for a in range(n):
+            fa = self.enclose((a,), lows, highs)
+            d = iadd(d, imul(fa, args[a].d))
+            dd = iadd(dd, imul(fa, args[a].dd))
+            for b in range(a, n):
+                fab = self.enclose((a, b), lows, highs)
+                term = isq(args[a].d) if a == b else iscale(imul(args[a].d, args[b].d), 2.0)
+                dd = iadd(dd, imul(fab, term))
+        d = (np.where(inside, d[0], -INF), np.where(inside, d[1], INF))
+        dd = (np.where(inside, dd[0], -INF), np.where(inside, dd[1], INF))
+        return Taylor(v, d, dd)
+
+
+_BOXES: dict[int, tuple[object, SplineBoxes]] = {}
+
+
+def spline_boxes(spline) -> SplineBoxes:
+    """The :class:`SplineBoxes` of a spline, built once per spline object."""
+    key = id(spline)
+    if key not in _BOXES or _BOXES[key][0] is not spline:
+        _BOXES[key] = (spline, SplineBoxes(spline))
+    return _BOXES[key][1]
