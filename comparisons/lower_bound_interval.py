@@ -143,6 +143,14 @@ class Taylor:
     def hi(self):
         return self.v[1]
 
+    def within(self, low, high) -> Taylor:
+        """The same enclosure with its value interval cut to ``[low, high]``.
+
+        For a quantity known to lie there (for example a convex combination of
+        two enclosed ones): interval arithmetic overestimates, the fact does not.
+        """
+        return Taylor((np.maximum(self.v[0], low), np.minimum(self.v[1], high)), self.d, self.dd)
+
     def second_bounded(self):
         """Where both derivative intervals are finite."""
         return np.isfinite(self.d[0]) & np.isfinite(self.d[1]) & np.isfinite(self.dd[1])

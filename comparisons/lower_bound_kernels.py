@@ -48,24 +48,28 @@ def _cell_bounds_py(
     # max(B1, B2): B1 the least corner of fuel + mu energy less the errors, B2 the
     # enclosure's lower end (see lower_bound_stage), in float64 as numpy does it
     n, rows, cols = fuel.shape
+    value_at = np.empty((rows, cols))
+    size_at = np.empty((rows, cols))
     for k in range(n):
+        for s in range(rows):  # each node once: c = energy mu + fuel, and its size
+            for t in range(cols):
+                e, f = float(energy[k, s, t]), float(fuel[k, s, t])
+                value_at[s, t] = e * mu + f
+                size_at[s, t] = abs(e) * mu + abs(f)
         for c in range(out.shape[1]):
             best = np.inf
             for s in range(c * group, (c + 1) * group):
                 for t in range(cols - 1):
-                    e00, e01 = float(energy[k, s, t]), float(energy[k, s, t + 1])
-                    e10, e11 = float(energy[k, s + 1, t]), float(energy[k, s + 1, t + 1])
-                    f00, f01 = float(fuel[k, s, t]), float(fuel[k, s, t + 1])
-                    f10, f11 = float(fuel[k, s + 1, t]), float(fuel[k, s + 1, t + 1])
                     value = min(
-                        min(e00 * mu + f00, e01 * mu + f01), min(e10 * mu + f10, e11 * mu + f11)
+                        min(value_at[s, t], value_at[s, t + 1]),
+                        min(value_at[s + 1, t], value_at[s + 1, t + 1]),
                     )
                     if float(fuel_low[k, s, t]) == np.inf:
                         value = np.inf  # proved empty
                     elif rigorous:
                         big = max(
-                            max(abs(e00) * mu + abs(f00), abs(e01) * mu + abs(f01)),
-                            max(abs(e10) * mu + abs(f10), abs(e11) * mu + abs(f11)),
+                            max(size_at[s, t], size_at[s, t + 1]),
+                            max(size_at[s + 1, t], size_at[s + 1, t + 1]),
                         )
                         b1 = value - float(fuel_error[k, s, t])
                         b1 = b1 - mu * float(energy_error[k, s, t])

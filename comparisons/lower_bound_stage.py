@@ -172,7 +172,7 @@ class _Branches:
     the middle and ``i_b - delta`` of each piece), a Taylor evaluation over the
     shrunk piece ``[i_a + delta, i_b - delta]`` takes the branch those signs
     prove: the function is monotone there (its slope enclosure excludes 0) with
-    one sign at both ends and the middle, so it keeps that sign. ``near_end``
+    one sign at both ends and the middle (zero allowed), so it keeps that sign. ``near_end``
     counts the switches so placed (each lies in a sliver of width ``delta``),
     ``failed`` marks pieces where neither the value enclosure nor that argument
     decides a branch.
@@ -197,9 +197,11 @@ class _Branches:
         low_sign, mid_sign, high_sign = self.signs[j]
         decided = (decider.lo >= 0) | (decider.hi < 0)
         monotone = (decider.d[0] > 0) | (decider.d[1] < 0)
-        same = (low_sign == mid_sign) & (mid_sign == high_sign) & (mid_sign != 0)
-        forced = ~decided & monotone & same
-        positive = np.where(decided, decider.lo >= 0, mid_sign > 0)
+        # one sign (a zero allowed: where the branches touch they are equal)
+        nonnegative = (low_sign >= 0) & (mid_sign >= 0) & (high_sign >= 0)
+        nonpositive = (low_sign <= 0) & (mid_sign <= 0) & (high_sign <= 0)
+        forced = ~decided & monotone & (nonnegative | nonpositive)
+        positive = np.where(decided, decider.lo >= 0, nonnegative)
         self.near_end = self.near_end + forced
         self.failed = self.failed | (~decided & ~forced)
         sign = Taylor.constant(np.where(positive, 1.0, -1.0))
@@ -214,7 +216,11 @@ class _Branches:
                 continue
             self.deciders.append(t - out)  # >= 0: the running minimum stays
             picked = self._pick(self.deciders[-1], out, t)
-            out = np.minimum(out, t) if picked is None or self.signs is None else picked
+            if picked is None or self.signs is None:
+                out = np.minimum(out, t)
+            else:  # min(a, b) lies in [min(a_lo, b_lo), min(a_hi, b_hi)] whatever the branch
+                a, b = (y if isinstance(y, Taylor) else Taylor.constant(y) for y in (out, t))
+                out = picked.within(np.minimum(a.lo, b.lo), np.minimum(a.hi, b.hi))
         return out
 
     def lower(self, *terms):
@@ -226,7 +232,11 @@ class _Branches:
                 continue
             self.deciders.append(out - t)  # >= 0: the running maximum stays
             picked = self._pick(self.deciders[-1], out, t)
-            out = np.maximum(out, t) if picked is None or self.signs is None else picked
+            if picked is None or self.signs is None:
+                out = np.maximum(out, t)
+            else:
+                a, b = (y if isinstance(y, Taylor) else Taylor.constant(y) for y in (out, t))
+                out = picked.within(np.maximum(a.lo, b.lo), np.maximum(a.hi, b.hi))
         return out
 
 
@@ -332,15 +342,23 @@ def _mode_ratio_range(problem, v, a, engine_on):
     return lo_ratio, hi_ratio, still
 
 
+def _between(x, a, b):
+    """``x``, a convex combination of ``a`` and ``b``, with its enclosure cut to theirs."""
+    if not isinstance(x, Taylor):
+        return x
+    a, b = (y if isinstance(y, Taylor) else Taylor.constant(y) for y in (a, b))
+    return x.within(np.minimum(a.lo, b.lo), np.maximum(a.hi, b.hi))
+
+
 def _stage_costs(problem, window, demand, low, high, theta, engine_on):
     """Fuel (g) and ``D_lo`` (J) of the parametrised controls (arrays or enclosures)."""
     vehicle, dt = problem.vehicle, problem.cycle.dt_s
     t_in = demand.input_torque_Nm
     if engine_on:
-        engine_torque = low + theta * (high - low)
-        em_torque = t_in - engine_torque
+        engine_torque = _between(low + theta * (high - low), low, high)
+        em_torque = _between(t_in - engine_torque, t_in - low, t_in - high)
     else:
-        em_torque = low + theta * (high - low)
+        em_torque = _between(low + theta * (high - low), low, high)
         engine_torque = 0.0 * em_torque
     flag = 1.0 if engine_on else 0.0
     result = powertrain_stage(
@@ -361,6 +379,11 @@ def _enclose(
     ratio = (Taylor.variable if along == "ratio" else Taylor.constant)(r_lo, r_hi)
     theta = (Taylor.variable if along == "theta" else Taylor.constant)(theta_lo, theta_hi)
     demand = input_shaft_demand(problem.vehicle, v, a, ratio)
+    # omega = i omega_out with i in the mode's ratio range lies in its speed range
+    # (the rounding of that product is within the model's allowance)
+    demand.input_speed_radps = demand.input_speed_radps.within(
+        *speed_range(problem.vehicle, engine_on)
+    )
     branches = _Branches(signs)
     low, high, deciders = torque_interval(problem.vehicle, demand, engine_on, still, branches)
     _, fuel, energy, discriminant = _stage_costs(
@@ -446,12 +469,15 @@ def mode_tables(
     th_lo, th_hi = g_edges[None, None, :-1], g_edges[None, None, 1:]
     with np.errstate(all="ignore"):
         cell = (v3, a3, r_lo, r_hi, th_lo, th_hi, engine_on)
-        hull_i = _enclose(problem, window, *cell, "ratio", still3)
+        # along the ratio, one enclosure over all of theta per piece (the curvature
+        # in the ratio varies little with the torque, and h_i^2 / 8 is small)
+        whole = (v3, a3, r_lo, r_hi, np.zeros((1, 1, 1)), np.ones((1, 1, 1)), engine_on)
+        hull_i = _enclose(problem, window, *whole, "ratio", still3)
         along_t = _enclose(problem, window, *cell, "theta", still3)
         cell_width = np.repeat(np.diff(ends, axis=1), SEGMENTS, axis=1)[:, :, None]
         offset = np.minimum(KINK_OFFSET_REL * cell_width, 0.25 * (r_hi - r_lo))
         signs = _point_signs(problem, v3, a3, r_lo, r_hi, engine_on, still3, offset)
-        shrunk = (v3, a3, r_lo + offset, r_hi - offset, th_lo, th_hi, engine_on)
+        shrunk = (v3, a3, r_lo + offset, r_hi - offset) + whole[4:]
         along_i = _enclose(problem, window, *shrunk, "ratio", still3, signs)
     kink_count = along_i["near_end"]
     valid = ~along_i["failed"] & (hull_i["discriminant"].lo > 0) & (along_t["discriminant"].lo > 0)
@@ -465,10 +491,12 @@ def mode_tables(
         return np.repeat(np.repeat(x, 2, axis=1), group, axis=2)[:, :, :n_theta]
 
     errors, lows = [], []
+    proved_mask = True
     with np.errstate(all="ignore"):  # inf * 0 where unbounded: NaN, then inf below
         for key, nodes in (("fuel", fuel), ("energy", energy)):
             gi, gt, hi_ = along_i[key], along_t[key], hull_i[key]
             ok = spread(valid & gi.second_bounded() & gt.second_bounded() & hi_.second_bounded())
+            proved_mask = ok & proved_mask
             curvature = h_i**2 * spread(np.maximum(gi.dd[1], 0.0)) / 8.0
             curvature = curvature + h_t**2 * spread(np.maximum(gt.dd[1], 0.0)) / 8.0
             # each switch in a sliver of width delta: its kink (delta times the jump of the
@@ -494,7 +522,7 @@ def mode_tables(
     if engine_on:
         empty = empty | (hull_i["t_in"].hi < 0)
     lows[0] = np.where(spread(empty), np.inf, lows[0])
-    proved = float(np.isfinite(errors[0]).mean()) if errors[0].size else 1.0
+    proved = float(np.mean(proved_mask)) if proved_mask.size else 1.0
     return ModeTable(
         _round_down(fuel),
         _round_down(energy),

@@ -1,0 +1,312 @@
+# SPDX-License-Identifier: MIT
+"""Each lemma of the certified lower bound, tested where it would fail if false.
+
+* interval Taylor arithmetic: the model's own CVT demand evaluated on enclosures
+  contains the sampled values and finite-difference derivatives;
+* B-spline boxes: dense samples of a rippled table and of its second derivative
+  along a path lie inside the coefficient-hull enclosures;
+* battery window: the ranges contain a dense sampling and are attained (a
+  polynomial OCV with an interior extremum, and a tabulated one);
+* cell bounds: random points of every kept cell never go below that cell's
+  bound, on the default maps, on tables with a narrow island, a dip, a kink and
+  a steep ramp, and on the ADVISOR Prius maps (a semi-continuous engine torque);
+* refusals: a model outside the proof is refused with its reason, and
+  ``compare`` prints that reason on screen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hevopt import cycles
+from hevopt.comparisons.compare import bracket_note
+from hevopt.comparisons.lower_bound import lower_bound, unsupported_reason
+from hevopt.comparisons.lower_bound_battery import battery_window, energy_drawn_lower_J
+from hevopt.comparisons.lower_bound_interval import SplineBoxes, Taylor
+from hevopt.comparisons.lower_bound_stage import (
+    SEGMENTS,
+    cell_bounds,
+    mode_tables,
+    ratio_cells,
+    torque_interval,
+)
+from hevopt.model.components import CVT, RPM, Battery, default_vehicle
+from hevopt.model.ems import EMSProblem
+from hevopt.model.maps import Table1D, tabulate
+from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
+from hevopt.model.vehicle_io import load_vehicle
+
+PRIUS = Path(__file__).parent / "data" / "advisor_prius" / "prius.toml"
+NAMES = ("speed_radps", "torque_Nm", "fuel_rate_gps")
+
+
+def test_taylor_encloses_the_cvt_demand():
+    """Values, slopes and curvatures of T_in(i) (the model's code) lie in the enclosures."""
+    rng = np.random.default_rng(1)
+    cvt = CVT()
+    low = rng.uniform(0.46, 2.3, 400)
+    high = low + rng.uniform(0.0, 0.1, 400)
+    omega_out, torque_out = rng.uniform(50, 400, 400), rng.uniform(-150, 250, 400)
+
+    def t_in(i):
+        return torque_out / i + cvt.loss_torque_Nm(i, i * omega_out, torque_out / i)
+
+    box = t_in(Taylor.variable(low, high))
+    h = 1e-4
+    for s in np.linspace(0.05, 0.95, 19):
+        x = low + s * (high - low)
+        value = t_in(x)
+        slope = (t_in(x + h) - t_in(x - h)) / (2 * h)
+        curvature = (t_in(x + h) - 2 * value + t_in(x - h)) / h**2
+        assert np.all((box.lo <= value) & (value <= box.hi))
+        assert np.all((box.d[0] - 1e-5 <= slope) & (slope <= box.d[1] + 1e-5))
+        assert np.all((box.dd[0] - 1e-2 <= curvature) & (curvature <= box.dd[1] + 1e-2))
+
+
+def _rippled_table():
+    vehicle = default_vehicle()
+    speeds = np.linspace(900 * RPM, 6100 * RPM, 14)
+    torques = np.linspace(-5.0, 150.0, 17)
+
+    def rippled(w, t):
+        return vehicle.engine.fuel_rate_gps(w, t) * (1 + 0.2 * np.sin(w / 30.0) * np.cos(t / 12.0))
+
+    return tabulate(rippled, speeds, torques, NAMES)
+
+
+def test_spline_boxes_enclose_value_and_curvature():
+    """Dense samples of the spline and its second derivative along a path stay inside."""
+    table = _rippled_table()
+    boxes = SplineBoxes(table.spline)
+    rng = np.random.default_rng(2)
+    w0 = rng.uniform(100, 600, 300)
+    t0 = rng.uniform(4, 140, 300)  # boxes inside the grid: -5 <= t <= 150
+    slope = rng.uniform(-1.0, 1.0, 300)  # the path t = t0 + slope (w - w0)
+    span = 8.0
+    w = Taylor.variable(w0, w0 + span)
+    t = Taylor((t0 + np.minimum(0, slope) * span, t0 + np.maximum(0, slope) * span), (slope, slope))
+    enclosure = boxes.compose(w, t)
+    assert enclosure.second_bounded().all()
+
+    def along(s):
+        return table(w0 + s, t0 + slope * s)
+
+    h = 1e-3
+    for s in np.linspace(0.01, span - 0.01, 40):
+        value = along(s)
+        curvature = (along(s + h) - 2 * value + along(s - h)) / h**2
+        assert np.all((enclosure.lo <= value) & (value <= enclosure.hi))
+        assert np.all(enclosure.dd[0] - 1e-6 <= curvature)
+        assert np.all(curvature <= enclosure.dd[1] + 1e-6)
+
+
+@pytest.mark.parametrize("tabulated", [False, True])
+def test_battery_window_contains_and_attains(tabulated):
+    """V_oc, R and |V_oc'| ranges contain a dense sampling; polynomial ranges are attained.
+
+    The OCV here has an interior maximum and the resistance its vertex inside the
+    window: the end values alone would miss both.
+    """
+    battery = Battery(ocv_coefficients_V=(2.0, 6.0, -5.0), resistance_reference_soc=0.55)
+    if tabulated:
+        soc = np.linspace(0.3, 0.9, 13)
+        ocv = Table1D(tuple(soc), tuple(battery.open_circuit_voltage_V(soc) / 72), "soc", "ocv_V")
+        battery = replace(battery, ocv_table=ocv)
+    window = battery_window(battery)
+    soc = np.linspace(battery.soc_min, battery.soc_max, 20001)
+    v = battery.open_circuit_voltage_V(soc)
+    r = battery.internal_resistance_ohm(soc)
+    slope = np.abs(np.gradient(v, soc))
+    assert window.voltage_min_V <= v.min() and v.max() <= window.voltage_max_V
+    assert window.resistance_min_ohm <= r.min() and r.max() <= window.resistance_max_ohm
+    assert slope.max() <= window.voltage_lipschitz_V * (1 + 1e-6)
+    assert v.max() > max(v[0], v[-1]) + 1.0  # the interior maximum matters
+    if not tabulated:
+        assert window.voltage_max_V == pytest.approx(v.max(), rel=1e-9)
+        assert window.voltage_min_V == pytest.approx(v.min(), rel=1e-9)
+        assert window.resistance_min_ohm == pytest.approx(r.min(), rel=1e-9)
+        assert window.voltage_lipschitz_V == pytest.approx(slope.max(), rel=1e-4)
+
+
+def test_energy_bound_is_smooth_through_the_current_limits():
+    """D_lo has no kink at the current limits: its second difference stays bounded."""
+    battery = Battery()
+    window = battery_window(battery)
+    p = np.linspace(-45e3, 60e3, 20001)
+    d, disc = energy_drawn_lower_J(battery, window, p, 1.0)
+    assert np.all(disc > 0)
+    second = np.diff(d, 2) / (p[1] - p[0]) ** 2
+    assert np.abs(second).max() < 1e-4  # J/W^2: smooth (a kink would give ~ jump / step)
+
+
+def _island(vehicle, width_w=0.1, width_t=0.08, depth=0.3):
+    engine = vehicle.engine
+    speeds = np.linspace(900 * RPM, 6100 * RPM, 40)
+    speeds = np.unique(np.concatenate([speeds, 300 + np.linspace(-3.5, 3.5, 15) * width_w]))
+    torques = np.linspace(-5.0, 150.0, 40)
+    torques = np.unique(np.concatenate([torques, 60 + np.linspace(-3.4, 3.4, 18) * width_t]))
+
+    def island(w, t):
+        dip = depth * np.exp(-(((w - 300.0) / width_w) ** 2) - ((t - 60.0) / width_t) ** 2)
+        return engine.fuel_rate_gps(w, t) * (1 - dip)
+
+    table = tabulate(island, speeds, torques, NAMES)
+    return replace(vehicle, engine=replace(engine, fuel_map=table))
+
+
+def _shaped(kind):
+    vehicle = default_vehicle()
+    engine = vehicle.engine
+    speeds = np.linspace(900 * RPM, 6100 * RPM, 21)
+    torques = np.linspace(-5.0, 150.0, 24)
+    if kind == "kink":  # |T - 70| in a coarse table: the spline bends hard there
+
+        def shape(w, t):
+            return engine.fuel_rate_gps(w, t) + 0.004 * np.abs(t - 70.0)
+
+    elif kind == "steep":
+
+        def shape(w, t):
+            return engine.fuel_rate_gps(w, t) * (1 + 3.0 * (t > 100) * ((t - 100) / 50) ** 2)
+
+    else:  # a dip: a broad low region at mid speed
+
+        def shape(w, t):
+            dip = 0.25 * np.exp(-(((w - 250.0) / 40.0) ** 2) - ((t - 80.0) / 20.0) ** 2)
+            return engine.fuel_rate_gps(w, t) * (1 - dip)
+
+    table = tabulate(shape, speeds, torques, NAMES)
+    return replace(vehicle, engine=replace(engine, fuel_map=table))
+
+
+VEHICLES = {
+    "default": default_vehicle,
+    "island": lambda: _island(default_vehicle(), 2.0, 2.0),
+    "dip": lambda: _shaped("dip"),
+    "kink": lambda: _shaped("kink"),
+    "steep": lambda: _shaped("steep"),
+    "prius": lambda: load_vehicle(PRIUS),
+}
+
+
+def _sample_cost(problem, window, stage, engine_on, ratio, theta):
+    """The stage cost fuel + the energy bound at given (ratio, theta), by the model."""
+    cycle, vehicle = problem.cycle, problem.vehicle
+    v = cycle.stage_mean_speed_mps[stage]
+    a = cycle.stage_acceleration_mps2[stage]
+    demand = input_shaft_demand(vehicle, v, a, ratio)
+    still = 0.0 if np.asarray(demand.output_speed_radps) > 0 else 1.0
+    low, high, _ = torque_interval(vehicle, demand, engine_on, still)
+    t_in = demand.input_torque_Nm
+    if engine_on:
+        te = low + theta * (high - low)
+        tm = t_in - te
+    else:
+        tm = low + theta * (high - low)
+        te = 0.0 * tm
+    result = powertrain_stage(
+        vehicle, demand, te, tm, problem.soc_initial, cycle.dt_s, 1.0 if engine_on else 0.0
+    )
+    margins = result.effective_margins()
+    ok = (high - low >= 0) & (np.asarray(t_in) >= 0 if engine_on else True)
+    for name, value in margins.items():
+        if not result.margin_set()[name].soc_dependent:
+            ok = ok & (np.asarray(value) >= -1e-9)
+    energy, _ = energy_drawn_lower_J(vehicle.battery, window, result.battery_power_W, cycle.dt_s)
+    return np.asarray(result.fuel_rate_gps) * cycle.dt_s, np.asarray(energy), ok
+
+
+@pytest.mark.parametrize("name", sorted(VEHICLES))
+@pytest.mark.parametrize("engine_on", [True, False])
+def test_random_points_never_below_their_cell_bound(name, engine_on):
+    """Random feasible points of each cell cost at least that cell's bound (two multipliers)."""
+    problem = EMSProblem(cycles.load("udds").head(240), vehicle=VEHICLES[name]())
+    window = battery_window(problem.vehicle.battery)
+    stages = np.arange(20, 240, 11)
+    n_ratio, n_theta = 8, 6
+    edges = ratio_cells(problem, n_ratio)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for k in stages:
+        table = mode_tables(problem, window, slice(k, k + 1), engine_on, n_ratio, n_theta)
+        ratio = rng.uniform(edges[0], edges[-1], 400)
+        theta = rng.uniform(0.0, 1.0, 400)
+        fuel, energy, ok = _sample_cost(problem, window, k, engine_on, ratio, theta)
+        cell = np.clip(np.searchsorted(edges, ratio, side="right") - 1, 0, n_ratio - 1)
+        for mu in (0.0, 7e-5):
+            bound = cell_bounds(table, mu)[0]
+            cost = fuel + mu * energy
+            assert np.all(cost[ok] >= bound[cell[ok]] - 1e-12), (name, k, mu)
+        checked += int(ok.sum())
+    assert checked > 200  # the test looks at feasible points, not an empty set
+
+
+def test_island_is_inside_the_bracket():
+    """The narrow BSFC island of issue 23: LB <= 128.68 g, the crafted trajectory's J.
+
+    UDDS 300 s at fuel only. The sampled bound said 141.188 g, blind to the island
+    (0.1 rad/s by 0.08 N m, 30 % below the default map); a trajectory that runs the
+    engine there replays feasible at 128.68 g. The proved bound sees it through the
+    convex hull of the spline's coefficients (measured 90.3 g: loose where the map is,
+    as it must be for a bound that holds).
+    """
+    problem = EMSProblem(cycles.load("udds").head(300), vehicle=_island(default_vehicle()))
+    bound = lower_bound(problem)
+    assert bound.status == "solved"
+    assert bound.value_g <= 128.68
+
+
+def test_prius_semicontinuous_engine_torque_is_respected():
+    """The Prius map starts at 8.54 N m: an engine on below it is outside the bound's set."""
+    vehicle = load_vehicle(PRIUS)
+    problem = EMSProblem(cycles.load("udds").head(200), vehicle=vehicle)
+    cycle = problem.cycle
+    moving = np.flatnonzero(cycle.stage_mean_speed_mps > 8)[:20]
+    demand = input_shaft_demand(
+        vehicle,
+        cycle.stage_mean_speed_mps[moving][:, None],
+        cycle.stage_acceleration_mps2[moving][:, None],
+        np.linspace(0.6, 1.2, 5)[None, :],
+    )
+    low, high, _ = torque_interval(vehicle, demand, True)
+    usable = high >= low
+    assert usable.any()
+    assert np.all(low[usable] >= vehicle.engine.fuel_map.y[0])
+    assert np.all(high[usable] <= vehicle.engine.fuel_map.y[-1])
+
+
+def test_unsupported_models_are_refused_with_the_reason():
+    vehicle = default_vehicle()
+    inertia = EMSProblem(cycles.load("udds").head(30), vehicle=replace(vehicle, inertia="on"))
+    assert "inertia" in unsupported_reason(inertia)
+    table = tabulate(
+        vehicle.engine.fuel_rate_gps,
+        np.linspace(900 * RPM, 6100 * RPM, 8),
+        np.linspace(-5.0, 150.0, 8),
+        NAMES,
+        extrapolation="clamp",
+    )
+    clamped = replace(vehicle, engine=replace(vehicle.engine, fuel_map=table))
+    with pytest.raises(ValueError, match="extrapolate beyond their grid"):
+        lower_bound(EMSProblem(cycles.load("udds").head(30), vehicle=clamped))
+    assert unsupported_reason(EMSProblem(cycles.load("udds").head(30))) is None
+
+
+def test_bracket_line_says_why_there_is_no_bound():
+    """compare's bracket line: the bound when there is one, else the reason (issue 25)."""
+    reason = "vehicle inertia = 'on' is not supported"
+    line = bracket_note(float("nan"), 100.0, "dp", float("nan"), skipped=reason)
+    assert line == f"bracket: no certified lower bound: {reason}"
+    assert bracket_note(float("nan"), 100.0, "dp", float("nan")) == ""
+    assert bracket_note(99.0, 100.0, "dp", 0.01).startswith("bracket: LB = 99.000 g")
+
+
+def test_segments_constant_matches_tables():
+    """The tables' ratio axis has 2 SEGMENTS nodes per cell plus one (shape contract)."""
+    problem = EMSProblem(cycles.load("udds").head(40))
+    table = mode_tables(problem, battery_window(problem.vehicle.battery), slice(0, 40), True, 5, 4)
+    assert table.fuel_g.shape == (40, 2 * SEGMENTS * 5 + 1, 5)
