@@ -19,14 +19,16 @@ battery's terminal power ``P`` alone, valid for every SOC in the window:
    decreases with ``x`` for ``P < 0``, so over the box ``[V_min, V_max] x
    [R_min, R_max]`` of the window its least value is at ``(V_max, R_min)``: the
    battery frozen at that corner, evaluated by the model's ``battery_step``;
-3. ``|I| <= I_u(P)`` at every feasible point: ``I = P / (V - R I)`` (the circuit),
-   so for ``P >= 0`` (``0 <= I <= I_max``) ``I <= P / (V_min - R_max I_max)``
-   and for ``P < 0`` (``I < 0``) ``|I| <= |P| / V_min``. ``I_u^2`` is C1 in ``P``
-   (both pieces vanish with their slope at 0) and piecewise quadratic, so the
-   bound ``D_lo`` has no kink where the current limits or the discriminant would
-   put one: its only non-smooth point, ``P = V_max^2 / (4 R_min)``, lies beyond
-   every power the pack can deliver at any SOC of the window. The pack's
-   current limits enter only through ``I <= I_max`` here (a relaxation).
+3. ``|I| <= I_u(P)`` at every SOC of the window: ``I = P / (V - R I)`` (the
+   circuit), so for ``P >= 0`` the current is largest at ``(V_min, R_max)`` and
+   for ``P < 0`` its size is largest at ``(V_min, R_min)``: the frozen battery at
+   those corners, by the model's ``battery_step``. Both currents vanish at
+   ``P = 0`` with the same slope ``1 / V_min``, so ``I_u^2`` is C1 there and
+   smooth elsewhere while the discriminant ``V_min^2 - 4 R_max P`` stays
+   positive (``P < 99 kW`` on the default pack): ``D_lo`` has no kink at the
+   current limits (the bound does not use them) nor anywhere a feasible power
+   can reach; a cell whose powers reach the discriminant's zero is not given
+   a second-order bound.
 
 Lemma (battery window, :func:`battery_window`). ``V_min``, ``V_max``, ``R_min``,
 ``R_max`` enclose ``V_oc`` and ``R`` on ``[s_min, s_max]`` and ``L_V`` bounds
@@ -157,36 +159,31 @@ def frozen_battery(battery: Battery, voltage_V: float, resistance_ohm: float) ->
     return frozen
 
 
-def discharge_voltage_V(battery: Battery, window: BatteryWindow) -> float:
-    """``V_min - R_max I_max``: the least ``V - R I`` of a feasible discharge (step 3)."""
-    return window.voltage_min_V - window.resistance_max_ohm * battery.current_max_A
-
-
 def energy_drawn_lower_J(battery: Battery, window: BatteryWindow, power_W, dt_s: float):
     """A lower bound ``D_lo(P)`` of the chemical energy a stage draws, for any SOC in the window.
 
     See the module docstring (steps 1-3). ``power_W`` is an array or a
     :class:`~hevopt.comparisons.lower_bound_interval.Taylor` enclosure (the same
-    expressions evaluate on both). Returns ``(D_lo, discriminant)``: the frozen
-    battery's discriminant, which must be positive for ``D_lo`` to be smooth there.
+    expressions evaluate on both). Returns ``(D_lo, discriminant)``: the
+    discriminant of the frozen battery ``(V_min, R_max)``, the smallest of the
+    three, which must be positive for ``D_lo`` to be smooth there.
     """
-    best = frozen_battery(battery, window.voltage_max_V, window.resistance_min_ohm)
-    step = battery_step(best, 0.5, power_W, dt_s)
-    chemical_J = window.voltage_max_V * step.current_A * dt_s
-    v_discharge = discharge_voltage_V(battery, window)
-    if v_discharge <= 0:
-        raise ValueError(
-            "lower_bound: V_min - R_max I_max <= 0 over the SOC window; the current "
-            "bound of the proof needs a positive terminal voltage at the current limit"
-        )
-    scaled = power_W * (1.0 / v_discharge), power_W * (1.0 / window.voltage_min_V)
+
+    def current(voltage_V, resistance_ohm):
+        step = battery_step(frozen_battery(battery, voltage_V, resistance_ohm), 0.5, power_W, dt_s)
+        return step.current_A, step.discriminant_V2
+
+    best_A, _ = current(window.voltage_max_V, window.resistance_min_ohm)
+    discharge_A, discriminant = current(window.voltage_min_V, window.resistance_max_ohm)
+    charge_A, _ = current(window.voltage_min_V, window.resistance_min_ohm)
+    chemical_J = window.voltage_max_V * best_A * dt_s
     if isinstance(power_W, Taylor):
-        current_sq = choose(power_W, scaled[0] * scaled[0], scaled[1] * scaled[1])
+        current_sq = choose(power_W, discharge_A * discharge_A, charge_A * charge_A)
     else:
         p = np.asarray(power_W, dtype=float)
-        current_sq = np.where(p >= 0, scaled[0] ** 2, scaled[1] ** 2)
+        current_sq = np.where(p >= 0, discharge_A**2, charge_A**2)
     k = window.voltage_lipschitz_V * dt_s * dt_s / (2.0 * window.charge_C)
-    return chemical_J - k * current_sq, step.discriminant_V2
+    return chemical_J - k * current_sq, discriminant
 
 
 def terminal_energy_lower_J(soc_initial: float, soc_low: float, window: BatteryWindow) -> float:

@@ -53,9 +53,10 @@ TINY = 1e-300  # the step where the result is 0 or subnormal
 
 def _clean(lo, hi):
     """Outward-rounded interval; NaN (inf - inf, 0 * inf) becomes unbounded."""
-    # the step is capped so that an infinite end stays infinite (inf - inf is NaN)
-    lo = np.fmax(lo - np.minimum(np.abs(lo) * WIDEN + TINY, 1e300), -INF)  # fmax drops NaN
-    hi = np.fmin(hi + np.minimum(np.abs(hi) * WIDEN + TINY, 1e300), INF)
+    # an end at the wrong infinity (an empty interval) becomes NaN here, and fmax /
+    # fmin turn every NaN into the unbounded end
+    lo = np.fmax(lo - (np.abs(lo) * WIDEN + TINY), -INF)
+    hi = np.fmin(hi + (np.abs(hi) * WIDEN + TINY), INF)
     return lo, hi
 
 

@@ -51,13 +51,15 @@ I_i (g - I_t g)``; the bilinear ``I_i I_t g`` is at least its least corner, and
 by the Peano kernel of linear interpolation (``g - I g = -int G g''``, ``0 <= G
 <= min(x - a, b - x) <= h/4``) each remainder is at least ``-h^2/8`` times the
 largest *positive* second derivative (concave parts and concave kinks only
-raise ``g`` above its chord). A kink of ``lo(i)`` or ``hi(i)`` at ``i*`` (the
-same for every ``theta``) adds ``G(x, i*)`` times the jump of ``dg/di``, at most
-``delta`` times the width of the enclosure of ``dg/di``: the proof accepts a
-kink only within ``delta`` of a piece end (the switching function is monotone
-on the sub-cell, its enclosure of the slope excludes 0, and it has one sign at
-``i_a + delta``, the middle and ``i_b - delta``), or none (its value
-enclosure excludes 0). ``S`` and the enclosures come from interval Taylor
+raise ``g`` above its chord). The switches of ``lo(i)`` and ``hi(i)`` (lines
+``i = i*``, the same for every ``theta``) are kinks: on the shrunk piece
+``[i_a + delta, i_b - delta]`` each switching function is proved to keep one
+sign (its value enclosure, or monotone with one sign at both ends and the
+middle, or a "tent": end values farther from 0 than its slope bound allows it
+to travel), so ``S_i`` is taken there on the branch it proves; on each of the
+two slivers of width ``delta`` the remainder is at most ``2 delta max|dg/di|``
+whatever it holds (integrate the kernel by parts: ``|G| <= delta`` and
+``|dG/dxi| <= 1`` there), which is ``K``. ``S`` and the enclosures come from interval Taylor
 arithmetic on the model's own expressions (:mod:`.lower_bound_interval`:
 the CVT loss, the parametric maps, the battery step, and for tabulated maps
 the convex hull of their B-spline coefficients and of their derivatives'
@@ -106,7 +108,7 @@ piece end within ``2^-31`` cell widths of its switch, well inside ``delta``."""
 MODEL_ROUNDING_REL = 2.0 * 64 * 4 * 2.0**-53
 """Relative allowance for the float64 evaluation of a stage (module docstring)."""
 
-THETA_GROUPS = 4
+THETA_GROUPS = 2
 """Groups of theta steps that share one enclosure (a sup over a larger box is a
 valid bound for each step; fewer enclosures, a little looser)."""
 
@@ -168,20 +170,20 @@ def _scalar(x) -> bool:
 class _Branches:
     """``min``/``max`` that record their switching functions (the kinks of the interval).
 
-    With ``signs`` (per switching function, its point signs at ``i_a + delta``,
-    the middle and ``i_b - delta`` of each piece), a Taylor evaluation over the
-    shrunk piece ``[i_a + delta, i_b - delta]`` takes the branch those signs
-    prove: the function is monotone there (its slope enclosure excludes 0) with
-    one sign at both ends and the middle (zero allowed), so it keeps that sign. ``near_end``
-    counts the switches so placed (each lies in a sliver of width ``delta``),
-    ``failed`` marks pieces where neither the value enclosure nor that argument
-    decides a branch.
+    With ``signs`` (per switching function, its values at ``i_a + delta``, the
+    middle and ``i_b - delta`` of each piece), a Taylor evaluation over the
+    shrunk piece ``[i_a + delta, i_b - delta]`` takes the branch those values
+    prove: either the function is monotone there (its slope enclosure excludes
+    0) with one sign at both ends and the middle (zero allowed), or on each half
+    its end values keep it off zero by more than its largest slope times half
+    the half's length. ``failed`` marks pieces where neither that nor the value
+    enclosure decides a branch: they get the first-order bound.
     """
 
-    def __init__(self, signs=None):
+    def __init__(self, signs=None, half_length=None):
         self.deciders = []
-        self.signs = signs
-        self.near_end = 0.0
+        self.signs = signs  # point values of each switching function (three points)
+        self.half_length = half_length
         self.failed = False
 
     def _pick(self, decider, keep, other):
@@ -194,21 +196,38 @@ class _Branches:
         if self.signs is None:
             return choose(decider, keep, other)
         j = len(self.deciders) - 1
-        low_sign, mid_sign, high_sign = self.signs[j]
+        low_value, mid_value, high_value = self.signs[j]
         decided = (decider.lo >= 0) | (decider.hi < 0)
+        # monotone (slope enclosure excludes 0) with one sign at both ends and the
+        # middle (a zero allowed: where the branches touch they are equal)
         monotone = (decider.d[0] > 0) | (decider.d[1] < 0)
-        # one sign (a zero allowed: where the branches touch they are equal)
-        nonnegative = (low_sign >= 0) & (mid_sign >= 0) & (high_sign >= 0)
-        nonpositive = (low_sign <= 0) & (mid_sign <= 0) & (high_sign <= 0)
-        forced = ~decided & monotone & (nonnegative | nonpositive)
-        positive = np.where(decided, decider.lo >= 0, nonnegative)
-        self.near_end = self.near_end + forced
+        nonnegative = (low_value >= 0) & (mid_value >= 0) & (high_value >= 0)
+        nonpositive = (low_value <= 0) & (mid_value <= 0) & (high_value <= 0)
+        # or a tent: on each half, |d| >= the lesser end value - slope * length / 2
+        slope = np.maximum(np.abs(decider.d[0]), np.abs(decider.d[1]))
+        reach = slope * self.half_length / 2
+        tent_pos = (np.minimum(low_value, mid_value) > reach) & (
+            np.minimum(mid_value, high_value) > reach
+        )
+        tent_neg = (np.maximum(low_value, mid_value) < -reach) & (
+            np.maximum(mid_value, high_value) < -reach
+        )
+        forced = ~decided & ((monotone & (nonnegative | nonpositive)) | tent_pos | tent_neg)
+        positive = np.where(decided, decider.lo >= 0, nonnegative | tent_pos)
         self.failed = self.failed | (~decided & ~forced)
         sign = Taylor.constant(np.where(positive, 1.0, -1.0))
         return choose(sign, keep, other)
 
+    @staticmethod
+    def _terms(terms, tightest):
+        """The non-constant terms and the tightest finite constant (absent limits dropped):
+        two equal constant limits would make a switching function that is 0 on a range."""
+        constants = [float(t) for t in terms if _scalar(t) and np.isfinite(t)]
+        others = [t for t in terms if not _scalar(t)]
+        return ([tightest(constants)] if constants else []) + others
+
     def upper(self, *terms):
-        terms = [t for t in terms if not (_scalar(t) and np.isinf(t))]  # absent limits
+        terms = self._terms(terms, min)
         out = terms[0]
         for t in terms[1:]:
             if _scalar(t) and _scalar(out):
@@ -224,7 +243,7 @@ class _Branches:
         return out
 
     def lower(self, *terms):
-        terms = [t for t in terms if not (_scalar(t) and np.isinf(t))]
+        terms = self._terms(terms, max)
         out = terms[0]
         for t in terms[1:]:
             if _scalar(t) and _scalar(out):
@@ -384,7 +403,7 @@ def _enclose(
     demand.input_speed_radps = demand.input_speed_radps.within(
         *speed_range(problem.vehicle, engine_on)
     )
-    branches = _Branches(signs)
+    branches = _Branches(signs, None if signs is None else 0.5 * (r_hi - r_lo))
     low, high, deciders = torque_interval(problem.vehicle, demand, engine_on, still, branches)
     _, fuel, energy, discriminant = _stage_costs(
         problem, window, demand, low, high, theta, engine_on
@@ -396,13 +415,12 @@ def _enclose(
         "deciders": deciders,
         "t_in": demand.input_torque_Nm,
         "width": high - low,
-        "near_end": branches.near_end,
         "failed": branches.failed,
     }
 
 
 def _point_signs(problem, v, a, r_lo, r_hi, engine_on, still, offset):
-    """Signs of every switching function at ``i_a + offset``, the middle and ``i_b - offset``."""
+    """Every switching function's values at ``i_a + offset``, the middle and ``i_b - offset``."""
     points = [r_lo + offset, 0.5 * (r_lo + r_hi), r_hi - offset]
     per_point = []
     for ratio in points:
@@ -479,7 +497,6 @@ def mode_tables(
         signs = _point_signs(problem, v3, a3, r_lo, r_hi, engine_on, still3, offset)
         shrunk = (v3, a3, r_lo + offset, r_hi - offset) + whole[4:]
         along_i = _enclose(problem, window, *shrunk, "ratio", still3, signs)
-    kink_count = along_i["near_end"]
     valid = ~along_i["failed"] & (hull_i["discriminant"].lo > 0) & (along_t["discriminant"].lo > 0)
     h_i = np.repeat(0.5 * (r_hi - r_lo), 2, axis=1)  # sub-cell widths
     h_t = 1.0 / n_theta
@@ -499,11 +516,9 @@ def mode_tables(
             proved_mask = ok & proved_mask
             curvature = h_i**2 * spread(np.maximum(gi.dd[1], 0.0)) / 8.0
             curvature = curvature + h_t**2 * spread(np.maximum(gt.dd[1], 0.0)) / 8.0
-            # each switch in a sliver of width delta: its kink (delta times the jump of the
-            # slope, within the hull's slope enclosure) and the sliver's curvature
-            sliver_curvature = np.maximum(np.abs(hi_.dd[0]), np.abs(hi_.dd[1]))
-            sliver = offset * (hi_.d[1] - hi_.d[0]) + offset * offset * sliver_curvature
-            kink = spread(kink_count * sliver)
+            # the two slivers of width delta at the piece ends, whatever switches they
+            # hold: 2 delta max|g'| each (Peano kernel, integrated by parts)
+            kink = spread(4.0 * offset * np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1])))
             corner = np.maximum(np.abs(nodes[:, :-1]), np.abs(nodes[:, 1:]))
             corner = np.maximum(corner[:, :, :-1], corner[:, :, 1:])
             # where the second-order proof fails: first order from the nearest corner
