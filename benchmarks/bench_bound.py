@@ -7,16 +7,18 @@ For each cycle and weight set it computes the certified lower bound
 (``hevopt.ocp.hev.solve(problem, relaxation="smooth+polish", warm_start=dp)``),
 takes the best upper bound UB as the lowest replayed J of a feasible answer,
 and prints the certified gap ``(UB - LB) / UB`` and the times of LB and DP.
-Targets: gap <= 0.5 % with alpha = beta = 0 and <= 2 % with the default
-weights on every cycle; LB time <= exact-DP time at the default grid. Run::
+Targets (issue 23): gap <= 0.3 % with alpha = beta = 0 and <= 1 % with the
+default weights on every cycle, and on the Prius maps at the default weights
+on UDDS (issue 24); LB time <= exact-DP time at the default grid. Run::
 
     python benchmarks/bench_bound.py [--cycles udds hwfet nedc wltc] [--weights both]
         [--vehicle tests/data/advisor_prius/prius.toml]
         [--json out.json] [--reference earlier.json]
 
 ``--reference`` takes the DP and NLP figures of an earlier run (the expensive
-part) and recomputes only the bound. Every LB is also checked against every
-feasible J (a violation is an error).
+part) and recomputes only the bound; ``--retime-dp`` then solves the exact DP
+again for its time, so both times are measured under the same load. Every LB
+is also checked against every feasible J (a violation is an error).
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from hevopt.model.vehicle_io import load_vehicle
 from hevopt.ocp.hev import solve as nlp_solve
 
 WEIGHTS = {"fuel": (0.0, 0.0), "default": (DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2)}
-TARGETS = {"fuel": 0.005, "default": 0.02}
+TARGETS = {"fuel": 0.003, "default": 0.01}
 
 
 def _upper_bounds(problem: EMSProblem) -> dict:
@@ -62,6 +64,7 @@ def run(
     duration_s: float | None,
     reference: dict | None,
     vehicle=None,
+    retime_dp: bool = False,
 ) -> dict:
     cycle = cycles.load(cycle_name)
     if duration_s:
@@ -73,6 +76,11 @@ def run(
     bound = lower_bound(problem)
     t_lb = time.perf_counter() - t0
     ubs = reference if reference is not None else _upper_bounds(problem)
+    if reference is not None and retime_dp:
+        # the DP again, for its time beside the bound's on the same machine and load
+        t0 = time.perf_counter()
+        dp_solve(problem, "exact", progress=False)
+        ubs = {**ubs, "dp_s": time.perf_counter() - t0}
     feasible = {name: ubs[f"{name}_g"] for name in ("dp", "nlp") if math.isfinite(ubs[f"{name}_g"])}
     ub = min(feasible.values()) if feasible else math.nan
     below = [name for name, j in feasible.items() if j < bound.value_g]
@@ -107,6 +115,11 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=None, help="first S seconds only")
     parser.add_argument(
         "--vehicle", default=None, help="vehicle TOML file (default: the default vehicle)"
+    )
+    parser.add_argument(
+        "--retime-dp",
+        action="store_true",
+        help="with --reference: solve the exact DP again for its time (not its cost)",
     )
     parser.add_argument("--json", default=None, help="write the rows to this file")
     parser.add_argument(
@@ -149,7 +162,9 @@ def main(argv=None) -> int:
     for name in args.cycles:
         for w in weights:
             label = "default" if vehicle is None else vehicle.name
-            row = run(name, w, args.duration, reference.get((label, name, w)), vehicle)
+            row = run(
+                name, w, args.duration, reference.get((label, name, w)), vehicle, args.retime_dp
+            )
             rows.append(row)
             ok = row["gap_rel"] <= row["target_rel"] and not row["below_lb"]
             failed |= bool(row["below_lb"])

@@ -69,6 +69,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -76,6 +77,7 @@ import numpy as np
 
 from hevopt.comparisons import lower_bound_kernels
 from hevopt.comparisons.lower_bound_battery import battery_window, terminal_energy_lower_J
+from hevopt.comparisons.lower_bound_interval import spline_boxes
 from hevopt.comparisons.lower_bound_stage import ModeTable, cell_bounds, mode_tables, ratio_cells
 from hevopt.model.ems import EMSProblem
 from hevopt.model.maps import vehicle_maps_differ_between_backends, vehicle_tables
@@ -155,6 +157,7 @@ def lower_bound(
     dual_iterations: int = 30,
     mu_max_g_per_J: float | None = None,
     block_stages: int = 200,
+    threads: int | None = None,
 ) -> LowerBound:
     """Certified lower bound of the optimal J of ``problem`` (see the module docstring).
 
@@ -174,6 +177,9 @@ def lower_bound(
         doubled while the best ``mu`` sits at the end.
     block_stages : int
         Stages tabulated at once (memory).
+    threads : int, optional
+        Threads for the tables and the cell bounds (default 1: on a busy 2-core
+        machine a second thread measured slower; the kernels release the GIL).
 
     Returns
     -------
@@ -203,12 +209,50 @@ def lower_bound(
     window = battery_window(battery)
     n = problem.cycle.n_stages
     blocks = [slice(k, min(k + block_stages, n)) for k in range(0, n, block_stages)]
-    tables = _Tables(
-        on=[mode_tables(problem, window, b, True, n_ratio, n_theta) for b in blocks],
-        off=[mode_tables(problem, window, b, False, n_ratio, n_theta) for b in blocks],
-        blocks=blocks,
-    )
-    t_tables = time.perf_counter() - start
+    for table in vehicle_tables(problem.vehicle).values():
+        spline_boxes(table.spline)  # built once, before the threads share them
+    threads = threads or 1
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    run = pool.map if pool is not None else map
+    try:
+        jobs = [(b, on) for on in (True, False) for b in blocks]
+        built = list(run(lambda job: mode_tables(problem, window, *job, n_ratio, n_theta), jobs))
+        tables = _Tables(on=built[: len(blocks)], off=built[len(blocks) :], blocks=blocks)
+        t_tables = time.perf_counter() - start
+        return _finish(
+            problem,
+            tables,
+            window,
+            start,
+            t_tables,
+            run,
+            n_ratio,
+            n_theta,
+            keep_ratio_rate,
+            dual_iterations,
+            mu_max_g_per_J,
+        )
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def _finish(
+    problem,
+    tables,
+    window,
+    start,
+    t_tables,
+    run,
+    n_ratio,
+    n_theta,
+    keep_ratio_rate,
+    dual_iterations,
+    mu_max_g_per_J,
+) -> LowerBound:
+    """The dual maximisation over the built tables (the rest of :func:`lower_bound`)."""
+    battery = problem.vehicle.battery
+    n = problem.cycle.n_stages
     sizes = [t.fuel_error_g.size for t in tables.on + tables.off]
     shares = [t.proved_share for t in tables.on + tables.off]
     proved_share = float(np.average(shares, weights=sizes)) if sum(sizes) else 1.0
@@ -219,7 +263,7 @@ def lower_bound(
     penalty = _ratio_penalty(problem, n_ratio) if with_rate else None
 
     def dual(mu: float, rigorous: bool = True) -> float:
-        value, size = _recursion(problem, tables, mu, penalty, rigorous)
+        value, size = _recursion(problem, tables, mu, penalty, rigorous, run)
         total = value + mu * terminal_J
         if rigorous:
             # the recursion's float64 sums: (N + 2) roundings of partial sums no
@@ -370,7 +414,7 @@ def _magnitude(g_on: np.ndarray, g_off: np.ndarray, penalty, event: float) -> fl
     return float(per_stage.sum() + g_on.shape[0] * worst_penalty)
 
 
-def _recursion(problem: EMSProblem, tables: _Tables, mu: float, penalty, rigorous: bool):
+def _recursion(problem: EMSProblem, tables: _Tables, mu: float, penalty, rigorous: bool, run=map):
     """Forward recursion over (engine state, ratio cell) of the relaxed problem.
 
     Returns ``(least value, magnitude)``: the magnitude bounds every partial sum
@@ -380,7 +424,7 @@ def _recursion(problem: EMSProblem, tables: _Tables, mu: float, penalty, rigorou
     event = drivability_penalty_g(alpha, 0.0, 1.0, 0.0)
     e0 = problem.engine_on_initial
     if lower_bound_kernels.available():
-        return _compiled_recursion(tables, mu, penalty, rigorous, event, e0)
+        return _compiled_recursion(tables, mu, penalty, rigorous, event, e0, run)
     value = None
     size = 0.0
     for block, on_table, off_table in zip(tables.blocks, tables.on, tables.off, strict=True):
@@ -404,11 +448,11 @@ def _recursion(problem: EMSProblem, tables: _Tables, mu: float, penalty, rigorou
     return float(value.min()), size
 
 
-def _compiled_recursion(tables: _Tables, mu: float, penalty, rigorous: bool, event, e0):
+def _compiled_recursion(tables: _Tables, mu: float, penalty, rigorous: bool, event, e0, run=map):
     """:func:`_recursion` with the stage loop compiled (same operations, same value)."""
-    g_on = [cell_bounds(t, mu, rigorous=rigorous) for t in tables.on]
-    g_off = [cell_bounds(t, mu, rigorous=rigorous) for t in tables.off]
-    g_on, g_off = np.concatenate(g_on), np.concatenate(g_off)
+    cells = list(run(lambda t: cell_bounds(t, mu, rigorous=rigorous), tables.on + tables.off))
+    g_on = np.concatenate(cells[: len(tables.on)])
+    g_off = np.concatenate(cells[len(tables.on) :])
     size = _magnitude(g_on, g_off, penalty, event)
     if penalty is None:
         g_on, g_off = g_on.min(axis=1, keepdims=True), g_off.min(axis=1, keepdims=True)

@@ -32,9 +32,11 @@ spans). Only a spline of degree >= 2 along an axis has a bounded second
 derivative along it; along a lower degree it is reported unbounded.
 
 Where a second derivative is not bounded (a square root at 0, a reciprocal
-around 0, a spline of degree 1, a branch of ``min``/``max`` that the value
-intervals do not decide) the derivative intervals are infinite: the cell then
-falls back to its value enclosure, which is valid whatever the derivatives.
+around 0, a spline of degree 1) the derivative intervals are infinite, and
+where an operation is undefined (``inf - inf``) an end is NaN, which every
+consumer reads as unknown (a comparison with NaN is False: not decided, not
+bounded, not empty; a spline box with a NaN end is the whole domain). The
+cell then falls back to bounds that do not need the missing part.
 """
 
 from __future__ import annotations
@@ -52,12 +54,10 @@ TINY = 1e-300  # the step where the result is 0 or subnormal
 
 
 def _clean(lo, hi):
-    """Outward-rounded interval; NaN (inf - inf, 0 * inf) becomes unbounded."""
-    # an end at the wrong infinity (an empty interval) becomes NaN here, and fmax /
-    # fmin turn every NaN into the unbounded end
-    lo = np.fmax(lo - (np.abs(lo) * WIDEN + TINY), -INF)
-    hi = np.fmin(hi + (np.abs(hi) * WIDEN + TINY), INF)
-    return lo, hi
+    """Outward-rounded interval (a NaN end stays NaN: unknown, see the module docstring)."""
+    # NaN (inf - inf, 0 * inf) means "unknown" from here on: every consumer of an
+    # enclosure treats a NaN end as unbounded (comparisons with NaN are False)
+    return lo - (np.abs(lo) * WIDEN + TINY), hi + (np.abs(hi) * WIDEN + TINY)
 
 
 def iadd(a, b):
@@ -419,14 +419,12 @@ class SplineBoxes:
         "infeasible"`` allows); where a box reaches outside, the derivatives are
         reported unbounded (the model's extension there is not this spline).
         """
-        lows = [
-            np.clip(a.lo, lo, hi) for a, lo, hi in zip(args, self.lower, self.upper, strict=True)
-        ]
-        highs = [
-            np.clip(a.hi, lo, hi) for a, lo, hi in zip(args, self.lower, self.upper, strict=True)
-        ]
+        limits = list(zip(args, self.lower, self.upper, strict=True))
+        # an unknown (NaN) end asks for the whole domain's hull
+        lows = [np.clip(np.where(np.isnan(a.lo), lo, a.lo), lo, hi) for a, lo, hi in limits]
+        highs = [np.clip(np.where(np.isnan(a.hi), hi, a.hi), lo, hi) for a, lo, hi in limits]
         inside = np.ones(np.broadcast(*lows).shape, dtype=bool)
-        for a, lo, hi in zip(args, self.lower, self.upper, strict=True):
+        for a, lo, hi in limits:
             inside &= (a.lo >= lo) & (a.hi <= hi)
         v = self.enclose((), lows, highs)
         d, dd = ZERO, ZERO
