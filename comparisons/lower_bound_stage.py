@@ -108,7 +108,7 @@ piece end within ``2^-31`` cell widths of its switch, well inside ``delta``."""
 MODEL_ROUNDING_REL = 2.0 * 64 * 4 * 2.0**-53
 """Relative allowance for the float64 evaluation of a stage (module docstring)."""
 
-THETA_GROUPS = 2
+THETA_GROUPS = 6
 """Groups of theta steps that share one enclosure (a sup over a larger box is a
 valid bound for each step; fewer enclosures, a little looser)."""
 
