@@ -1,0 +1,87 @@
+# SPDX-License-Identifier: MIT
+"""Attacks on the certified lower bound: answers built to get under it.
+
+Every feasible replayed J must be >= LB. The trajectories here are not any
+solver's: they run the engine at the best point of its map whenever the input
+is in traction (ratio = omega* / omega_out, T_e = T*, the EM taking the rest)
+and drive electrically otherwise, switching on a state-of-charge hysteresis so
+that the surplus charge is spent electrically (issue 23's crafted answer). The
+bound is asked for the same problem (the same terminal band), so the check is
+the theorem itself: LB <= J for a feasible J, with the round-off allowance of
+``tests/test_lower_bound.py`` (1e-9 relative).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_lower_bound_proof import _island, _shaped  # noqa: E402 - the map shapes
+
+from hevopt import cycles
+from hevopt.comparisons.lower_bound import lower_bound
+from hevopt.model.components import default_vehicle
+from hevopt.model.ems import EMSProblem
+from hevopt.model.evaluate import evaluate
+from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
+
+ROUND_OFF = 1e-9
+
+
+def _best_point(vehicle):
+    """The (speed, torque) of least BSFC on a dense grid of the running engine."""
+    engine = vehicle.engine
+    w = np.linspace(engine.min_speed_radps, engine.max_speed_radps, 400)[:, None]
+    t = np.linspace(5.0, 140.0, 400)[None, :]
+    ok = t <= np.asarray(engine.max_torque_Nm(w))
+    bsfc = np.where(ok, engine.bsfc_g_per_kWh(w, t), np.inf)
+    i, j = np.unravel_index(np.argmin(bsfc), bsfc.shape)
+    return float(w[i, 0]), float(t[0, j])
+
+
+def _crafted(problem, speed, torque, band=0.004):
+    """Engine at (speed, torque) in traction below the SOC set point, electric otherwise."""
+    vehicle, cycle = problem.vehicle, problem.cycle
+    em, cvt = vehicle.em, vehicle.cvt
+    n = cycle.n_stages
+    ratio = np.full(n, cvt.ratio_max)
+    te, tm = np.zeros(n), np.zeros(n)
+    soc, charging = problem.soc_initial, False
+    for k in range(n):
+        v, a = cycle.stage_mean_speed_mps[k], cycle.stage_acceleration_mps2[k]
+        omega_out = float(input_shaft_demand(vehicle, v, a, 1.0).output_speed_radps)
+        r = speed / omega_out if omega_out > 0 else cvt.ratio_max
+        ratio[k] = np.clip(r, cvt.ratio_min, cvt.ratio_max)
+        demand = input_shaft_demand(vehicle, v, a, ratio[k])
+        t_in, omega = float(demand.input_torque_Nm), float(demand.input_speed_radps)
+        limit = min(em.peak_torque_Nm, em.peak_power_W / omega) if omega > 0 else em.peak_torque_Nm
+        charging = soc < problem.soc_initial - band or (charging and soc < problem.soc_initial)
+        at_point = abs(ratio[k] - r) < 1e-12 and t_in >= 0 and abs(t_in - torque) <= limit
+        if charging and at_point:
+            te[k], tm[k] = torque, t_in - torque
+        elif t_in >= 0:
+            tm[k] = t_in
+        else:
+            tm[k] = max(t_in, -limit)
+        result = powertrain_stage(vehicle, demand, te[k], tm[k], soc, cycle.dt_s)
+        soc = float(result.soc_next)
+    return evaluate(problem, ratio, engine_torque_Nm=te, em_torque_Nm=tm, label="crafted")
+
+
+@pytest.mark.parametrize(
+    "name, vehicle",
+    [
+        ("default", default_vehicle),
+        ("island", lambda: _island(default_vehicle())),
+        ("dip", lambda: _shaped("dip")),
+    ],
+)
+def test_engine_at_the_best_point_stays_above_the_bound(name, vehicle):
+    """The crafted answer at the map's best point replays feasible and above LB."""
+    vehicle = vehicle()
+    speed, torque = (300.0, 60.0) if name == "island" else _best_point(vehicle)
+    problem = EMSProblem(cycles.load("udds").head(300), vehicle=vehicle, soc_tolerance=0.01)
+    crafted = _crafted(problem, speed, torque)
+    assert crafted.success, crafted.message  # feasible: the check below means something
+    assert crafted.metrics["engine_events"] > 2  # the engine did run at that point
+    bound = lower_bound(problem)
+    assert bound.value_g <= crafted.cost * (1 + ROUND_OFF), (name, bound.value_g, crafted.cost)
