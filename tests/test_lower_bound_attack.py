@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_lower_bound_proof import _island, _shaped  # noqa: E402 - the map shapes
+from test_lower_bound_proof import _island, _shaped  # the map shapes
 
 from hevopt import cycles
 from hevopt.comparisons.lower_bound import lower_bound
