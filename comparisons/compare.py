@@ -171,7 +171,8 @@ class Comparison:
     def _bound_missing_reason(self) -> str | None:
         """Why there is no finite certified bound (None when there is one or none was asked)."""
         if self.bound is None:
-            return self.settings.get("bound_skipped")
+            reason = self.settings.get("bound_skipped")
+            return reason.removeprefix("lower_bound: ") if reason else reason
         if not math.isfinite(self.bound.value_g):
             return self.bound.message
         return None

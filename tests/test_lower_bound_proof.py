@@ -310,3 +310,20 @@ def test_segments_constant_matches_tables():
     problem = EMSProblem(cycles.load("udds").head(40))
     table = mode_tables(problem, battery_window(problem.vehicle.battery), slice(0, 40), True, 5, 4)
     assert table.fuel_g.shape == (40, 2 * SEGMENTS * 5 + 1, 5)
+
+
+def test_compare_prints_why_there_is_no_bound():
+    """``compare`` on a vehicle with the inertia on: the reason is on screen (issue 25)."""
+    from hevopt.comparisons.compare import compare
+    from hevopt.dp.hev import HEVGrid
+
+    vehicle = replace(default_vehicle(), inertia="on")
+    problem = EMSProblem(cycles.load("udds").head(20), vehicle=vehicle, soc_tolerance=0.01)
+    grid = HEVGrid(soc_step=0.004, n_split=11, n_ratio=9)
+    result = compare(
+        problem, grid=grid, formulation="exact", nlp=False, coarser_check=False, jobs=1
+    )
+    assert result.bound is None
+    assert "inertia" in result.settings["bound_skipped"]
+    table = result.table()
+    assert "bracket: no certified lower bound: vehicle inertia = 'on' is not supported" in table
