@@ -92,14 +92,19 @@ import numpy as np
 
 from hevopt.comparisons import lower_bound_kernels
 from hevopt.comparisons.lower_bound_battery import BatteryWindow, energy_drawn_lower_J
-from hevopt.comparisons.lower_bound_interval import Taylor, choose
+from hevopt.comparisons.lower_bound_controls import (  # noqa: F401 - re-exported for callers
+    SEGMENTS,
+    _Branches,
+    _kinks,
+    _mode_ratio_range,
+    _torque_interval,
+    speed_range,
+    torque_interval,
+)
+from hevopt.comparisons.lower_bound_interval import Taylor
 from hevopt.model.ems import EMSProblem
-from hevopt.model.maps import Table1D, Table2D
 from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
 from hevopt.model.rules import is_traction
-
-SEGMENTS = 4
-"""Pieces of each ratio cell (split at up to three switches of the torque interval)."""
 
 KINK_OFFSET_REL = 2.0**-26
 """``delta`` of the kink lemma, relative to the cell width: the bisection places a
@@ -139,226 +144,6 @@ def ratio_cells(problem: EMSProblem, n_ratio: int) -> np.ndarray:
     """The ``n_ratio + 1`` edges of the ratio cells (uniform on the CVT range)."""
     cvt = problem.vehicle.cvt
     return np.linspace(cvt.ratio_min, cvt.ratio_max, n_ratio + 1)
-
-
-def _table_range(table, axis: int):
-    """``(low, high)`` of a table's axis, or ``(-inf, inf)`` for a parametric map."""
-    if isinstance(table, Table1D | Table2D):
-        grid = table.x if axis == 0 else table.y
-        return float(grid[0]), float(grid[-1])
-    return -np.inf, np.inf
-
-
-def speed_range(vehicle, engine_on: bool) -> tuple[float, float]:
-    """Input-shaft speeds the mode allows: machine limits and the maps' speed envelopes."""
-    engine, em = vehicle.engine, vehicle.em
-    low, high = _table_range(em.loss_map, 0)
-    low, high = max(low, 0.0), min(high, em.max_speed_radps)
-    if engine_on:
-        for table in (engine.fuel_map, engine.max_torque_curve):
-            t_low, t_high = _table_range(table, 0)
-            low, high = max(low, t_low), min(high, t_high)
-        low = max(low, engine.min_speed_radps)
-        high = min(high, engine.max_speed_radps)
-    return low, high
-
-
-def _scalar(x) -> bool:
-    return not isinstance(x, Taylor) and np.ndim(x) == 0
-
-
-class _Branches:
-    """``min``/``max`` that record their switching functions (the kinks of the interval).
-
-    With ``signs`` (per switching function, its values at ``i_a + delta``, the
-    middle and ``i_b - delta`` of each piece), a Taylor evaluation over the
-    shrunk piece ``[i_a + delta, i_b - delta]`` takes the branch those values
-    prove: either the function is monotone there (its slope enclosure excludes
-    0) with one sign at both ends and the middle (zero allowed), or on each half
-    its end values keep it off zero by more than its largest slope times half
-    the half's length. ``failed`` marks pieces where neither that nor the value
-    enclosure decides a branch: they get the first-order bound.
-    """
-
-    def __init__(self, signs=None, half_length=None):
-        self.deciders = []
-        self.signs = signs  # point values of each switching function (three points)
-        self.half_length = half_length
-        self.failed = False
-
-    def _pick(self, decider, keep, other):
-        """``keep`` where ``decider >= 0``, else ``other`` (arrays or Taylor)."""
-        if not isinstance(decider, Taylor) and not isinstance(keep, Taylor):
-            if not isinstance(other, Taylor):
-                return None
-        if not isinstance(decider, Taylor):
-            decider = Taylor.constant(decider)
-        if self.signs is None:
-            return choose(decider, keep, other)
-        j = len(self.deciders) - 1
-        low_value, mid_value, high_value = self.signs[j]
-        decided = (decider.lo >= 0) | (decider.hi < 0)
-        # monotone (slope enclosure excludes 0) with one sign at both ends and the
-        # middle (a zero allowed: where the branches touch they are equal)
-        monotone = (decider.d[0] > 0) | (decider.d[1] < 0)
-        nonnegative = (low_value >= 0) & (mid_value >= 0) & (high_value >= 0)
-        nonpositive = (low_value <= 0) & (mid_value <= 0) & (high_value <= 0)
-        # or a tent: on each half, |d| >= the lesser end value - slope * length / 2
-        slope = np.maximum(np.abs(decider.d[0]), np.abs(decider.d[1]))
-        reach = slope * self.half_length / 2
-        tent_pos = (np.minimum(low_value, mid_value) > reach) & (
-            np.minimum(mid_value, high_value) > reach
-        )
-        tent_neg = (np.maximum(low_value, mid_value) < -reach) & (
-            np.maximum(mid_value, high_value) < -reach
-        )
-        forced = ~decided & ((monotone & (nonnegative | nonpositive)) | tent_pos | tent_neg)
-        positive = np.where(decided, decider.lo >= 0, nonnegative | tent_pos)
-        self.failed = self.failed | (~decided & ~forced)
-        sign = Taylor.constant(np.where(positive, 1.0, -1.0))
-        return choose(sign, keep, other)
-
-    @staticmethod
-    def _terms(terms, tightest):
-        """The non-constant terms and the tightest finite constant (absent limits dropped):
-        two equal constant limits would make a switching function that is 0 on a range."""
-        constants = [float(t) for t in terms if _scalar(t) and np.isfinite(t)]
-        others = [t for t in terms if not _scalar(t)]
-        return ([tightest(constants)] if constants else []) + others
-
-    def upper(self, *terms):
-        terms = self._terms(terms, min)
-        out = terms[0]
-        for t in terms[1:]:
-            if _scalar(t) and _scalar(out):
-                out = min(out, t)
-                continue
-            self.deciders.append(t - out)  # >= 0: the running minimum stays
-            picked = self._pick(self.deciders[-1], out, t)
-            if picked is None or self.signs is None:
-                out = np.minimum(out, t)
-            else:  # min(a, b) lies in [min(a_lo, b_lo), min(a_hi, b_hi)] whatever the branch
-                a, b = (y if isinstance(y, Taylor) else Taylor.constant(y) for y in (out, t))
-                out = picked.within(np.minimum(a.lo, b.lo), np.minimum(a.hi, b.hi))
-        return out
-
-    def lower(self, *terms):
-        terms = self._terms(terms, max)
-        out = terms[0]
-        for t in terms[1:]:
-            if _scalar(t) and _scalar(out):
-                out = max(out, t)
-                continue
-            self.deciders.append(out - t)  # >= 0: the running maximum stays
-            picked = self._pick(self.deciders[-1], out, t)
-            if picked is None or self.signs is None:
-                out = np.maximum(out, t)
-            else:
-                a, b = (y if isinstance(y, Taylor) else Taylor.constant(y) for y in (out, t))
-                out = picked.within(np.maximum(a.lo, b.lo), np.maximum(a.hi, b.hi))
-        return out
-
-
-def torque_interval(vehicle, demand, engine_on: bool, standstill=0.0, branches=None):
-    """Exact torque interval at each ratio: ``(low, high, switching functions)``.
-
-    Engine on: the engine torque; off: the EM torque. Works on arrays and on
-    :class:`~hevopt.comparisons.lower_bound_interval.Taylor` enclosures.
-    ``standstill`` (1 where the output shaft stands still) keeps the EM's power
-    limit ``P / omega`` finite where ``omega = 0`` (it does not bind there).
-    """
-    engine, em = vehicle.engine, vehicle.em
-    omega = demand.input_speed_radps
-    t_in = demand.input_torque_Nm
-    branches = branches or _Branches()
-    power_limit = em.peak_power_W / (omega + standstill)
-    em_low, em_high = _table_range(em.loss_map, 1)
-    tm_hi = branches.upper(em.peak_torque_Nm, power_limit, em_high)
-    tm_lo = branches.lower(-em.peak_torque_Nm, -power_limit, em_low)
-    if engine_on:
-        fuel_low, fuel_high = _table_range(engine.fuel_map, 1)
-        t_max = branches.upper(engine.max_torque_Nm(omega), fuel_high)
-        low = branches.lower(max(0.0, fuel_low), t_in - tm_hi)
-        high = branches.upper(t_max, t_in - tm_lo)
-    else:
-        low = branches.lower(t_in, tm_lo)
-        high = tm_hi
-    return low, high, branches.deciders
-
-
-_torque_interval = torque_interval  # the name the tests used
-
-
-def _standstill(vehicle, v, a):
-    omega_out = np.asarray(input_shaft_demand(vehicle, v, a, 1.0).output_speed_radps, float)
-    return omega_out, np.where(omega_out > 0, 0.0, 1.0)
-
-
-def _kinks(vehicle, v, a, ends, engine_on: bool, iterations: int = 31):
-    """Two break points per ratio cell at the switches of the torque interval.
-
-    The switches are located by bisection on every switching function; cells
-    with fewer than two are completed by even splits. Where they fall decides
-    only the tightness: the cell bounds check every piece (module docstring).
-    """
-    left, right = ends[:, :-1], ends[:, 1:]
-    _, still = _standstill(vehicle, v, a)
-
-    def functions(ratio):
-        demand = input_shaft_demand(vehicle, v, a, ratio)
-        found = torque_interval(vehicle, demand, engine_on, still)[2]
-        return [np.broadcast_to(np.asarray(f, float), ratio.shape) for f in found]
-
-    f_left = np.stack(functions(left))  # (J, n, m)
-    f_right = np.stack(functions(right))
-    change = (np.sign(f_left) * np.sign(f_right) < 0) & (right > left)
-    lo = np.broadcast_to(left, f_left.shape).copy()
-    hi = np.broadcast_to(right, f_left.shape).copy()
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        own = np.stack([functions(mid[j])[j] for j in range(len(mid))])
-        same = np.sign(own) == np.sign(f_left)
-        lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
-    roots = np.where(change, 0.5 * (lo + hi), np.nan)
-    roots = np.sort(roots, axis=0)  # NaN last
-    n_breaks = SEGMENTS - 1
-    chosen = roots[:n_breaks] if len(roots) >= n_breaks else roots
-    points = [left, *list(chosen), right]
-    points = np.sort(np.stack(points), axis=0)  # NaN (missing roots) last
-    # complete each cell to n_breaks breaks by halving its widest piece
-    have = np.isfinite(points).sum(axis=0) - 2
-    for _ in range(n_breaks):
-        finite = np.where(np.isfinite(points), points, right[None])
-        finite = np.sort(finite, axis=0)
-        gaps = np.diff(finite, axis=0)
-        widest = np.argmax(gaps, axis=0)
-        mid = 0.5 * (
-            np.take_along_axis(finite, widest[None], 0)[0]
-            + np.take_along_axis(finite, widest[None] + 1, 0)[0]
-        )
-        slot = np.isnan(points).argmax(axis=0)
-        need = have < n_breaks
-        idx = np.where(need, slot, 0)
-        cur = np.take_along_axis(points, idx[None], 0)[0]
-        np.put_along_axis(points, idx[None], np.where(need, mid, cur)[None], 0)
-        points = np.sort(points, axis=0)
-        have = have + need
-    return np.moveaxis(points[1:-1], 0, -1)
-
-
-def _mode_ratio_range(problem, v, a, engine_on):
-    """Admissible ratio interval of the mode per stage (exact: ``omega_in`` is linear in i)."""
-    vehicle = problem.vehicle
-    cvt = vehicle.cvt
-    omega_out, still = _standstill(vehicle, v, a)
-    low_speed, high_speed = speed_range(vehicle, engine_on)
-    moving = omega_out > 0
-    safe = np.where(moving, omega_out, 1.0)
-    lo_ratio = np.where(moving, np.maximum(cvt.ratio_min, low_speed / safe), cvt.ratio_min)
-    hi_ratio = np.where(moving, np.minimum(cvt.ratio_max, high_speed / safe), cvt.ratio_max)
-    standing_ok = (low_speed <= 0.0) & (0.0 <= high_speed)
-    hi_ratio = np.where(moving | standing_ok, hi_ratio, -np.inf)
-    return lo_ratio, hi_ratio, still
 
 
 def _between(x, a, b):
