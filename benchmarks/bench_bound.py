@@ -7,15 +7,18 @@ For each cycle and weight set it computes the certified lower bound
 (``hevopt.ocp.hev.solve(problem, relaxation="smooth+polish", warm_start=dp)``),
 takes the best upper bound UB as the lowest replayed J of a feasible answer,
 and prints the certified gap ``(UB - LB) / UB`` and the times of LB and DP.
-Targets: gap <= 0.5 % with alpha = beta = 0 and <= 2 % with the default
-weights on every cycle; LB time <= exact-DP time at the default grid. Run::
+Targets (issue 23): gap <= 0.3 % with alpha = beta = 0 and <= 1 % with the
+default weights on every cycle, and on the Prius maps at the default weights
+on UDDS (issue 24); LB time <= exact-DP time at the default grid. Run::
 
     python benchmarks/bench_bound.py [--cycles udds hwfet nedc wltc] [--weights both]
+        [--vehicle tests/data/advisor_prius/prius.toml]
         [--json out.json] [--reference earlier.json]
 
 ``--reference`` takes the DP and NLP figures of an earlier run (the expensive
-part) and recomputes only the bound. Every LB is also checked against every
-feasible J (a violation is an error).
+part) and recomputes only the bound; ``--retime-dp`` then solves the exact DP
+again for its time, so both times are measured under the same load. Every LB
+is also checked against every feasible J (a violation is an error).
 """
 
 from __future__ import annotations
@@ -32,10 +35,11 @@ from hevopt import cycles
 from hevopt.comparisons.lower_bound import lower_bound
 from hevopt.dp.hev import solve as dp_solve
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
+from hevopt.model.vehicle_io import load_vehicle
 from hevopt.ocp.hev import solve as nlp_solve
 
 WEIGHTS = {"fuel": (0.0, 0.0), "default": (DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2)}
-TARGETS = {"fuel": 0.005, "default": 0.02}
+TARGETS = {"fuel": 0.003, "default": 0.01}
 
 
 def _upper_bounds(problem: EMSProblem) -> dict:
@@ -54,21 +58,35 @@ def _upper_bounds(problem: EMSProblem) -> dict:
     }
 
 
-def run(cycle_name: str, weights: str, duration_s: float | None, reference: dict | None) -> dict:
+def run(
+    cycle_name: str,
+    weights: str,
+    duration_s: float | None,
+    reference: dict | None,
+    vehicle=None,
+    retime_dp: bool = False,
+) -> dict:
     cycle = cycles.load(cycle_name)
     if duration_s:
         cycle = cycle.head(duration_s)
     alpha, beta = WEIGHTS[weights]
-    problem = EMSProblem(cycle, alpha_g=alpha, beta_g_s2=beta)
+    extra = {} if vehicle is None else {"vehicle": vehicle}
+    problem = EMSProblem(cycle, alpha_g=alpha, beta_g_s2=beta, **extra)
     t0 = time.perf_counter()
     bound = lower_bound(problem)
     t_lb = time.perf_counter() - t0
     ubs = reference if reference is not None else _upper_bounds(problem)
+    if reference is not None and retime_dp:
+        # the DP again, for its time beside the bound's on the same machine and load
+        t0 = time.perf_counter()
+        dp_solve(problem, "exact", progress=False)
+        ubs = {**ubs, "dp_s": time.perf_counter() - t0}
     feasible = {name: ubs[f"{name}_g"] for name in ("dp", "nlp") if math.isfinite(ubs[f"{name}_g"])}
     ub = min(feasible.values()) if feasible else math.nan
     below = [name for name, j in feasible.items() if j < bound.value_g]
     return {
         "cycle": cycle_name,
+        "vehicle": problem.vehicle.name,
         "weights": weights,
         "alpha_g": alpha,
         "beta_g_s2": beta,
@@ -95,6 +113,14 @@ def main(argv=None) -> int:
     parser.add_argument("--cycles", nargs="+", default=["udds", "hwfet", "nedc", "wltc"])
     parser.add_argument("--weights", choices=["fuel", "default", "both"], default="both")
     parser.add_argument("--duration", type=float, default=None, help="first S seconds only")
+    parser.add_argument(
+        "--vehicle", default=None, help="vehicle TOML file (default: the default vehicle)"
+    )
+    parser.add_argument(
+        "--retime-dp",
+        action="store_true",
+        help="with --reference: solve the exact DP again for its time (not its cost)",
+    )
     parser.add_argument("--json", default=None, help="write the rows to this file")
     parser.add_argument(
         "--reference",
@@ -107,13 +133,21 @@ def main(argv=None) -> int:
         args,
         cycle_names=args.cycles,
         outputs=[("--json", args.json)],
-        inputs=[("--reference", args.reference)],
+        inputs=[("--reference", args.reference), ("--vehicle", args.vehicle)],
     )
+    vehicle = None
+    if args.vehicle:
+        try:
+            vehicle = load_vehicle(args.vehicle)
+        except ValueError as error:
+            parser.error(f"--vehicle {args.vehicle}: {error}")
     reference = {}
     if args.reference:
         try:
             with open(args.reference) as f:
-                reference = {(r["cycle"], r["weights"]): r for r in json.load(f)}
+                reference = {
+                    (r.get("vehicle", "default"), r["cycle"], r["weights"]): r for r in json.load(f)
+                }
         except (ValueError, KeyError, TypeError) as error:
             parser.error(
                 f"--reference {args.reference}: not a --json file of this script ({error})"
@@ -127,7 +161,10 @@ def main(argv=None) -> int:
     rows, failed = [], False
     for name in args.cycles:
         for w in weights:
-            row = run(name, w, args.duration, reference.get((name, w)))
+            label = "default" if vehicle is None else vehicle.name
+            row = run(
+                name, w, args.duration, reference.get((label, name, w)), vehicle, args.retime_dp
+            )
             rows.append(row)
             ok = row["gap_rel"] <= row["target_rel"] and not row["below_lb"]
             failed |= bool(row["below_lb"])
