@@ -43,8 +43,8 @@ from typing import Any
 from hevopt.comparisons import checks as ck
 from hevopt.comparisons.lower_bound import LowerBound, lower_bound
 from hevopt.comparisons.replay import replay
-from hevopt.comparisons.sweep_exec import terminate_pool, worker_pool
 from hevopt.comparisons.tables import format_table, solution_record, write_timeseries
+from hevopt.comparisons.workers import terminate_pool, worker_pool
 from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import HEVGrid
 from hevopt.jsonio import to_jsonable, write_json

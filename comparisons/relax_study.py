@@ -24,11 +24,10 @@ J; ``gap_to_dp_rel = (J - J_DP) / J_DP`` (negative: better than the gridded DP);
 most; both gaps are left empty for an infeasible row); ``engine_events`` and
 ``ratio_rate_ms`` (the mean squared ratio rate, 1/s^2, the drivability figures of
 the replay); ``iterations`` (Ipopt, all solves); ``time_s`` (wall time of the
-solve and replay). A relaxation that raises
-becomes a row with ``status="failed"`` and the exception in ``message``.
+solve and replay). A relaxation that raises: a ``"failed"`` row, the error in ``message``.
 
 The cases, the DP and the bound run in ``jobs`` worker processes
-(:func:`hevopt.comparisons.sweep_exec.worker_pool`); the DP-started cases are
+(:func:`hevopt.comparisons.workers.worker_pool`); the DP-started cases are
 queued first as soon as the DP has finished. :meth:`RelaxStudy.write` writes
 ``relax.csv``, ``relax.json`` and ``relax.png``.
 """
@@ -48,8 +47,8 @@ from hevopt.comparisons import checks as ck
 from hevopt.comparisons.compare import GRIDS, default_jobs, formulation_for, solve_bound
 from hevopt.comparisons.lower_bound import LowerBound
 from hevopt.comparisons.replay import replay
-from hevopt.comparisons.sweep_exec import terminate_pool, worker_pool
 from hevopt.comparisons.tables import solution_record
+from hevopt.comparisons.workers import terminate_pool, worker_pool
 from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import HEVGrid
 from hevopt.jsonio import to_jsonable, write_json, write_text

@@ -89,20 +89,8 @@ def replay(problem: EMSProblem, solution: Solution, *, label: str | None = None)
     ValueError
         When the solution has no usable controls or a different number of stages.
     """
-    n = problem.cycle.n_stages
+    _check_controls(problem, solution)
     stages = solution.stages
-    if "ratio" not in stages or not (
-        "split" in stages or ("engine_torque_Nm" in stages and "em_torque_Nm" in stages)
-    ):
-        raise ValueError(
-            f"replay: the {solution.solver} solution has no controls to replay "
-            f"(status {solution.status!r}: {solution.message})"
-        )
-    if np.asarray(stages["ratio"]).size != n:
-        raise ValueError(
-            f"replay: the {solution.solver} solution has {np.asarray(stages['ratio']).size} "
-            f"stages, the cycle {problem.cycle.name!r} has {n}"
-        )
     label = solution.solver if label is None else label
     if "engine_torque_Nm" in stages and "em_torque_Nm" in stages:
         result = evaluate(
@@ -117,6 +105,29 @@ def replay(problem: EMSProblem, solution: Solution, *, label: str | None = None)
         result = evaluate(
             problem, stages["ratio"], split=stages["split"], solver=solution.solver, label=label
         )
+    return _with_solver_record(result, solution, label)
+
+
+def _check_controls(problem: EMSProblem, solution: Solution) -> None:
+    """Refuse a solution without controls, or with another number of stages."""
+    n = problem.cycle.n_stages
+    stages = solution.stages
+    if "ratio" not in stages or not (
+        "split" in stages or ("engine_torque_Nm" in stages and "em_torque_Nm" in stages)
+    ):
+        raise ValueError(
+            f"replay: the {solution.solver} solution has no controls to replay "
+            f"(status {solution.status!r}: {solution.message})"
+        )
+    if np.asarray(stages["ratio"]).size != n:
+        raise ValueError(
+            f"replay: the {solution.solver} solution has {np.asarray(stages['ratio']).size} "
+            f"stages, the cycle {problem.cycle.name!r} has {n}"
+        )
+
+
+def _with_solver_record(result: Solution, solution: Solution, label: str) -> Solution:
+    """The model's verdict ``result`` with what the solver reported about ``solution``."""
     feasible = result.success
     extra = {
         k: v
@@ -175,6 +186,24 @@ def read_controls_csv(path: str | Path, n_stages: int | None = None) -> dict[str
         or a row count different from ``n_stages``.
     """
     path = Path(path)
+    rows = _csv_rows(path)
+    header_line, header = rows[0]
+    names = [c.strip() for c in header]
+    lower = {n.lower(): j for j, n in enumerate(names)}
+    wanted = _control_columns(path, header_line, names, lower)
+    body = rows[1:]
+    if n_stages is not None and len(body) != n_stages:
+        raise ControlsFileError(
+            f"{path}: {len(body)} data rows, but the cycle has {n_stages} stages "
+            "(one row per stage: number of samples - 1)"
+        )
+    if not body:
+        raise ControlsFileError(f"{path}: no data rows after the header")
+    return {column: _column_values(path, body, lower[column.lower()], names) for column in wanted}
+
+
+def _csv_rows(path: Path) -> list[tuple[int, list[str]]]:
+    """The (line number, cells) of every row but comments and blank lines."""
     if not path.is_file():
         raise FileNotFoundError(f"controls file not found: {path}")
     try:
@@ -192,56 +221,49 @@ def read_controls_csv(path: str | Path, n_stages: int | None = None) -> dict[str
         raise ControlsFileError(
             f"{path}: empty file (expected a header line and one row per stage)"
         )
-    header_line, header = rows[0]
-    names = [c.strip() for c in header]
-    lower = {n.lower(): j for j, n in enumerate(names)}
+    return rows
+
+
+def _control_columns(path: Path, header_line: int, names: list[str], lower: dict) -> tuple:
+    """The columns to read: the torques, the split, or both; refused when neither is there."""
     has_torques = all(c.lower() in lower for c in TORQUE_COLUMNS)
     has_split = all(c.lower() in lower for c in SPLIT_COLUMNS)
     if has_torques or has_split:
-        wanted = tuple(
+        return tuple(
             dict.fromkeys(
                 (TORQUE_COLUMNS if has_torques else ()) + (SPLIT_COLUMNS if has_split else ())
             )
         )
-    else:
-        missing_split = [c for c in SPLIT_COLUMNS if c.lower() not in lower]
-        missing_torque = [c for c in TORQUE_COLUMNS if c.lower() not in lower]
-        raise ControlsFileError(
-            f"{path}: line {header_line} (header): need the columns "
-            f"{','.join(SPLIT_COLUMNS)} or {','.join(TORQUE_COLUMNS)}; found "
-            f"{','.join(names) or 'none'} (missing {','.join(missing_split)} for the first, "
-            f"{','.join(missing_torque)} for the second)"
-        )
-    body = rows[1:]
-    if n_stages is not None and len(body) != n_stages:
-        raise ControlsFileError(
-            f"{path}: {len(body)} data rows, but the cycle has {n_stages} stages "
-            "(one row per stage: number of samples - 1)"
-        )
-    if not body:
-        raise ControlsFileError(f"{path}: no data rows after the header")
-    out = {}
-    for column in wanted:
-        j = lower[column.lower()]
-        values = np.empty(len(body))
-        for i, (line, row) in enumerate(body):
-            cell = row[j].strip() if j < len(row) else ""
-            try:
-                value = float(cell)
-            except ValueError:
-                shown = repr(cell) if cell else "an empty cell"
-                raise ControlsFileError(
-                    f"{path}: line {line} (data row {i + 1}), column {names[j]!r}: "
-                    f"{shown} is not a number"
-                ) from None
-            if not math.isfinite(value):
-                raise ControlsFileError(
-                    f"{path}: line {line} (data row {i + 1}), column {names[j]!r}: "
-                    f"{cell!r} is not finite"
-                )
-            values[i] = value
-        out[column] = values
-    return out
+    missing_split = [c for c in SPLIT_COLUMNS if c.lower() not in lower]
+    missing_torque = [c for c in TORQUE_COLUMNS if c.lower() not in lower]
+    raise ControlsFileError(
+        f"{path}: line {header_line} (header): need the columns "
+        f"{','.join(SPLIT_COLUMNS)} or {','.join(TORQUE_COLUMNS)}; found "
+        f"{','.join(names) or 'none'} (missing {','.join(missing_split)} for the first, "
+        f"{','.join(missing_torque)} for the second)"
+    )
+
+
+def _column_values(path: Path, body: list, j: int, names: list[str]) -> np.ndarray:
+    """Column ``j`` of the data rows as finite floats; the first bad cell is named."""
+    values = np.empty(len(body))
+    for i, (line, row) in enumerate(body):
+        cell = row[j].strip() if j < len(row) else ""
+        try:
+            value = float(cell)
+        except ValueError:
+            shown = repr(cell) if cell else "an empty cell"
+            raise ControlsFileError(
+                f"{path}: line {line} (data row {i + 1}), column {names[j]!r}: "
+                f"{shown} is not a number"
+            ) from None
+        if not math.isfinite(value):
+            raise ControlsFileError(
+                f"{path}: line {line} (data row {i + 1}), column {names[j]!r}: "
+                f"{cell!r} is not finite"
+            )
+        values[i] = value
+    return values
 
 
 def replay_csv(problem: EMSProblem, path: str | Path, *, solver: str = "replay") -> Solution:

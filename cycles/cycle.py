@@ -100,19 +100,7 @@ def validate_samples(
         strictly increasing, or
         (with ``require_uniform``) the step is not uniform.
     """
-    try:
-        time = np.array(time_s, dtype=float)
-        speed = np.array(speed_mps, dtype=float)
-    except (TypeError, ValueError) as error:
-        raise CycleError(f"{label}: time and speed must be numeric arrays ({error})") from None
-    if time.ndim != 1 or speed.ndim != 1:
-        raise CycleError(
-            f"{label}: time and speed must be 1-D, got shapes {time.shape} and {speed.shape}"
-        )
-    if time.size != speed.size:
-        raise CycleError(f"{label}: time has {time.size} samples but speed has {speed.size}")
-    if time.size < 2:
-        raise CycleError(f"{label}: a cycle needs at least 2 samples, got {time.size}")
+    time, speed = _sample_arrays(time_s, speed_mps, label)
     for what, values in (("time", time), ("speed", speed)):
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
@@ -120,19 +108,7 @@ def validate_samples(
             raise CycleError(
                 f"{label}: {locate(i)}: {what} is {float(values[i])!r} (must be finite)"
             )
-    negative = np.flatnonzero(speed < 0.0)
-    if negative.size:
-        i = int(negative[0])
-        raise CycleError(f"{label}: {locate(i)}: negative speed {float(speed[i])!r} {speed_unit}")
-    # compared in the given unit: converting 1e308 m/s to km/h would overflow
-    limit = MAX_SPEED_KMH if speed_unit == "km/h" else MAX_SPEED_KMH / KMH_PER_MPS
-    fast = np.flatnonzero(speed > limit)
-    if fast.size:
-        i = int(fast[0])
-        raise CycleError(
-            f"{label}: {locate(i)}: speed {float(speed[i]):.6g} {speed_unit} is above "
-            f"{MAX_SPEED_KMH:g} km/h, faster than any road vehicle (check the unit)"
-        )
+    _check_speed_range(speed, label, locate, speed_unit)
     step = np.diff(time)
     not_increasing = np.flatnonzero(step <= 0.0)
     if not_increasing.size:
@@ -150,6 +126,41 @@ def validate_samples(
                 f"{float(step[0])!r} s (non-uniform time grid; give dt_s to resample)"
             )
     return time, speed
+
+
+def _sample_arrays(time_s: Any, speed_mps: Any, label: str) -> tuple[np.ndarray, np.ndarray]:
+    """Float copies of the two series: numeric, 1-D, of one length, at least 2 samples."""
+    try:
+        time = np.array(time_s, dtype=float)
+        speed = np.array(speed_mps, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise CycleError(f"{label}: time and speed must be numeric arrays ({error})") from None
+    if time.ndim != 1 or speed.ndim != 1:
+        raise CycleError(
+            f"{label}: time and speed must be 1-D, got shapes {time.shape} and {speed.shape}"
+        )
+    if time.size != speed.size:
+        raise CycleError(f"{label}: time has {time.size} samples but speed has {speed.size}")
+    if time.size < 2:
+        raise CycleError(f"{label}: a cycle needs at least 2 samples, got {time.size}")
+    return time, speed
+
+
+def _check_speed_range(speed: np.ndarray, label: str, locate, speed_unit: str) -> None:
+    """Refuse a negative speed, or one above :data:`MAX_SPEED_KMH`."""
+    negative = np.flatnonzero(speed < 0.0)
+    if negative.size:
+        i = int(negative[0])
+        raise CycleError(f"{label}: {locate(i)}: negative speed {float(speed[i])!r} {speed_unit}")
+    # compared in the given unit: converting 1e308 m/s to km/h would overflow
+    limit = MAX_SPEED_KMH if speed_unit == "km/h" else MAX_SPEED_KMH / KMH_PER_MPS
+    fast = np.flatnonzero(speed > limit)
+    if fast.size:
+        i = int(fast[0])
+        raise CycleError(
+            f"{label}: {locate(i)}: speed {float(speed[i]):.6g} {speed_unit} is above "
+            f"{MAX_SPEED_KMH:g} km/h, faster than any road vehicle (check the unit)"
+        )
 
 
 def uniform_grid(

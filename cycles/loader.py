@@ -203,6 +203,39 @@ def read_csv(
     """
     label = os.fspath(path)
     file = Path(path)
+    rows = _file_rows(file, label)
+    header_line, header = rows[0]
+    columns = [_normalise(c) for c in header]
+    time_index = _find_column(columns, TIME_COLUMNS, label, header_line, header, "time")
+    speed_columns = SPEED_MPS_COLUMNS + SPEED_KMH_COLUMNS
+    speed_index = _find_column(columns, speed_columns, label, header_line, header, "speed")
+    in_kmh = columns[speed_index] in SPEED_KMH_COLUMNS
+    grade_index = next((i for i, c in enumerate(columns) if c in GRADE_COLUMNS), None)
+    lines, times, speeds = _samples(rows, label, (time_index, speed_index), grade_index)
+
+    if len(times) < 2:
+        last = f"line {lines[0]}" if lines else f"line {header_line} (header only)"
+        raise CycleError(f"{label}: {last}: a cycle needs at least 2 data rows, found {len(times)}")
+
+    def locate(i: int) -> str:
+        return f"line {lines[i]} (data row {i + 1})"
+
+    time, speed = validate_samples(
+        times,
+        speeds,
+        label,
+        locate=locate,
+        require_uniform=dt_s is None,
+        speed_unit="km/h" if in_kmh else "m/s",
+    )
+    if in_kmh:
+        speed = speed / KMH_PER_MPS
+    source = str(file.resolve())
+    return from_arrays(time, speed, name or file.stem, source=source, dt_s=dt_s, end=end)
+
+
+def _file_rows(file: Path, label: str) -> list:
+    """The (line number, fields) of the file's rows; refused when missing, unreadable or empty."""
     if not file.is_file():
         what = "is a directory, not a file" if file.is_dir() else "file not found"
         raise CycleError(f"{label}: {what}")
@@ -213,19 +246,17 @@ def read_csv(
         raise CycleError(f"{label}: not a UTF-8 text file ({error.reason})") from None
     except csv.Error as error:
         raise CycleError(f"{label}: malformed CSV ({error})") from None
-
     if not rows:
         raise CycleError(
             f"{label}: line 1: empty file (expected a header such as 'time_s,speed_mps')"
         )
-    header_line, header = rows[0]
-    columns = [_normalise(c) for c in header]
-    time_index = _find_column(columns, TIME_COLUMNS, label, header_line, header, "time")
-    speed_columns = SPEED_MPS_COLUMNS + SPEED_KMH_COLUMNS
-    speed_index = _find_column(columns, speed_columns, label, header_line, header, "speed")
-    in_kmh = columns[speed_index] in SPEED_KMH_COLUMNS
-    grade_index = next((i for i, c in enumerate(columns) if c in GRADE_COLUMNS), None)
+    return rows
 
+
+def _samples(rows: list, label: str, indices: tuple[int, int], grade_index: int | None):
+    """Line numbers, times and speeds of the data rows (each field a number)."""
+    header = rows[0][1]
+    time_index, speed_index = indices
     lines: list[int] = []
     times: list[float] = []
     speeds: list[float] = []
@@ -249,26 +280,7 @@ def read_csv(
         lines.append(line)
         times.append(values[0])
         speeds.append(values[1])
-
-    if len(times) < 2:
-        last = f"line {lines[0]}" if lines else f"line {header_line} (header only)"
-        raise CycleError(f"{label}: {last}: a cycle needs at least 2 data rows, found {len(times)}")
-
-    def locate(i: int) -> str:
-        return f"line {lines[i]} (data row {i + 1})"
-
-    time, speed = validate_samples(
-        times,
-        speeds,
-        label,
-        locate=locate,
-        require_uniform=dt_s is None,
-        speed_unit="km/h" if in_kmh else "m/s",
-    )
-    if in_kmh:
-        speed = speed / KMH_PER_MPS
-    source = str(file.resolve())
-    return from_arrays(time, speed, name or file.stem, source=source, dt_s=dt_s, end=end)
+    return lines, times, speeds
 
 
 def _rows(stream):

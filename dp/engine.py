@@ -167,8 +167,8 @@ from hevopt.dp.options import (
 )
 from hevopt.dp.result import feasible_set_summary
 from hevopt.problem import Problem
+from hevopt.problem_checks import check_dp_options, check_problem
 from hevopt.solution import Solution
-from hevopt.validation import check_dp_options, check_problem
 
 
 def solve(problem: Problem, options: DPOptions | None = None, **overrides: Any) -> Solution:

@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: MIT
-"""Replay: run any control trajectory through the exact numpy model.
+"""Evaluation of any control trajectory through the exact numpy model.
 
 Every answer (DP, NLP, a user's CSV) is judged here and only here: true fuel,
 engine events, ratio-rate criterion, the multi-criteria cost J
@@ -110,8 +110,94 @@ def evaluate(
         previous ratio of every stage.
     """
     start = time.perf_counter()
-    cycle, vehicle = problem.cycle, problem.vehicle
-    n = cycle.n_stages
+    cycle, dt = problem.cycle, problem.cycle.dt_s
+    ratio, demand, engine_torque_Nm, em_torque_Nm = _controls(
+        problem, ratio, split, engine_torque_Nm, em_torque_Nm
+    )
+    engine_on = rules.engine_on(engine_torque_Nm)
+    soc, result = _soc_trajectory(problem, demand, engine_torque_Nm, em_torque_Nm, engine_on)
+    fuel_rate = _per_stage(result, "fuel_rate_gps", cycle.n_stages)
+    drv = drivability_metrics(problem, engine_on, ratio)
+    jerk = driveline.stage_jerk(
+        problem.vehicle, cycle.stage_mean_speed_mps, ratio, problem.ratio_previous, dt
+    )
+    per_stage = (drv["events_per_stage"], drv["ratio_rate_per_stage"])
+    parts = cost_parts(problem, fuel_rate * dt, *per_stage)
+    cost = sum(parts.values())
+    violations = violation_records(problem, result, demand, ratio, engine_torque_Nm)
+    soc_error = float(soc[-1] - problem.soc_target)
+    terminal_ok = rules.terminal_soc_holds(soc_error, problem.soc_tolerance)
+    metrics = _metrics(problem, parts, drv, soc, violations=violations, terminal_ok=terminal_ok)
+    limit = _report_limit(problem, jerk_limit_mps3)
+    metrics.update(driveline.jerk_metrics(jerk["jerk_mps3"], dt, limit))
+    message = _message(problem, violations, terminal_ok, soc_error)
+    controls = (ratio, engine_on, engine_torque_Nm, em_torque_Nm)
+    stages = _stages(result, demand, drv, jerk, controls, fuel_rate)
+    stages["speed_mps"] = cycle.stage_mean_speed_mps
+    ok = bool(terminal_ok and not violations)
+    return Solution(
+        solver=solver,
+        success=ok,
+        status="solved" if ok else "infeasible",
+        message=(label + ": " if label else "") + message,
+        cost=cost,
+        cost_parts=parts,
+        time_s=cycle.time_s.copy(),
+        nodes={"soc": soc, "fuel_g": np.concatenate([[0.0], np.cumsum(fuel_rate * dt)])},
+        stages=stages,
+        metrics=metrics,
+        diagnostics={"violations": violations},
+        timings_s={"replay": time.perf_counter() - start},
+        settings={"problem": problem.describe()},
+    )
+
+
+def _stages(result, demand, drv, jerk, controls, fuel_rate_gps) -> dict:
+    """The per-stage series of a solution (``controls``: ratio, engine on, the two torques)."""
+    ratio, engine_on, engine_torque_Nm, em_torque_Nm = controls
+    n = np.size(ratio)
+    return {
+        "split": _split_of(demand, em_torque_Nm, engine_on),
+        "ratio": ratio,
+        "engine_on": engine_on,
+        "engine_torque_Nm": engine_torque_Nm,
+        "em_torque_Nm": em_torque_Nm,
+        "input_speed_radps": demand.input_speed_radps,
+        "input_torque_Nm": demand.input_torque_Nm,
+        "fuel_rate_gps": fuel_rate_gps,
+        **{
+            name: _per_stage(result, name, n)
+            for name in ("battery_power_W", "battery_current_A", "friction_brake_torque_Nm")
+        },
+        "ratio_rate_per_s": drv["ratio_rate_per_stage"],
+        "accel_disturbance_mps2": jerk["accel_disturbance_mps2"],
+        "jerk_mps3": jerk["jerk_mps3"],
+    }
+
+
+def _metrics(problem: EMSProblem, parts, drv, soc, *, violations, terminal_ok) -> dict:
+    """The figures every solution reports, but the jerk figures."""
+    soc_error = float(soc[-1] - problem.soc_target)
+    return {
+        **_fuel_metrics(problem, parts["fuel_g"], soc_error),
+        "engine_events": drv["engine_events"],
+        "ratio_rate_ms": drv["ratio_rate_ms"],
+        "ratio_rate_max": drv["ratio_rate_max"],
+        "soc_final": float(soc[-1]),
+        "soc_error": soc_error,
+        "soc_min": float(soc.min()),
+        "soc_max": float(soc.max()),
+        "cost": sum(parts.values()),
+        "violated_margins": len(violations),
+        "feasible": not violations,
+        "terminal_ok": bool(terminal_ok),
+        "soc_tolerance": float(problem.soc_tolerance),
+    }
+
+
+def _controls(problem: EMSProblem, ratio, split, engine_torque_Nm, em_torque_Nm):
+    """The checked series, the shaft demand and the two torques of every stage."""
+    n = problem.cycle.n_stages
     ratio = _series("ratio", ratio, n)
     if split is not None:
         split = _series("split", split, n)
@@ -120,16 +206,20 @@ def evaluate(
         em_torque_Nm = _series("em_torque_Nm", em_torque_Nm, n)
     else:
         raise ValueError("evaluate: give split, or engine_torque_Nm and em_torque_Nm")
-
-    v, dt = cycle.stage_mean_speed_mps, cycle.dt_s
     demand = trajectory_demand(problem, ratio)
     if split is not None:
         engine_torque_Nm, em_torque_Nm = split_torques(demand, split)
-    engine_on = rules.engine_on(engine_torque_Nm)
+    return ratio, demand, engine_torque_Nm, em_torque_Nm
 
-    # battery power does not depend on SOC: evaluate it once, run the (sequential)
-    # SOC recursion through the model's battery step, then evaluate the whole
-    # trajectory vectorised at the SOC it actually had
+
+def _soc_trajectory(problem: EMSProblem, demand, engine_torque_Nm, em_torque_Nm, engine_on):
+    """The SOC of every node and the model's stage outputs at the SOC each stage had.
+
+    Battery power does not depend on SOC: evaluate it once, run the (sequential)
+    SOC recursion through the model's battery step, then evaluate the whole
+    trajectory vectorised at the SOC it actually had.
+    """
+    vehicle, dt, n = problem.vehicle, problem.cycle.dt_s, problem.cycle.n_stages
     probe = powertrain_stage(
         vehicle, demand, engine_torque_Nm, em_torque_Nm, problem.soc_initial, dt, engine_on
     )
@@ -142,18 +232,20 @@ def evaluate(
     result = powertrain_stage(
         vehicle, demand, engine_torque_Nm, em_torque_Nm, soc[:-1], dt, engine_on
     )
+    return soc, result
 
-    def series(attr):
-        return np.broadcast_to(np.asarray(getattr(result, attr), dtype=float), (n,)).copy()
 
-    fuel_rate = series("fuel_rate_gps")
-    drv = drivability_metrics(problem, engine_on, ratio)
-    jerk = driveline.stage_jerk(vehicle, v, ratio, problem.ratio_previous, dt)
-    parts = cost_parts(
-        problem, fuel_rate * dt, drv["events_per_stage"], drv["ratio_rate_per_stage"]
-    )
-    cost = sum(parts.values())
+def _per_stage(result, attr: str, n: int) -> np.ndarray:
+    return np.broadcast_to(np.asarray(getattr(result, attr), dtype=float), (n,)).copy()
 
+
+def violation_records(problem: EMSProblem, result, demand, ratio, engine_torque_Nm) -> dict:
+    """One record per violated margin: stages, first and worst stage, largest amount.
+
+    The model's margins (beyond :data:`VIOLATION_TOLERANCE`) and the problem's
+    hard drivability limits; ``first`` names the first stage and the rule in words.
+    """
+    n = problem.cycle.n_stages
     violations = {}
     limits = {
         name: np.where(margin >= -VIOLATION_TOLERANCE, 0.0, -margin)  # as the model's margins
@@ -169,19 +261,21 @@ def evaluate(
                 "worst_stage": int(bad[np.argmax(amount[bad])]),
                 "max_violation": float(amount.max()),
             }
-
     rule_stages = {
         "input_torque_Nm": demand.input_torque_Nm,
         "engine_torque_Nm": engine_torque_Nm,
-        "friction_brake_torque_Nm": series("friction_brake_torque_Nm"),
+        "friction_brake_torque_Nm": _per_stage(result, "friction_brake_torque_Nm", n),
     }
     for name, record in violations.items():  # the stage and the rule, in words
         record["first"] = admissible.describe(
             name, record["first_stage"], record["max_violation"], rule_stages
         )
-    soc_error = float(soc[-1] - problem.soc_target)
-    terminal_ok = rules.terminal_soc_holds(soc_error, problem.soc_tolerance)
-    battery = vehicle.battery
+    return violations
+
+
+def _fuel_metrics(problem: EMSProblem, fuel_g: float, soc_error: float) -> dict:
+    """Fuel, and fuel corrected for the terminal SOC error, in g and l/100 km."""
+    vehicle, battery = problem.vehicle, problem.vehicle.battery
     delta_energy_J = (
         soc_error
         * battery.capacity_Ah
@@ -189,14 +283,13 @@ def evaluate(
         * float(battery.open_circuit_voltage_V(problem.soc_target))
     )
     lhv = vehicle.engine.lower_heating_value_J_per_g
-    fuel_g = parts["fuel_g"]
     fuel_corrected = fuel_g - delta_energy_J / (lhv * EQUIVALENT_FUEL_EFFICIENCY)
-    distance = cycle.distance_km
+    distance = problem.cycle.distance_km
 
     def per_100km(grams):
         return grams / GASOLINE_DENSITY_G_PER_L / distance * 100.0 if distance > 0 else math.nan
 
-    metrics = {
+    return {
         "fuel_g": fuel_g,
         "fuel_l_per_100km": per_100km(fuel_g),
         "fuel_corrected_g": fuel_corrected,
@@ -205,71 +298,32 @@ def evaluate(
             f"equivalent-fuel correction of the terminal SOC error at "
             f"eta = {EQUIVALENT_FUEL_EFFICIENCY}"
         ),
-        "engine_events": drv["engine_events"],
-        "ratio_rate_ms": drv["ratio_rate_ms"],
-        "ratio_rate_max": drv["ratio_rate_max"],
-        "soc_final": float(soc[-1]),
-        "soc_error": soc_error,
-        "soc_min": float(soc.min()),
-        "soc_max": float(soc.max()),
-        "cost": cost,
-        "violated_margins": len(violations),
-        "feasible": not violations,
-        "terminal_ok": bool(terminal_ok),
-        "soc_tolerance": float(problem.soc_tolerance),
-        **driveline.jerk_metrics(jerk["jerk_mps3"], dt, _report_limit(problem, jerk_limit_mps3)),
     }
-    message = (
-        "all constraints met"
-        if not violations
-        else (
-            "violated: "
-            + ", ".join(
-                f"{k} at {v['stages']} stage(s) "
-                f"(first {v['first_stage']}, max {v['max_violation']:.3g})"
-                + (f" [{v['first']}]" if k in admissible.RULES else "")
-                for k, v in violations.items()
-            )
+
+
+def _message(problem: EMSProblem, violations: dict, terminal_ok, soc_error: float) -> str:
+    """What holds and what does not, in one line."""
+    if not violations:
+        message = "all constraints met"
+    else:
+        message = "violated: " + ", ".join(
+            f"{k} at {v['stages']} stage(s) "
+            f"(first {v['first_stage']}, max {v['max_violation']:.3g})"
+            + (f" [{v['first']}]" if k in admissible.RULES else "")
+            for k, v in violations.items()
         )
-    )
     if not terminal_ok:
         message += f"; terminal SOC error {soc_error:+.2e} exceeds {problem.soc_tolerance:g}"
-    stages = {
-        "split": np.where(
-            np.abs(demand.input_torque_Nm) > 1e-12,
-            em_torque_Nm
-            / np.where(np.abs(demand.input_torque_Nm) > 1e-12, demand.input_torque_Nm, 1),
-            np.where(engine_on > 0, 0.0, 1.0),
-        ),
-        "ratio": ratio,
-        "engine_on": engine_on,
-        "engine_torque_Nm": engine_torque_Nm,
-        "em_torque_Nm": em_torque_Nm,
-        "input_speed_radps": demand.input_speed_radps,
-        "input_torque_Nm": demand.input_torque_Nm,
-        "fuel_rate_gps": fuel_rate,
-        "battery_power_W": series("battery_power_W"),
-        "battery_current_A": series("battery_current_A"),
-        "friction_brake_torque_Nm": series("friction_brake_torque_Nm"),
-        "ratio_rate_per_s": drv["ratio_rate_per_stage"],
-        "accel_disturbance_mps2": jerk["accel_disturbance_mps2"],
-        "jerk_mps3": jerk["jerk_mps3"],
-        "speed_mps": v,
-    }
-    return Solution(
-        solver=solver,
-        success=bool(terminal_ok and not violations),
-        status="solved" if (terminal_ok and not violations) else "infeasible",
-        message=(label + ": " if label else "") + message,
-        cost=cost,
-        cost_parts=parts,
-        time_s=cycle.time_s.copy(),
-        nodes={"soc": soc, "fuel_g": np.concatenate([[0.0], np.cumsum(fuel_rate * dt)])},
-        stages=stages,
-        metrics=metrics,
-        diagnostics={"violations": violations},
-        timings_s={"replay": time.perf_counter() - start},
-        settings={"problem": problem.describe()},
+    return message
+
+
+def _split_of(demand: ShaftDemand, em_torque_Nm, engine_on) -> np.ndarray:
+    """The split factor the torques imply (1 when there is no demand and the engine is off)."""
+    torque = demand.input_torque_Nm
+    return np.where(
+        np.abs(torque) > 1e-12,
+        em_torque_Nm / np.where(np.abs(torque) > 1e-12, torque, 1),
+        np.where(engine_on > 0, 0.0, 1.0),
     )
 
 

@@ -306,16 +306,7 @@ def powertrain_stage(
     # T_e + T_m - T_in, written so that split_torques' traction balance gives exactly 0
     friction_brake = engine_torque_Nm - (demand.input_torque_Nm - em_torque_Nm)
 
-    margins = {
-        **engine.margins(omega, engine_torque_Nm),
-        **engine_table_margins(vehicle, omega, engine_torque_Nm),
-        **em.margins(omega, em_torque_Nm),
-        **em_table_margins(vehicle, omega, em_torque_Nm),
-        **cell.margins(battery),
-        "friction_brake": friction_brake,
-    }
-    if demand.ratio is not None:
-        margins.update(ratio_margins(vehicle, demand.ratio))
+    margins = _stage_margins(vehicle, demand, engine_torque_Nm, em_torque_Nm, cell, friction_brake)
     return StageResult(
         demand=demand,
         engine_torque_Nm=engine_torque_Nm,
@@ -336,6 +327,22 @@ def powertrain_stage(
         margins=margins,
         margin_kinds=margin_kinds(vehicle, margins),
     )
+
+
+def _stage_margins(vehicle: Vehicle, demand, engine_torque_Nm, em_torque_Nm, cell, friction_brake):
+    """Every margin of a stage (>= 0 holds): components, tables, battery, brake, ratio range."""
+    omega = demand.input_speed_radps
+    margins = {
+        **vehicle.engine.margins(omega, engine_torque_Nm),
+        **engine_table_margins(vehicle, omega, engine_torque_Nm),
+        **vehicle.em.margins(omega, em_torque_Nm),
+        **em_table_margins(vehicle, omega, em_torque_Nm),
+        **cell.margins(vehicle.battery),
+        "friction_brake": friction_brake,
+    }
+    if demand.ratio is not None:
+        margins.update(ratio_margins(vehicle, demand.ratio))
+    return margins
 
 
 def split_torques(demand: ShaftDemand, split):

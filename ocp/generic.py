@@ -66,8 +66,8 @@ from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
 from hevopt.ocp.layout import Layout
 from hevopt.ocp.stages import mapped_stages, unrolled_stages
 from hevopt.problem import Problem
+from hevopt.problem_checks import check_problem
 from hevopt.solution import Solution
-from hevopt.validation import check_problem
 
 __all__ = ["STAGE_MODES", "SYMBOLIC_TYPES", "Layout", "Transcription", "solve", "transcribe"]
 

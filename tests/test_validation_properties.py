@@ -258,7 +258,7 @@ def test_random_problem_definitions(dt_s, low, high, x0, u_max, n_stages):
     """LQ problems with random data: refused at the door, or a success with cost >= 0."""
     from hevopt.dp import engine
     from hevopt.problem import ContinuousState, Control, Problem
-    from hevopt.validation import check_problem
+    from hevopt.problem_checks import check_problem
 
     with np.errstate(all="ignore"):  # linspace of inf or nan: the Problem refuses it
         x_grid, u_grid = np.linspace(low, high, 5), np.linspace(-u_max, u_max, 5)
@@ -290,7 +290,7 @@ def test_a_valid_problem_passes_and_solves():
     """The property's other branch: a valid LQ problem passes the checks and solves."""
     from hevopt.dp import engine
     from hevopt.problem import ContinuousState, Control, Problem
-    from hevopt.validation import check_problem
+    from hevopt.problem_checks import check_problem
 
     problem = Problem(
         model=_lq_model,
@@ -309,7 +309,7 @@ def test_a_valid_problem_passes_and_solves():
 def test_negative_dt_is_refused():
     """The README's LQ example with dt_s = -0.1 gave a 'successful' negative cost."""
     from hevopt.problem import ContinuousState, Control, Problem
-    from hevopt.validation import check_problem
+    from hevopt.problem_checks import check_problem
 
     problem = Problem(
         model=_lq_model,
@@ -326,7 +326,7 @@ def test_negative_dt_is_refused():
 
 def test_problem_grids_and_boxes_checked():
     from hevopt.problem import ContinuousState, Control, Problem
-    from hevopt.validation import check_problem
+    from hevopt.problem_checks import check_problem
 
     def make(**kw):
         args = dict(
@@ -376,7 +376,7 @@ def test_dp_options_checked():
     from dataclasses import replace
 
     from hevopt.dp.options import DPOptions
-    from hevopt.validation import check_dp_options
+    from hevopt.problem_checks import check_dp_options
 
     check_dp_options(DPOptions())
     for name, bad in (("boundary_tol", math.nan), ("margin_tol", -1.0), ("terminal_tol", math.inf)):

@@ -1,60 +1,39 @@
 # SPDX-License-Identifier: MIT
 """Where sweep cases run: local worker processes or a Dask distributed cluster.
 
-Workers leave Ctrl-C to the parent and exit by themselves when the parent is gone
-(``kill -9``), so no orphan keeps computing; the parent terminates them on an
-interrupt or an error. ``finished(case, record, error)`` is called in the parent
-for every case, so case files are always written by the process that runs the
-sweep (Dask workers need no shared file system).
+``finished(case, record, error)`` is called in the parent for every case, so case
+files are always written by the process that runs the sweep (Dask workers need
+no shared file system). A case that fails does not end the sweep.
 """
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-import signal
-import threading
-import time
 import uuid
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
+
+from hevopt.comparisons.workers import terminate_pool, worker_pool
 
 
-def worker_pool(jobs: int) -> ProcessPoolExecutor:
-    """A pool of ``jobs`` spawned worker processes that cannot outlive this process."""
-    context = multiprocessing.get_context("spawn")
-    return ProcessPoolExecutor(
-        max_workers=jobs, mp_context=context, initializer=worker_init, initargs=(os.getpid(),)
-    )
+def run_cases(pending, config, runner, finished, *, jobs: int = 1, scheduler=None) -> None:
+    """Run ``runner(case, config)`` for every pending case; report each to ``finished``.
 
-
-def worker_init(parent_pid: int) -> None:
-    """In each worker: leave Ctrl-C to the parent, and end when the parent is gone.
-
-    The parent terminates its workers on an interrupt; if the parent is killed
-    outright (``kill -9``) a worker notices within half a second that it has been
-    re-parented and exits, so no orphan keeps computing.
+    On the Dask cluster at ``scheduler`` when given, else in ``jobs`` local worker
+    processes when ``jobs > 1``, else one after the other in this process.
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="hevopt-parent-watch", daemon=True).start()
-
-
-def terminate_pool(pool: ProcessPoolExecutor) -> None:
-    """Stop a pool now: cancel what has not started, terminate (then kill) its workers."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        if process.is_alive():
-            process.terminate()
-    for process in processes:
-        process.join(timeout=1.0)
-        if process.is_alive():
-            process.kill()
+    if not pending:
+        return
+    if scheduler is not None:
+        run_dask(pending, config, scheduler, runner, finished)
+    elif jobs > 1:
+        run_processes(pending, config, jobs, runner, finished)
+    else:
+        for case in pending:
+            try:
+                record = runner(case, config)
+            except Exception as error:  # noqa: BLE001 - one case must not end the sweep
+                finished(case, None, error)
+            else:
+                finished(case, record, None)
 
 
 def run_processes(pending, config, jobs, runner, finished) -> None:

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 """Content digests of sweep cases: what a finished case file was computed from.
 
-A case file of :mod:`hevopt.comparisons.sweep` records :func:`case_digest`: the
+A sweep's case file records :func:`case_digest`: the
 case, every setting, the cycle's samples and the bytes of the vehicle file and
 of every map file it names. A case whose file holds the same digest is reused;
 one whose inputs changed (a path names a file, not its content) is recomputed.
@@ -20,7 +20,7 @@ from hevopt import cycles
 from hevopt.jsonio import to_jsonable as _jsonable
 
 if TYPE_CHECKING:
-    from hevopt.comparisons.sweep import SweepCase, SweepConfig
+    from hevopt.comparisons.sweep._cases import SweepCase, SweepConfig
 
 
 def _file_bytes_digest(paths: Iterable[Path]) -> str:

@@ -14,7 +14,7 @@ changed is recomputed (a path names a file, not its content). Every case is
 checked before any is solved (:func:`validate_cases`). The trade-off table
 (``tradeoff.csv``, ``tradeoff.json``) and figure (``tradeoff.png``, the paper's
 figure 11) are built from the case files only
-(:mod:`hevopt.comparisons.sweep_table`), so a resumed sweep produces the same
+(:func:`~hevopt.comparisons.sweep.write_table`), so a resumed sweep produces the same
 table as an uninterrupted one.
 
 The table holds only what the solvers determine (no wall times, which differ from
@@ -42,19 +42,9 @@ from typing import Any
 
 from hevopt import cycles
 from hevopt.comparisons.compare import GRIDS, compare, formulation_for, solution_record
-from hevopt.comparisons.sweep_digest import (  # noqa: F401 - the digests, re-exported
-    case_digest,
-    cycle_digest,
-    vehicle_digest,
-)
-from hevopt.comparisons.sweep_exec import dask_client, run_dask, run_processes  # noqa: F401
-from hevopt.comparisons.sweep_table import (  # noqa: F401 - the table's names, re-exported
-    TABLE_COLUMNS,
-    format_rows,
-    table_row,
-    write_json_atomic,
-    write_table,
-)
+from hevopt.comparisons.sweep._digest import case_digest, cycle_digest, vehicle_digest
+from hevopt.comparisons.sweep._exec import run_cases
+from hevopt.comparisons.sweep._table import table_row, write_json_atomic, write_table
 from hevopt.jsonio import to_jsonable as _jsonable
 from hevopt.model.ems import EMSProblem
 from hevopt.model.validation import NON_NEGATIVE, POSITIVE, check_ems_problem, check_number
@@ -427,20 +417,7 @@ def run_sweep(
         bar.update()
 
     with Progress(len(pending), "sweep", enabled=progress) as bar:
-        if not pending:
-            pass
-        elif scheduler is not None:
-            run_dask(pending, config, scheduler, runner, finished)
-        elif jobs > 1:
-            run_processes(pending, config, jobs, runner, finished)
-        else:
-            for case in pending:
-                try:
-                    record = runner(case, config)
-                except Exception as error:  # noqa: BLE001 - one case must not end the sweep
-                    finished(case, None, error)
-                else:
-                    finished(case, record, None)
+        run_cases(pending, config, runner, finished, jobs=jobs, scheduler=scheduler)
 
     result.rows, result.missing = build_table(cases, out, digests)
     result.files = write_table(out, result.rows, result.missing, figure=figure)
