@@ -82,7 +82,7 @@ def evaluate(
     label: str = "",
     jerk_limit_mps3: float | None = None,
 ) -> Solution:
-    """Replay a control trajectory from ``soc_initial`` through the exact model.
+    """Evaluate a control trajectory from ``soc_initial`` through the exact model.
 
     Give the CVT ratio and either the split factor ``split`` or the engine and
     EM torques (friction braking then takes ``T_e + T_m - T_in``). Each series has

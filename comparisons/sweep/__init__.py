@@ -8,6 +8,25 @@ everything it depends on, so a resumed sweep recomputes only what is missing or
 changed, and the trade-off table (``tradeoff.csv``, ``tradeoff.json``,
 ``tradeoff.png``: the paper's figure 11) is built from the case files alone.
 Cases run in this process, in local worker processes or on a Dask cluster.
+
+The modules are private; these are the package's public names (the API
+reference documents them here, where they are imported).
+
+.. autoclass:: SweepConfig
+.. autoclass:: SweepCase
+.. autoclass:: SweepResult
+.. autofunction:: make_cases
+.. autofunction:: validate_cases
+.. autofunction:: run_sweep
+.. autofunction:: run_case
+.. autofunction:: problem_for
+.. autofunction:: build_table
+.. autofunction:: table_row
+.. autofunction:: write_table
+.. autofunction:: format_rows
+.. autofunction:: case_digest
+.. autofunction:: dask_client
+.. autodata:: TABLE_COLUMNS
 """
 
 from hevopt.comparisons.sweep._cases import (
