@@ -310,6 +310,15 @@ def test_the_source_folders_are_found():
     assert len(names) > 100
 
 
+def test_every_package_is_installed():
+    # a subpackage missing from pyproject's list would be left out of the wheel
+    packages = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {m.name for m in modules() if m.path.endswith("__init__.py")}
+    assert found == packages
+
+
 def test_each_package_imports_only_the_layers_below_it():
     assert layer_violations() == []
 
