@@ -23,14 +23,14 @@ Checks
     ``J_nlp - J_dp <= grid_error``: a local NLP started from the DP optimum should
     not end worse than the DP by more than the DP's own discretisation error,
     estimated by :func:`grid_study`.
+``dp_grid_convergence``
+    The estimated relative discretisation error of the DP optimum is at most
+    :data:`GRID_TOLERANCE_REL`.
 
 The two comparison checks judge feasible answers only: with either replay not
 feasible (a margin violated, the terminal SOC outside its set, the solver failed)
 they FAIL, value kept, the note saying the comparison does not apply and why; a
 cost of an infeasible answer below the DP's is no evidence of anything.
-``dp_grid_convergence``
-    The estimated relative discretisation error of the DP optimum is at most
-    :data:`GRID_TOLERANCE_REL`.
 
 Grid error and Richardson extrapolation
 ---------------------------------------

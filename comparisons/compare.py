@@ -91,8 +91,10 @@ def grid_name(grid: HEVGrid) -> str | None:
 
 
 def grid_gap_tolerance(grid: HEVGrid) -> float:
-    """The DP-NLP gap tolerance for a DP on ``grid`` (:func:`~hevopt.comparisons.checks.
-    gap_tolerance_for` of its name): ``compare`` and ``reproduce`` judge alike."""
+    """The DP-NLP gap tolerance for a DP on ``grid``: ``compare`` and ``reproduce`` judge alike.
+
+    It is :func:`~hevopt.comparisons.checks.gap_tolerance_for` of the grid's name.
+    """
     return ck.gap_tolerance_for(grid_name(grid))
 
 
