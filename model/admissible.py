@@ -29,7 +29,7 @@ Who reads what:
   :mod:`hevopt.dp.hev_grid`) and the feasibility pre-check read
   :func:`effective_margins`: rules 2 and 3 as the margins of :func:`rule_margins`
   beside the model's, rule 5 with the engine-on gating;
-* the NLP (:mod:`hevopt.ocp.hev_nlp`) imposes one class per stage, the friction
+* the NLP (:mod:`hevopt.ocp.hev.nlp`) imposes one class per stage, the friction
   row in :func:`friction_brake_range_Nm` and ``T_e`` free only where
   :func:`engine_may_run`;
 * the certified lower bound minimises over a superset: it runs the engine only

@@ -38,7 +38,7 @@ from hevopt.model import admissible, default_vehicle, rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import evaluate
 from hevopt.model.powertrain import input_shaft_demand, powertrain_stage, split_torques, stage
-from hevopt.ocp.hev_nlp import transcribe
+from hevopt.ocp.hev.nlp import transcribe
 
 VEHICLE = default_vehicle()
 NLP_ATOL = 1e-6

@@ -304,7 +304,7 @@ def test_limit_margins_bound_the_replayed_jerk_and_agree_across_backends():
 def test_nlp_with_inertia_on_agrees_with_its_replay():
     """The NLP passes i_k-1 to the model: its stage and J are the replay's (inertia on)."""
     from hevopt.ocp import hev as nlp_hev
-    from hevopt.ocp.hev_problem import stage_model
+    from hevopt.ocp.hev.symbolic_model import stage_model
 
     cycle = cycles.load("udds").head(60.0)
     problem = EMSProblem(cycle, vehicle=ON, alpha_g=0.5, beta_g_s2=0.2)

@@ -32,7 +32,7 @@ from hevopt.model.ems import EMSProblem
 from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.vehicle_io import load_vehicle
 from hevopt.ocp import hev
-from hevopt.ocp.hev_problem import StageClasses
+from hevopt.ocp.hev.symbolic_model import StageClasses
 from hevopt.ocp.relaxations import rounded
 
 DATA = Path(__file__).parent / "data"

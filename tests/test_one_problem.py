@@ -34,7 +34,7 @@ from hevopt.model import admissible, default_vehicle, rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.powertrain import stage
 from hevopt.ocp import hev
-from hevopt.ocp.hev_problem import ENGINE_ON_MIN_TORQUE_NM, exogenous
+from hevopt.ocp.hev.symbolic_model import ENGINE_ON_MIN_TORQUE_NM, exogenous
 
 MARGIN_ATOL = 1e-10
 MARGIN_RTOL = 1e-10

@@ -32,8 +32,8 @@ from hevopt import cycles
 from hevopt.dp import hev as dp_hev
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
 from hevopt.ocp import hev
-from hevopt.ocp.costate import priced_schedule
-from hevopt.ocp.rounding import cia_objective, cia_schedule
+from hevopt.ocp.relaxations.costate import priced_schedule
+from hevopt.ocp.relaxations.rounding import cia_objective, cia_schedule
 
 DURATION_S = 200
 COARSE = dp_hev.HEVGrid(soc_step=0.005, n_split=21, n_ratio=21)

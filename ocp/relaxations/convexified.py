@@ -1,25 +1,25 @@
 # SPDX-License-Identifier: MIT
-"""The outer-convexified relaxations of the HEV NLP: solve, round by CIA, polish.
+"""The solves of the outer-convexified relaxations, their CIA rounding and the costate step.
 
-``"poc"``
-    The convexified NLP (:mod:`hevopt.ocp.hev_poc`) solved once; its multiplier
-    rounded by the combinatorial integral approximation with the event penalty as
-    switching cost (:func:`hevopt.ocp.rounding.cia_schedule`); then the
-    fixed-schedule polish (:func:`hevopt.ocp.relaxations.fixed_solve`).
-``"complementarity"``
-    The same NLP with the Scholtes rows ``sigma (1 - sigma) <= t`` along a homotopy
-    ``t -> 0`` (:data:`DEFAULT_SCHOLTES_SCHEDULE`), each solve warm-started primal
-    and dual from the previous one; the last multiplier (nearly binary) rounded by
-    the same CIA, then polished.
+Convexified
+    The convexified NLP (multiplier ``sigma_k`` in [0, 1]) solved once, or with the
+    Scholtes rows ``sigma (1 - sigma) <= t`` along a homotopy ``t -> 0``
+    (:data:`DEFAULT_SCHOLTES_SCHEDULE`), each solve warm-started primal and dual
+    from the previous one; the last multiplier is rounded by the combinatorial
+    integral approximation with the event weight ``alpha`` as switching cost and
+    :data:`CIA_DEVIATION_WEIGHT_G` per stage of accumulated deviation, the engine
+    forced on where no engine-off point meets every margin.
 
 The first convexified solve always uses Ipopt's own initial barrier, even from a
 DP or NLP answer (which the other relaxations start with ``mu_init = 1e-4``): such
 an answer puts the multiplier on its bounds, where a small barrier pins it.
 
-``"poc+costate"`` / ``"smooth+costate"``
-    After the polish, :func:`costate_improved` re-schedules the engine by the
-    polish's SOC costate (:mod:`hevopt.ocp.costate`) and polishes again while the
-    replayed J falls.
+Costate
+    After a polish, :func:`costate_improved` prices each stage's engine decision by
+    the polish's SOC costate ``lambda`` (fuel plus ``lambda`` times the SOC change,
+    the Pontryagin view of the same problem), tries the schedules on both sides of
+    the charge-balancing costate, polishes each and keeps the best replayed J,
+    while J falls.
 
 Every solve leaves a record in ``Solution.diagnostics["phases"]`` as the other
 relaxations do (``eps`` holds the Scholtes ``t``).
@@ -32,20 +32,20 @@ from typing import Any
 import numpy as np
 
 from hevopt.model.margins import engine_running_torque_min_Nm
-from hevopt.ocp.costate import PricingGrid, balanced_schedules, soc_costate_g
-from hevopt.ocp.hev_poc import MULTIPLIER_KEY, applied_torques, transcribe_convexified
-from hevopt.ocp.hev_problem import StageClasses
-from hevopt.ocp.relaxations import (
+from hevopt.ocp.hev.convexified import MULTIPLIER_KEY, applied_torques, transcribe_convexified
+from hevopt.ocp.hev.symbolic_model import StageClasses
+from hevopt.ocp.relaxations.costate import PricingGrid, balanced_schedules, soc_costate_g
+from hevopt.ocp.relaxations.rounding import cia_schedule
+from hevopt.ocp.relaxations.solves import (
     Run,
-    _continuation_step,
-    _note_replay,
     continuation_options,
+    continuation_step,
     first_options,
     fixed_solve,
+    note_replay,
     replay,
     rounded,
 )
-from hevopt.ocp.rounding import cia_schedule
 
 DEFAULT_SCHOLTES_SCHEDULE: tuple[float, ...] = (0.25, 0.05, 0.01, 1e-3)
 """Scholtes ``t`` of the complementarity homotopy, in order (``0.25``: rows inactive).
@@ -71,7 +71,7 @@ def rounded_schedule(run: Run, tr, values, deviation_weight_g: float = CIA_DEVIA
     """The CIA schedule of a convexified answer, with the event weight as switching cost.
 
     The engine must run where no engine-off point of the pricing grid
-    (:class:`hevopt.ocp.costate.PricingGrid`, at the answer's SOC) meets every margin.
+    (:class:`hevopt.ocp.relaxations.costate.PricingGrid`, at the answer's SOC) meets every margin.
     """
     problem = run.problem
     grid = PricingGrid(problem, values["soc"])  # where only the engine can supply
@@ -106,7 +106,7 @@ def convexified(run: Run, guess, relaxation: str, t_values, bar) -> dict[str, An
         opts = first_options(run.options, False) if j == 0 else continuation_options(run.options)
         solver = run.timed("setup", tr.solver, opts)
         args = tr.solver_args(x0, t, **duals)
-        step = _continuation_step(run, solver, args, relaxation, t, None, bar, final)
+        step = continuation_step(run, solver, args, (relaxation, t, None), bar, final)
         if step is None:
             break
         outcome, record = step
@@ -115,23 +115,12 @@ def convexified(run: Run, guess, relaxation: str, t_values, bar) -> dict[str, An
         answer = applied_torques(
             values, schedule, engine_running_torque_min_Nm(run.problem.vehicle)
         )
-        _note_replay(record, replay(run.problem, answer, relaxation))
+        note_replay(record, replay(run.problem, answer, relaxation))
         sigma = np.asarray(values[MULTIPLIER_KEY], dtype=float)
         final.update(values=values, sigma=sigma, rounded=answer, torques=answer, eps=t)
         record["multiplier_fractional"] = int(np.sum((sigma > 0.01) & (sigma < 0.99)))
         x0, duals = outcome.x, {"lam_x0": outcome.lam_x, "lam_g0": outcome.lam_g}
     return final
-
-
-def convexified_polish(run: Run, guess, relaxation: str, t_values, bar) -> dict[str, Any]:
-    """:func:`convexified`, then the fixed-schedule polish from the rounded point."""
-    final = convexified(run, guess, relaxation, t_values, bar)
-    if final["values"] is None:
-        return final
-    rounded = final["rounded"]
-    polished = fixed_solve(run, rounded, rounded["engine_on"], True, "polish")
-    bar.update()
-    return polished
 
 
 COSTATE_ROUNDS = 4
@@ -141,7 +130,7 @@ COSTATE_ROUNDS = 4
 def costate_improved(run: Run, final: dict[str, Any], bar, rounds: int = COSTATE_ROUNDS):
     """Re-schedule by the polish's SOC costate and polish again while J decreases.
 
-    See :mod:`hevopt.ocp.costate`: per round, the grid at the best answer's SOC,
+    See :mod:`hevopt.ocp.relaxations.costate`: per round, the grid at the best answer's SOC,
     the charge-balancing costate near the polish's own, the schedules on both sides
     of it, each polished (phase ``"costate"``); the best replayed feasible answer
     is kept, and the loop stops when a round does not improve it.

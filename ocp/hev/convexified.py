@@ -20,7 +20,7 @@ combination of its two modes, engine on and engine off, with a multiplier
 
 With ``sigma`` binary this is exactly the model; with ``sigma`` fractional it is
 its convexification in the mode, the relaxation whose integrality gap the
-combinatorial integral approximation (:mod:`hevopt.ocp.rounding`) controls.
+combinatorial integral approximation (:mod:`hevopt.ocp.relaxations.rounding`) controls.
 
 ``"complementarity"`` adds the Scholtes rows ``sigma_k (1 - sigma_k) <= t`` (``t``
 a parameter): ``sigma (1 - sigma) = 0`` is the complementarity form of
@@ -40,19 +40,16 @@ import numpy as np
 from hevopt.model import admissible, rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.margins import engine_running_torque_min_Nm
-from hevopt.ocp.hev_bounds import GUESS_KEYS, variable_bounds
-from hevopt.ocp.hev_nlp import (
-    HEVTranscription,
-    assemble,
-)
-from hevopt.ocp.hev_problem import (
+from hevopt.ocp.hev.bounds import GUESS_KEYS, variable_bounds
+from hevopt.ocp.hev.nlp import HEVTranscription, NLPSymbols, assemble
+from hevopt.ocp.hev.plan import StagePlan, stage_plan, variable_layout
+from hevopt.ocp.hev.symbolic_model import (
     FRICTION_MARGIN,
     StageClasses,
     exogenous,
-    stage_model,
 )
 from hevopt.ocp.layout import Layout
-from hevopt.ocp.transcription import FreeVariables, Rows
+from hevopt.ocp.nlp_blocks import FreeVariables, Rows
 
 POC_RELAXATIONS = ("poc", "complementarity")
 """Relaxations built here: the convexified stage, and the same with Scholtes rows."""
@@ -62,7 +59,7 @@ MULTIPLIER_KEY = "engine_on"
 
 
 class ConvexifiedTranscription(HEVTranscription):
-    """:class:`~hevopt.ocp.hev_nlp.HEVTranscription` of the convexified stage.
+    """:class:`~hevopt.ocp.hev.nlp.HEVTranscription` of the convexified stage.
 
     The parameter is the Scholtes ``t`` (``"complementarity"``) or none (``"poc"``);
     the starting point also sets the multiplier.
@@ -92,11 +89,10 @@ class ConvexifiedTranscription(HEVTranscription):
         return self.variables.start(values)
 
 
-def _bounds(problem, model, classes, engine_free, use_slacks, slack_stages):
+def _bounds(plan: StagePlan):
     """Variable bounds: the model's plain ones, the on mode's floor, sigma in [0, 1]."""
-    lower, upper = variable_bounds(
-        problem, model, classes, engine_free, False, use_slacks, slack_stages
-    )
+    problem, model, engine_free = plan.problem, plan.model, plan.engine_free
+    lower, upper = variable_bounds(plan, False)
     exo = exogenous(problem)
     free = np.flatnonzero(engine_free)
     for name, kind in model.kinds.items():  # engine-on bounds on T_e hold for the on mode
@@ -167,31 +163,21 @@ def transcribe_convexified(
     relaxation : {"poc", "complementarity"}
     start_ratio : array_like, optional
         Decides the class of the stages whose class depends on the ratio (default:
-        the heuristic start's), as in :func:`hevopt.ocp.hev_nlp.transcribe`.
+        the heuristic start's), as in :func:`hevopt.ocp.hev.nlp.transcribe`.
     """
     start = time.perf_counter()
     if relaxation not in POC_RELAXATIONS:
         raise ValueError(f"relaxation must be one of {POC_RELAXATIONS}, got {relaxation!r}")
     if start_ratio is None:
-        from hevopt.ocp.hev_start import heuristic_start
+        from hevopt.ocp.hev.start import heuristic_start
 
         start_ratio = heuristic_start(problem)["ratio"]
     cycle = problem.cycle
-    n = cycle.n_stages
-    model = stage_model(problem)
     classes = StageClasses.of(problem, start_ratio)
-    engine_free = classes.engine_reachable.copy()
-    changeable = engine_free | np.concatenate([[False], engine_free[:-1]])
-    use_slacks = problem.alpha_g > 0 and bool(changeable.any())
-    slack_stages = np.flatnonzero(changeable) if use_slacks else np.zeros(0, dtype=np.intp)
-    layout = Layout("variables")
-    layout.add("soc", n + 1)
-    for key in GUESS_KEYS[1:]:
-        layout.add(key, n)
-    layout.add(MULTIPLIER_KEY, n)
-    if use_slacks:
-        layout.add("event_slack", slack_stages.size)
-    lower, upper = _bounds(problem, model, classes, engine_free, use_slacks, slack_stages)
+    plan = stage_plan(problem, relaxation, classes, classes.engine_reachable.copy())
+    model, engine_free = plan.model, plan.engine_free
+    layout = variable_layout(plan, MULTIPLIER_KEY)
+    lower, upper = _bounds(plan)
     variables = FreeVariables(layout, layout.pack(lower), layout.pack(upper))
     blocks = variables.blocks
     parameters = Layout("parameters")
@@ -205,24 +191,8 @@ def transcribe_convexified(
     if relaxation == "complementarity" and free.size:
         scholtes = (p[0] - sigma * (1.0 - sigma)).T
         rows.add("scholtes", scholtes, free, 0.0, np.inf)
-    return assemble(
-        ConvexifiedTranscription,
-        problem=problem,
-        relaxation=relaxation,
-        schedule=None,
-        model=model,
-        classes=classes,
-        engine_free=engine_free,
-        variables=variables,
-        parameters=parameters,
-        rows=rows,
-        p=p,
-        sigma=sigma,
-        fuel_rate=fuel_rate,
-        slack_stages=slack_stages,
-        use_slacks=use_slacks,
-        start=start,
-    )
+    symbols = NLPSymbols(variables, parameters, p, sigma, fuel_rate, rows)
+    return assemble(ConvexifiedTranscription, plan, symbols, start)
 
 
 def applied_torques(

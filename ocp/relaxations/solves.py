@@ -15,10 +15,10 @@
 ``"fixed"``
     Engine schedule fixed (:func:`fixed_solve`); fuel ``e_k mdot``, events a
     constant, so the objective is exactly the model's cost J.
-``"smooth+polish"``
-    ``"smooth"``, rounded, then ``"fixed"`` with that schedule from the rounded point.
+Polish
+    A rounded answer's schedule, then :func:`fixed_solve` from the rounded point.
 
-Each solve leaves one record (:func:`hevopt.ocp.transcription.phase_record`, plus
+Each solve leaves one record (the common phase record, plus
 ``eps``, ``speed_relaxation`` and its iterate's replay) for
 ``Solution.diagnostics["phases"]``.
 """
@@ -36,9 +36,9 @@ import numpy as np
 from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import VIOLATION_TOLERANCE, evaluate
 from hevopt.model.margins import engine_running_torque_min_Nm
-from hevopt.ocp.hev_nlp import HEVTranscription, transcribe
+from hevopt.ocp.hev.nlp import HEVTranscription, transcribe
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
-from hevopt.ocp.transcription import phase_record
+from hevopt.ocp.nlp_blocks import phase_record
 from hevopt.solution import Solution
 
 DEFAULT_EPS_SCHEDULE_NM: tuple[float, ...] = (4.0, 1.0, 0.25)
@@ -182,7 +182,7 @@ def replay(problem: EMSProblem, torques: Mapping[str, np.ndarray], label: str) -
     return answer
 
 
-def _note_replay(record: dict[str, Any], answer: Solution) -> None:
+def note_replay(record: dict[str, Any], answer: Solution) -> None:
     record["replay_cost"] = float(answer.cost)
     record["replay_soc_error"] = float(answer.metrics["soc_error"])
     record["replay_success"] = bool(answer.success)
@@ -194,15 +194,16 @@ def _record(name, eps, delta, outcome) -> dict[str, Any]:
     return record
 
 
-def _continuation_step(run, solver, args, name, eps, delta, bar, final):
+def continuation_step(run, solver, args, phase, bar, final):
     """One Ipopt solve of a continuation: timed, recorded, kept as the latest outcome.
 
+    ``phase`` is ``(name, eps, delta)`` of the solve's record.
     Returns ``(outcome, record)``, or ``None`` when the solve returned non-finite
     values (``final`` then holds no values or torques and the continuation stops).
     """
     outcome = run_ipopt(solver, **args)
     run.timings["solve"] += outcome.wall_time_s
-    record = _record(name, eps, delta, outcome)
+    record = _record(*phase, outcome)
     run.phases.append(record)
     bar.update()
     final["outcome"] = outcome
@@ -228,14 +229,14 @@ def continuation(run: Run, guess, eps_values, deltas, bar) -> dict[str, Any]:
         args["lbg"] = tr.lbg.copy()
         for rows in products:
             args["lbg"][rows] = -delta
-        step = _continuation_step(run, solver, args, "smooth", eps, delta, bar, final)
+        step = continuation_step(run, solver, args, ("smooth", eps, delta), bar, final)
         if step is None:
             break
         outcome, record = step
         values = tr.unpack(outcome.x)
         sigma = tr.report(outcome.x, eps)["engine_indicator"]
         answer = rounded(values, sigma, engine_running_torque_min_Nm(run.problem.vehicle))
-        _note_replay(record, replay(run.problem, answer, "smooth"))
+        note_replay(record, replay(run.problem, answer, "smooth"))
         final.update(values=values, sigma=sigma, rounded=answer, torques=answer, eps=eps)
         x0 = outcome.x
         duals = {"lam_x0": outcome.lam_x, "lam_g0": outcome.lam_g}
@@ -254,6 +255,6 @@ def fixed_solve(run: Run, guess, schedule, primed: bool, name: str) -> dict[str,
     final["torques"] = None
     if np.all(np.isfinite(outcome.x)):
         values = tr.unpack(outcome.x)
-        _note_replay(record, replay(run.problem, values, name))
+        note_replay(record, replay(run.problem, values, name))
         final.update(values=values, sigma=tr.schedule.copy(), torques=values)
     return final

@@ -5,7 +5,7 @@ Nothing here re-derives a limit from vehicle parameters. The model
 (:func:`hevopt.model.powertrain.powertrain_stage`, the stage the DP evaluates for
 its split factor, here for engine and EM torques) is evaluated once on symbols for
 one stage, and every margin it returns is sorted by what it depends on
-(:class:`StageModel`, :func:`hevopt.ocp.transcription.affine_bound`):
+(:class:`StageModel`, :func:`hevopt.ocp.nlp_blocks.affine_bound`):
 
 * a margin affine in a single decision variable, with a coefficient that depends
   only on the cycle data, is a *bound* on that variable (per stage: ``T_e >= 0``,
@@ -17,7 +17,7 @@ one stage, and every margin it returns is sorted by what it depends on
 Which margins bind only while the engine runs is the model's tag
 (``StageResult.margin_set()``, :data:`hevopt.model.components.ENGINE_ON_MARGINS`
 for a model without tags); how the NLP gates them is the relaxation's business
-(:mod:`hevopt.ocp.hev_nlp`). A margin added to a component reaches the NLP with no
+(:mod:`hevopt.ocp.hev.nlp`). A margin added to a component reaches the NLP with no
 edit here.
 
 Where the model's result cannot be expressed at the next SOC node (a model whose
@@ -49,7 +49,7 @@ from hevopt.model.ems import EMSProblem
 from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
 from hevopt.model.rules import ENGINE_ON_MIN_TORQUE_NM  # noqa: F401 (re-exported)
-from hevopt.ocp.transcription import affine_bound
+from hevopt.ocp.nlp_blocks import affine_bound
 
 STAGE_VARIABLES = ("soc", "engine_torque_Nm", "em_torque_Nm", "ratio", "soc_next")
 """Symbols of one stage: SOC at its start, the three controls, SOC at its end (node k+1)."""

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 """Variable bounds of the HEV NLP from the model's bound-type margins.
 
-A margin affine in one decision variable (:func:`hevopt.ocp.transcription.
+A margin affine in one decision variable (:func:`hevopt.ocp.nlp_blocks.
 affine_bound`) is a per-stage bound on it; margins of the next state bound the
 next SOC node. The bounds of every margin are intersected, then the entries the
 NLP fixes (engine off, at rest, the end nodes) are set.
@@ -14,7 +14,7 @@ import numpy as np
 from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.margins import engine_running_torque_min_Nm
-from hevopt.ocp.hev_problem import StageClasses, exogenous
+from hevopt.ocp.hev.symbolic_model import StageClasses, exogenous
 
 GUESS_KEYS = ("soc", "engine_torque_Nm", "em_torque_Nm", "ratio")
 """The variable blocks a starting point gives (SOC at the nodes, controls per stage)."""
@@ -40,10 +40,11 @@ def check_schedule(problem: EMSProblem, schedule, classes: StageClasses) -> np.n
     return sched
 
 
-def variable_bounds(problem, model, classes, engine_free, gated_bounds, use_slacks, slack_stages):
-    """Lower and upper bounds of every variable block, by name.
+def variable_bounds(plan, gated_bounds: bool):
+    """Lower and upper bounds of every variable block of a plan's NLP, by name.
 
-    The model's bound-type margins (engine-on ones only with ``gated_bounds``, on
+    ``plan`` is the transcription's :class:`~hevopt.ocp.hev.plan.StagePlan`. The
+    model's bound-type margins (engine-on ones only with ``gated_bounds``, on
     the ``engine_free`` stages), the fixed end nodes, ``T_e = 0`` where the engine
     is off (and the running floor where ``gated_bounds``), ``T_e = T_m = 0`` at
     rest, the ratio fixed at rest when ``beta = 0`` and no drivability limit is
@@ -54,6 +55,7 @@ def variable_bounds(problem, model, classes, engine_free, gated_bounds, use_slac
     ValueError
         Naming the stage or index where a margin cannot hold or bounds are empty.
     """
+    problem, model, classes, engine_free = plan.problem, plan.model, plan.classes, plan.engine_free
     n = problem.cycle.n_stages
     exo = exogenous(problem)
     lower = {"soc": np.full(n + 1, -np.inf)}
@@ -65,7 +67,7 @@ def variable_bounds(problem, model, classes, engine_free, gated_bounds, use_slac
             continue
         low, high = model.bound_values(name, exo)
         stages = np.arange(n) if not kind.engine_on else np.flatnonzero(engine_free)
-        _tighten(problem, lower, upper, kind.bound_of, stages, low[stages], high[stages], name)
+        _tighten(problem, (lower, upper), kind.bound_of, stages, (low[stages], high[stages]), name)
     # s_0 fixed; s_N in the problem's terminal set (its tolerance, not an equality),
     # shrunk by the margin its replay needs (hevopt.model.rules)
     terminal = rules.terminal_soc_interval(
@@ -93,9 +95,9 @@ def variable_bounds(problem, model, classes, engine_free, gated_bounds, use_slac
     lower["em_torque_Nm"][rest] = upper["em_torque_Nm"][rest] = 0.0
     if problem.beta_g_s2 == 0 and not problem.has_limits:  # the ratio affects nothing at rest
         lower["ratio"][rest] = upper["ratio"][rest]
-    if use_slacks:
-        lower["event_slack"] = np.zeros(slack_stages.size)
-        upper["event_slack"] = np.full(slack_stages.size, np.inf)
+    if plan.use_slacks:
+        lower["event_slack"] = np.zeros(plan.slack_stages.size)
+        upper["event_slack"] = np.full(plan.slack_stages.size, np.inf)
     for key in lower:
         bad = np.flatnonzero(~(lower[key] <= upper[key]))
         if bad.size:
@@ -106,7 +108,9 @@ def variable_bounds(problem, model, classes, engine_free, gated_bounds, use_slac
     return lower, upper
 
 
-def _tighten(problem, lower, upper, variable, stages, low, high, name):
+def _tighten(problem, bounds, variable, stages, values, name):
+    """Intersect the bounds of ``variable`` at ``stages`` with ``values = (low, high)``."""
+    (lower, upper), (low, high) = bounds, values
     if np.any(np.isnan(low)):
         k = int(stages[np.flatnonzero(np.isnan(low))[0]])
         raise ValueError(

@@ -44,12 +44,9 @@ constrain it. Problems with a :class:`~hevopt.problem.DiscreteState` are refused
 
 Reuse
 -----
-:class:`~hevopt.ocp.generic_nlp.Transcription` exposes the NLP dict, bounds and
+The :class:`~hevopt.ocp.generic.Transcription` exposes the NLP dict, bounds and
 :class:`~hevopt.ocp.layout.Layout` objects, and grows in place (added variables,
-constraints, cost terms). The pieces it is made of (solver cache, argument
-building, starting point, constant-row checks, feasibility figures, status words)
-live in :mod:`hevopt.ocp.transcription`, where the HEV NLP (:mod:`hevopt.ocp.hev`)
-takes them too.
+constraints, cost terms), so a specialised NLP can start from it.
 """
 
 from __future__ import annotations
@@ -61,15 +58,13 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from hevopt.ocp.generic_nlp import SYMBOLIC_TYPES, Transcription
+from hevopt.ocp.generic.nlp import SYMBOLIC_TYPES, Transcription
+from hevopt.ocp.generic.stages import mapped_stages, unrolled_stages
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
 from hevopt.ocp.layout import Layout
-from hevopt.ocp.stages import mapped_stages, unrolled_stages
 from hevopt.problem import Problem
 from hevopt.solution import Solution
 from hevopt.validation import check_problem
-
-__all__ = ["STAGE_MODES", "SYMBOLIC_TYPES", "Layout", "Transcription", "solve", "transcribe"]
 
 STAGE_INDEX = "k"  # exogenous name of the stage index, as in Problem.stage_inputs
 STAGE_MODES = ("auto", "map", "unrolled")
@@ -133,8 +128,12 @@ def _constraints(state_names, parts, X, x_next, margins, N: int):
     return constraints, G, lbg, ubg
 
 
-def _stages(problem: Problem, stage_mode: str, exo_names, X, U, W, parallelization: str):
-    """The stages mapped (``"map"``) or unrolled, with the fallback of ``"auto"``."""
+def _stages(problem: Problem, stage_mode: str, exo_names, symbols, parallelization: str):
+    """The stages mapped (``"map"``) or unrolled, with the fallback of ``"auto"``.
+
+    ``symbols`` is ``(X, U, W)``: states, controls and exogenous rows.
+    """
+    X, U, W = symbols
     if stage_mode not in ("auto", "map"):
         return "unrolled", unrolled_stages(problem, X, U)
     try:
@@ -159,6 +158,62 @@ def _terminal_cost(problem: Problem, X, state_names: list[str], sym):
     if terminal.numel() != 1:
         raise ValueError(f"{problem.name}: the terminal cost must be a scalar")
     return terminal
+
+
+def _names(problem: Problem, stage_mode: str, symbolic: str):
+    """State, control and exogenous names, after refusing what the NLP cannot take."""
+    if stage_mode not in STAGE_MODES:
+        raise ValueError(f"stage_mode must be one of {STAGE_MODES}, got {stage_mode!r}")
+    if symbolic not in SYMBOLIC_TYPES:
+        raise ValueError(f"symbolic must be one of {sorted(SYMBOLIC_TYPES)}, got {symbolic!r}")
+    if problem.discrete_states:
+        names = [s.name for s in problem.discrete_states]
+        raise ValueError(
+            f"{problem.name}: discrete states {names} cannot be transcribed to an NLP "
+            "(their next value must be one of a finite set of nodes); solve this problem "
+            "with the DP engine, or pose a continuous relaxation for the NLP"
+        )
+    if not problem.controls:
+        raise ValueError(f"{problem.name}: the NLP needs at least one control")
+    state_names = [s.name for s in problem.continuous_states]
+    control_names = [c.name for c in problem.controls]
+    clash = set(state_names) & set(control_names)
+    if clash or len(set(control_names)) != len(control_names):
+        raise ValueError(
+            f"{problem.name}: state and control names must be unique, got clash {clash}"
+        )
+    exo_names = [n for n in problem.exogenous if n != STAGE_INDEX] + [STAGE_INDEX]
+    return state_names, control_names, exo_names
+
+
+def _parameter_values(problem: Problem, parameters: Layout, exo_names) -> np.ndarray:
+    """The parameter vector: every exogenous series, then the stage index ``k``."""
+    series = {n: np.asarray(problem.exogenous[n], dtype=float) for n in exo_names[:-1]}
+    return parameters.pack({**series, STAGE_INDEX: np.arange(int(problem.n_stages), dtype=float)})
+
+
+def _symbols(sym, N: int, state_names, control_names, exo_names):
+    """Layouts of the decision vector and parameters, and the symbols cut from them.
+
+    Returns ``(variables, parameters, (V, P, X, U, W))``: the vectors ``V`` and ``P``
+    and the matrices of states (nx x N+1), controls (nu x N) and exogenous rows.
+    """
+    variables = Layout("variables")
+    for name in state_names:
+        variables.add(name, N + 1)
+    for name in control_names:
+        variables.add(name, N)
+    parameters = Layout("parameters")
+    for name in exo_names:
+        parameters.add(name, N)
+    V = sym.sym("V", variables.size)
+    P = sym.sym("P", parameters.size)
+    blocks = variables.split(V)
+    X = ca.vertcat(*[blocks[n].T for n in state_names])  # nx x (N+1)
+    U = ca.vertcat(*[blocks[n].T for n in control_names])  # nu x N
+    pblocks = parameters.split(P)
+    W = ca.vertcat(*[pblocks[n].T for n in exo_names])  # nw x N
+    return variables, parameters, (V, P, X, U, W)
 
 
 def transcribe(
@@ -201,64 +256,19 @@ def transcribe(
     """
     check_problem(problem)  # refuse a malformed problem before building anything
     start = time.perf_counter()
-    if stage_mode not in STAGE_MODES:
-        raise ValueError(f"stage_mode must be one of {STAGE_MODES}, got {stage_mode!r}")
-    if symbolic not in SYMBOLIC_TYPES:
-        raise ValueError(f"symbolic must be one of {sorted(SYMBOLIC_TYPES)}, got {symbolic!r}")
-    if problem.discrete_states:
-        names = [s.name for s in problem.discrete_states]
-        raise ValueError(
-            f"{problem.name}: discrete states {names} cannot be transcribed to an NLP "
-            "(their next value must be one of a finite set of nodes); solve this problem "
-            "with the DP engine, or pose a continuous relaxation for the NLP"
-        )
-    if not problem.controls:
-        raise ValueError(f"{problem.name}: the NLP needs at least one control")
+    state_names, control_names, exo_names = _names(problem, stage_mode, symbolic)
     N = int(problem.n_stages)
     states = problem.continuous_states
-    state_names = [s.name for s in states]
-    control_names = [c.name for c in problem.controls]
-    clash = set(state_names) & set(control_names)
-    if clash or len(set(control_names)) != len(control_names):
-        raise ValueError(
-            f"{problem.name}: state and control names must be unique, got clash {clash}"
-        )
-    exo_names = [n for n in problem.exogenous if n != STAGE_INDEX] + [STAGE_INDEX]
-
-    # ---- decision variables, parameters
-    variables = Layout("variables")
-    for name in state_names:
-        variables.add(name, N + 1)
-    for name in control_names:
-        variables.add(name, N)
-    parameters = Layout("parameters")
-    for name in exo_names:
-        parameters.add(name, N)
     sym = SYMBOLIC_TYPES[symbolic]
-    V = sym.sym("V", variables.size)
-    P = sym.sym("P", parameters.size)
-    blocks = variables.split(V)
-    X = ca.vertcat(*[blocks[n].T for n in state_names])  # nx x (N+1)
-    U = ca.vertcat(*[blocks[n].T for n in control_names])  # nu x N
-    pblocks = parameters.split(P)
-    W = ca.vertcat(*[pblocks[n].T for n in exo_names])  # nw x N
+    variables, parameters, (V, P, X, U, W) = _symbols(sym, N, state_names, control_names, exo_names)
 
-    used, built = _stages(problem, stage_mode, exo_names, X, U, W, parallelization)
+    used, built = _stages(problem, stage_mode, exo_names, (X, U, W), parallelization)
     stage, parts, x_next, stage_cost, margins, outputs = built
-
     constraints, G, lbg, ubg = _constraints(state_names, parts, X, x_next, margins, N)
-
     terminal = _terminal_cost(problem, X, state_names, sym)
     J = ca.sum2(stage_cost) + terminal
-
     bounds_lo, bounds_hi = _bounds(problem, states, N)
-
-    p_values = parameters.pack(
-        {
-            **{n: np.asarray(problem.exogenous[n], dtype=float) for n in exo_names[:-1]},
-            STAGE_INDEX: np.arange(N, dtype=float),
-        }
-    )
+    p_values = _parameter_values(problem, parameters, exo_names)
     return Transcription(
         problem=problem,
         nlp={"x": V, "p": P, "f": J, "g": G},

@@ -7,13 +7,13 @@ terminal_soc_interval`, never an equality the DP does not impose), engine torque
 ``T_e``, EM torque ``T_m`` and CVT ratio ``i`` per stage, and (smoothed relaxation
 with ``alpha > 0``) one event slack per stage whose engine indicator can
 change. Entries that nothing can move are constants
-(:class:`~hevopt.ocp.transcription.FreeVariables`): ``T_e = 0`` where the engine is
+(:class:`~hevopt.ocp.nlp_blocks.FreeVariables`): ``T_e = 0`` where the engine is
 off or cannot run, ``T_e = T_m = 0`` at rest, the ratio at its upper bound at rest
 when ``beta = 0``. Rows that then depend on no variable are checked and dropped
-(:class:`~hevopt.ocp.transcription.Rows`).
+(:class:`~hevopt.ocp.nlp_blocks.Rows`).
 
 Constraints: the dynamics (scaled to amperes by ``3600 Q / dt``) and every model
-margin as :mod:`hevopt.ocp.hev_problem` sorts it, bounds or rows; the braking rule
+margin as :mod:`hevopt.ocp.hev.symbolic_model` sorts it, bounds or rows; the braking rule
 (friction zero in traction, engine off in braking, a sign row on ``T_in`` where the
 class depends on the ratio). Engine-on-only margins:
 
@@ -39,26 +39,26 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
 
 from hevopt.model import admissible, driveline, rules
 from hevopt.model.ems import EMSProblem
-from hevopt.ocp.hev_bounds import GUESS_KEYS, check_schedule, variable_bounds
-from hevopt.ocp.hev_problem import (
+from hevopt.ocp.hev.bounds import GUESS_KEYS, check_schedule, variable_bounds
+from hevopt.ocp.hev.plan import StagePlan, stage_plan, variable_layout
+from hevopt.ocp.hev.symbolic_model import (
     FRICTION_MARGIN,
     StageClasses,
     StageModel,
     exogenous,
     holds_when_off,
-    stage_model,
     with_inertia,
 )
 from hevopt.ocp.ipopt import IpoptOptions
 from hevopt.ocp.layout import Layout
-from hevopt.ocp.transcription import FreeVariables, Rows, SolverCache, clipped_start, solver_args
+from hevopt.ocp.nlp_blocks import FreeVariables, Rows, SolverCache, clipped_start, solver_args
 
 PRODUCT_TORQUE_REFERENCE_NM = 100.0
 """``T_ref`` of the product form ``(T_e / T_ref) margin >= -delta`` of engine-on margins."""
@@ -225,54 +225,47 @@ class HEVTranscription:
 # ---------------------------------------------------------------- rows
 
 
-def assemble(
-    cls,
-    *,
-    problem,
-    relaxation,
-    schedule,
-    model,
-    classes,
-    engine_free,
-    variables,
-    parameters,
-    rows,
-    p,
-    sigma,
-    fuel_rate,
-    slack_stages,
-    use_slacks,
-    start,
-):
+class NLPSymbols(NamedTuple):
+    """The symbolic pieces a transcription has built: variables, parameters, rows, fuel.
+
+    ``sigma`` is the formulation's engine-on factor per stage, ``fuel_rate`` its
+    stage fuel rates and ``rows`` the constraint rows built so far.
+    """
+
+    variables: FreeVariables
+    parameters: Layout
+    p: ca.SX
+    sigma: Any
+    fuel_rate: Any
+    rows: Rows
+
+
+def assemble(cls, plan: StagePlan, symbols: NLPSymbols, start: float):
     """The end every HEV transcription shares: events, objective J, rows, report.
 
     ``cls`` is :class:`HEVTranscription` or a subclass (the convexified NLP's);
-    ``sigma`` is the formulation's engine-on factor, ``fuel_rate`` its stage fuel
-    rates and ``rows`` the constraint rows built so far.
+    ``start`` the build's ``time.perf_counter()``.
     """
-    event_size = _event_terms(problem, sigma, variables.blocks, rows, slack_stages, use_slacks)
-    _limit_rows(problem, variables.blocks["ratio"], rows)
+    problem, sigma, rows = plan.problem, symbols.sigma, symbols.rows
+    blocks = symbols.variables.blocks
+    event_size = _event_terms(problem, sigma, blocks, rows, plan.slack_stages, plan.use_slacks)
+    _limit_rows(problem, blocks["ratio"], rows)
     objective, fuel_g, events_g, rate_g = _objective(
-        problem, fuel_rate, event_size, variables.blocks["ratio"]
+        problem, symbols.fuel_rate, event_size, blocks["ratio"]
     )
     constraints, row_stages, g, lbg, ubg, dropped = rows.build()
-    x = variables.x
-    report = ca.Function("hev_report", [x, p], [fuel_rate, sigma.T, fuel_g, events_g, rate_g])
+    x, p = symbols.variables.x, symbols.p
+    outputs = [symbols.fuel_rate, sigma.T, fuel_g, events_g, rate_g]
+    report = ca.Function("hev_report", [x, p], outputs)
     return cls(
-        problem=problem,
-        relaxation=relaxation,
-        schedule=schedule,
-        model=model,
-        classes=classes,
-        engine_free=engine_free,
-        variables=variables,
+        **{k: v for k, v in plan._asdict().items() if k != "use_slacks"},
+        variables=symbols.variables,
         constraints=constraints,
         row_stages=row_stages,
-        parameters=parameters,
+        parameters=symbols.parameters,
         nlp={"x": x, "p": p, "f": objective, "g": g},
         lbg=lbg,
         ubg=ubg,
-        slack_stages=slack_stages,
         dropped_rows=dropped,
         build_time_s=time.perf_counter() - start,
         _functions={"report": report},
@@ -330,8 +323,9 @@ def _limit_rows(problem, ratio, rows) -> None:
         rows.add("limit:jerk", (jerk / problem.jerk_limit_mps3).T, stages, -1.0, 1.0)
 
 
-def _margin_rows(problem, model, classes, engine_free, margins, te, relaxation, rows, ratio_range):
+def _margin_rows(plan: StagePlan, margins, te, rows, ratio_range):
     """Every margin that is not a bound, with the braking rule and engine-on gating."""
+    problem, model, classes, engine_free = plan.problem, plan.model, plan.classes, plan.engine_free
     n = problem.cycle.n_stages
     all_stages = np.arange(n)
     on_stages = np.flatnonzero(engine_free)
@@ -346,7 +340,7 @@ def _margin_rows(problem, model, classes, engine_free, margins, te, relaxation, 
         elif not kind.engine_on:
             if kind.bound_of is None:
                 rows.add(f"margin:{name}", margin, all_stages, 0.0, np.inf)
-        elif relaxation == "fixed":
+        elif plan.relaxation == "fixed":
             if kind.bound_of is None:
                 rows.add(name, margin, on_stages, 0.0, np.inf)
         elif kind.bound_of == "ratio":
@@ -364,8 +358,9 @@ def _margin_rows(problem, model, classes, engine_free, margins, te, relaxation, 
             rows.add(f"{name}:product", product, on_stages, 0.0, np.inf)
 
 
-def _stage_rows(problem, model, classes, engine_free, blocks, sigma, rows, relaxation, ratio_range):
+def _stage_rows(plan: StagePlan, blocks, sigma, rows, ratio_range):
     """The model over the stages: dynamics, braking rule and margin rows; the fuel rate."""
+    problem, model, classes = plan.problem, plan.model, plan.classes
     n, dt = problem.cycle.n_stages, problem.cycle.dt_s
     soc, te, tm, ratio = (blocks[k] for k in GUESS_KEYS)
     states = ca.horzcat(soc[:-1], te, tm, ratio)  # N x 4
@@ -381,7 +376,7 @@ def _stage_rows(problem, model, classes, engine_free, blocks, sigma, rows, relax
     sign = np.where(classes.traction[undecided], 1.0, -1.0)
     braking = t_in[:, undecided.tolist()] * ca.DM(sign).T
     rows.add("braking_rule", braking, undecided, 0.0, np.inf, np.arange(undecided.size))
-    _margin_rows(problem, model, classes, engine_free, margins, te, relaxation, rows, ratio_range)
+    _margin_rows(plan, margins, te, rows, ratio_range)
     return fuel_rate
 
 
@@ -427,70 +422,30 @@ def transcribe(
     if relaxation not in ("smooth", "fixed"):
         raise ValueError(f"transcribe: relaxation must be 'smooth' or 'fixed', got {relaxation!r}")
     if start_ratio is None:
-        from hevopt.ocp.hev_start import heuristic_start
+        from hevopt.ocp.hev.start import heuristic_start
 
         start_ratio = heuristic_start(problem)["ratio"]
     cycle = problem.cycle
-    n = cycle.n_stages
-    model = stage_model(problem)
     classes = StageClasses.of(problem, start_ratio, schedule if relaxation == "fixed" else None)
     if relaxation == "fixed":
         sched = check_schedule(problem, schedule, classes)
-        engine_free = sched == 1
+        plan = stage_plan(problem, relaxation, classes, sched == 1, sched)
     else:
-        sched, engine_free = None, classes.engine_reachable.copy()
-    changeable = engine_free | np.concatenate([[False], engine_free[:-1]])
-    use_slacks = relaxation == "smooth" and problem.alpha_g > 0 and bool(changeable.any())
-    slack_stages = np.flatnonzero(changeable) if use_slacks else np.zeros(0, dtype=np.intp)
-
-    layout = Layout("variables")
-    layout.add("soc", n + 1)
-    for key in GUESS_KEYS[1:]:
-        layout.add(key, n)
-    if use_slacks:
-        layout.add("event_slack", slack_stages.size)
-    lower, upper = variable_bounds(
-        problem, model, classes, engine_free, relaxation == "fixed", use_slacks, slack_stages
-    )
+        plan = stage_plan(problem, relaxation, classes, classes.engine_reachable.copy())
+    layout = variable_layout(plan)
+    lower, upper = variable_bounds(plan, relaxation == "fixed")
     variables = FreeVariables(layout, layout.pack(lower), layout.pack(upper))
-    blocks = variables.blocks
-    soc, te, tm, ratio = (blocks[k] for k in GUESS_KEYS)
+    te = variables.blocks["engine_torque_Nm"]
     parameters = Layout("parameters")
     if relaxation == "smooth":
         parameters.add("eps_Nm", 1)
     p = ca.SX.sym("p", parameters.size)
     if relaxation == "smooth":  # engine-on factor: tanh(T_e / eps) where the engine may run
-        sigma = ca.tanh(te / p[0]) * ca.DM(engine_free.astype(float))
+        sigma = ca.tanh(te / p[0]) * ca.DM(plan.engine_free.astype(float))
     else:
-        sigma = ca.SX(ca.DM(sched))
-
+        sigma = ca.SX(ca.DM(plan.schedule))
     rows = Rows(lambda k: f"transcribe: stage {k} (t = {cycle.time_s[k]:g} s)")
-    fuel_rate = _stage_rows(
-        problem,
-        model,
-        classes,
-        engine_free,
-        blocks,
-        sigma,
-        rows,
-        relaxation,
-        (lower["ratio"], upper["ratio"]),
-    )
-    return assemble(
-        HEVTranscription,
-        problem=problem,
-        relaxation=relaxation,
-        schedule=sched,
-        model=model,
-        classes=classes,
-        engine_free=engine_free,
-        variables=variables,
-        parameters=parameters,
-        rows=rows,
-        p=p,
-        sigma=sigma,
-        fuel_rate=fuel_rate,
-        slack_stages=slack_stages,
-        use_slacks=use_slacks,
-        start=start,
-    )
+    ratio_range = (lower["ratio"], upper["ratio"])
+    fuel_rate = _stage_rows(plan, variables.blocks, sigma, rows, ratio_range)
+    symbols = NLPSymbols(variables, parameters, p, sigma, fuel_rate, rows)
+    return assemble(HEVTranscription, plan, symbols, start)

@@ -1,8 +1,8 @@
 # SPDX-License-Identifier: MIT
-"""Reusable pieces of a direct transcription, shared by every NLP in :mod:`hevopt.ocp`.
+"""Building blocks of a direct transcription, shared by every NLP in :mod:`hevopt.ocp`.
 
 The generic transcription (:mod:`hevopt.ocp.generic`) and the HEV NLP
-(:mod:`hevopt.ocp.hev_nlp`) are assembled from the same parts:
+(:mod:`hevopt.ocp.hev.nlp`) are assembled from the same parts:
 
 * :class:`FreeVariables`: a full variable layout whose entries with equal bounds
   are constants, so only the free entries reach Ipopt;

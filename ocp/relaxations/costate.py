@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 """Engine-schedule improvement priced by the NLP's own SOC costate.
 
-A fixed-schedule solve (:func:`hevopt.ocp.relaxations.fixed_solve`) gives, in the
+A fixed-schedule solve (:func:`hevopt.ocp.relaxations.solves.fixed_solve`) gives, in the
 multipliers of its SOC dynamics rows, the marginal value of charge ``lambda`` (g of
 fuel per unit SOC; nearly constant over a cycle because the battery's SOC
 dependence is weak). With it each stage has, for either engine state, the

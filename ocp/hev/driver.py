@@ -1,38 +1,22 @@
 # SPDX-License-Identifier: MIT
-"""The HEV energy-management problem as an NLP: direct transcription, CasADi + Ipopt.
+"""Solve the HEV problem by one relaxation method, then replay the answer exactly.
 
-The public entry of the HEV NLP. The formulation (``docs/formulation.md``) is posed
-from the model, never re-derived: :mod:`hevopt.ocp.hev_problem` evaluates one stage
-of :mod:`hevopt.model` on symbols and sorts every margin it returns into bounds and
-rows, and classifies each stage as traction or braking by the model's own rule on
-the CVT input torque; :mod:`hevopt.ocp.hev_bounds` turns the bound-type margins into
-variable bounds; :mod:`hevopt.ocp.hev_nlp` builds the NLP of one relaxation from
-the generic pieces of :mod:`hevopt.ocp.transcription`;
-:mod:`hevopt.ocp.relaxations` runs the continuation, rounding and polish;
-:mod:`hevopt.ocp.hev_start` gives the starting points. Every answer is replayed
-through the exact numpy model (:func:`hevopt.model.evaluate.evaluate`), whose
-figures are the ones reported.
-
-Relaxations (:data:`RELAXATIONS`): ``"smooth"`` (indicator ``tanh(T_e / eps)``
-along an ``eps`` continuation, then rounded), ``"fixed"`` (engine schedule fixed,
-by default the warm start's: the objective is then exactly the model's cost J) and
-``"smooth+polish"`` (``"smooth"``, rounded, then ``"fixed"`` from there),
-``"poc"`` (partial outer convexification: the engine-on decision as a multiplier
-in [0, 1], rounded by the combinatorial integral approximation with the event
-weight as switching cost, then ``"fixed"``) and ``"complementarity"`` (the same
-with Scholtes rows ``sigma (1 - sigma) <= t`` along ``t -> 0``, rounded, then
-``"fixed"``); ``"poc+costate"`` and ``"smooth+costate"`` then re-schedule the
-engine by the polish's SOC costate (:mod:`hevopt.ocp.costate`) while J falls. See
-:mod:`hevopt.ocp.poc_relaxations`. None of them needs a DP answer.
+The NLP is posed from the model, never re-derived (``docs/formulation.md``): the
+stage of :mod:`hevopt.model` on CasADi symbols gives dynamics, cost and every
+margin, sorted into variable bounds and rows. A relaxation method
+(:mod:`hevopt.ocp.relaxations.methods`) replaces the binary engine-on decision
+``e_k`` by something Ipopt can differentiate, rounds and polishes; the last
+iterate's torques and ratio are replayed through the exact numpy model
+(:func:`hevopt.model.evaluate.evaluate`), whose cost J and margins are the ones
+reported, so the NLP's own objective is only a diagnostic
+(``metrics["objective_gap"]``).
 
 Starting points: any :class:`~hevopt.solution.Solution` (DP or NLP) gives SOC,
 torques and ratio, and the first solve of the smoothed and fixed-schedule
 relaxations uses ``mu_init = 1e-4`` (a large initial barrier would push the good
-point away; the convexified and complementarity relaxations start with Ipopt's
-default barrier, see :mod:`hevopt.ocp.poc_relaxations`); :func:`heuristic_start`
-is the cold start.
-The starting point's ratio also decides the class of the stages whose class
-depends on the ratio (:class:`StageClasses`).
+point away; the convexified ones start with Ipopt's default barrier); the
+heuristic start is the cold one. The starting point's ratio also decides the class
+(traction or braking) of the stages whose class depends on the ratio.
 
 A failed Ipopt solve gives a Solution with ``success=False``, never an exception.
 """
@@ -50,103 +34,74 @@ from hevopt.model.ems import EMSProblem
 from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.powertrain import input_shaft_demand
 from hevopt.model.validation import check_solver_supports
-from hevopt.ocp.hev_nlp import PRODUCT_TORQUE_REFERENCE_NM, HEVTranscription, transcribe
-from hevopt.ocp.hev_problem import (
-    ENGINE_ON_MIN_TORQUE_NM,
-    StageClasses,
-    stage_model,
-    with_inertia,
-)
-from hevopt.ocp.hev_start import (
-    HEURISTIC_ENGINE_POWER_W,
-    HEURISTIC_ENGINE_SPEED_RADPS,
-    guess_from,
-    heuristic_start,
-)
+from hevopt.ocp.hev.nlp import HEVTranscription
+from hevopt.ocp.hev.start import guess_from
+from hevopt.ocp.hev.symbolic_model import with_inertia
 from hevopt.ocp.ipopt import IpoptOptions, IpoptOutcome
-from hevopt.ocp.poc_relaxations import (
-    CIA_DEVIATION_WEIGHT_G,
-    COSTATE_ROUNDS,
-    DEFAULT_SCHOLTES_SCHEDULE,
-    convexified_polish,
-    costate_improved,
-)
-from hevopt.ocp.relaxations import (
-    CONTINUATION_IPOPT,
+from hevopt.ocp.nlp_blocks import status_word
+from hevopt.ocp.relaxations.convexified import DEFAULT_SCHOLTES_SCHEDULE
+from hevopt.ocp.relaxations.methods import METHODS, Method, Schedules, method_named
+from hevopt.ocp.relaxations.solves import (
     DEFAULT_EPS_SCHEDULE_NM,
     ROUNDING_THRESHOLD,
-    SPEED_RELAXATION_PER_NM,
-    WARM_FIXED_IPOPT,
-    WARM_PRIMAL_IPOPT,
     Run,
-    continuation,
     default_speed_relaxation,
-    fixed_solve,
     replay,
     with_model_tolerances,
 )
-from hevopt.ocp.transcription import status_word
 from hevopt.progress import Progress
 from hevopt.solution import Solution
 
-RELAXATIONS = (
-    "smooth",
-    "fixed",
-    "smooth+polish",
-    "poc",
-    "complementarity",
-    "poc+costate",
-    "smooth+costate",
-)
+RELAXATIONS = tuple(METHODS)
+"""Relaxation names, in table order (:data:`hevopt.ocp.relaxations.methods.METHODS`)."""
 
-INERTIA_RELAXATIONS = ("smooth", "fixed", "smooth+polish")
+INERTIA_RELAXATIONS = tuple(name for name, method in METHODS.items() if method.inertia)
 """Relaxations whose transcription passes the previous ratio to the model (inertia on)."""
 
-__all__ = [
-    "CONTINUATION_IPOPT",
-    "DEFAULT_EPS_SCHEDULE_NM",
-    "ENGINE_ON_MIN_TORQUE_NM",
-    "HEURISTIC_ENGINE_POWER_W",
-    "HEURISTIC_ENGINE_SPEED_RADPS",
-    "HEVTranscription",
-    "PRODUCT_TORQUE_REFERENCE_NM",
-    "RELAXATIONS",
-    "ROUNDING_THRESHOLD",
-    "SPEED_RELAXATION_PER_NM",
-    "WARM_FIXED_IPOPT",
-    "WARM_PRIMAL_IPOPT",
-    "StageClasses",
-    "default_speed_relaxation",
-    "heuristic_start",
-    "solve",
-    "stage_model",
-    "transcribe",
-]
 
-
-def _checked_schedules(relaxation, eps_schedule, speed_relaxation):
-    if relaxation not in RELAXATIONS:
-        raise ValueError(f"relaxation must be one of {RELAXATIONS}, got {relaxation!r}")
+def _schedules(method: Method, eps_schedule, speed_relaxation, scholtes_schedule, schedule):
+    """The method's sequences, checked; ``delta`` defaults exact last for a bare smoothing."""
     eps_values = [float(e) for e in eps_schedule]
-    smooth = relaxation in ("smooth", "smooth+polish", "smooth+costate")
-    if smooth and (not eps_values or any(not e > 0 for e in eps_values)):
-        raise ValueError(
-            f"eps_schedule must be a non-empty sequence of values > 0, got {eps_schedule!r}"
-        )
     deltas = (
-        default_speed_relaxation(eps_values, exact_last=relaxation == "smooth")
+        default_speed_relaxation(eps_values, exact_last=method == METHODS["smooth"])
         if speed_relaxation is None
         else [float(d) for d in speed_relaxation]
     )
-    if smooth and (len(deltas) != len(eps_values) or any(d < 0 for d in deltas)):
-        raise ValueError("speed_relaxation needs one value >= 0 per eps")
-    return smooth, eps_values, deltas
+    t_values = [float(t) for t in scholtes_schedule]
+    schedules = Schedules(eps_values, deltas, t_values, schedule)
+    method.check(schedules)
+    return schedules
+
+
+def _settings(problem: EMSProblem, name: str, method: Method, schedules, options, source):
+    """``Solution.settings`` of one solve: what was built and how it was solved."""
+    settings: dict[str, Any] = {
+        "relaxation": name,
+        "eps_schedule_Nm": [],
+        "speed_relaxation": [],
+        "indicator": "tanh(T_e / eps)",
+        "event_abs": "slacks t_k >= +-(sigma_k - sigma_k-1)",
+        "engine_on_margins": (
+            "smooth: plain where they hold with the engine off, else "
+            "(T_e / T_ref) margin >= -delta; fixed: plain on on stages, T_e = 0 on off stages; "
+            "on stages run at least at engine_on_min_torque_Nm (the map's edge)"
+        ),
+        "braking_rule": "model's is_traction(T_in); ratio-dependent stages: at the start ratio",
+        "rounding_threshold": ROUNDING_THRESHOLD,
+        "engine_on_min_torque_Nm": engine_running_torque_min_Nm(problem.vehicle),
+        "warm_start": source,
+        "ipopt": options.as_dict(),
+        "problem": problem.describe(),
+        "transcriptions": {},
+    }
+    method.describe(settings, schedules)
+    return settings
 
 
 def solve(
     problem: EMSProblem,
     *,
-    relaxation: str = "smooth+polish",
+    relaxation: str | Method = "smooth+polish",
     warm_start: Solution | Mapping[str, Any] | str | None = None,
     eps_schedule: Sequence[float] = DEFAULT_EPS_SCHEDULE_NM,
     options: IpoptOptions | None = None,
@@ -160,19 +115,18 @@ def solve(
     Parameters
     ----------
     problem : EMSProblem
-    relaxation : str
-        One of :data:`RELAXATIONS`.
-        See the module docstring, :mod:`hevopt.ocp.relaxations` and
-        :mod:`hevopt.ocp.poc_relaxations`.
+    relaxation : str or method
+        One of :data:`RELAXATIONS`, or a method of
+        :mod:`hevopt.ocp.relaxations.methods` (e.g. ``Costate(Polished(Smoothed()))``).
     warm_start : Solution, mapping, "heuristic" or None
         A Solution (DP or NLP) supplies SOC, engine and EM torques and ratio (a
         solution with only split and ratio is replayed first); a mapping gives those
-        arrays by name; ``None`` or ``"heuristic"`` use :func:`heuristic_start`.
+        arrays by name; ``None`` or ``"heuristic"`` use the heuristic start.
     eps_schedule : sequence of float
         Indicator widths (N m) of the continuation, solved in order.
     options : IpoptOptions, optional
         Ipopt settings for every solve; the continuation solves after the first add
-        ``warm_start_init_point`` and :data:`CONTINUATION_IPOPT` (user ``extra``
+        ``warm_start_init_point`` and the continuation options (user ``extra``
         entries win).
     schedule : array_like of 0/1, optional
         Engine schedule for ``"fixed"``; default: the warm start's (engine torque
@@ -200,70 +154,22 @@ def solve(
         ``time_s`` and the iterate's ``replay_cost``, ``replay_soc_error``,
         ``replay_success``).
     """
-    smooth, eps_values, deltas = _checked_schedules(relaxation, eps_schedule, speed_relaxation)
+    name, method = method_named(relaxation)
+    schedules = _schedules(method, eps_schedule, speed_relaxation, scholtes_schedule, schedule)
     check_solver_supports(problem, "NLP")
-    if with_inertia(problem) and relaxation not in INERTIA_RELAXATIONS:
+    if with_inertia(problem) and not method.inertia:
         raise ValueError(
-            f"NLP {relaxation}: the input-side inertia (vehicle inertia = 'on') is modelled "
+            f"NLP {name}: the input-side inertia (vehicle inertia = 'on') is modelled "
             f"by the relaxations {', '.join(INERTIA_RELAXATIONS)} only"
         )
     options = with_model_tolerances(options or IpoptOptions())
     start = time.perf_counter()
     guess, source = guess_from(problem, warm_start)
-    settings: dict[str, Any] = {
-        "relaxation": relaxation,
-        "eps_schedule_Nm": eps_values if smooth else [],
-        "speed_relaxation": deltas if smooth else [],
-        "indicator": "tanh(T_e / eps)",
-        "event_abs": "slacks t_k >= +-(sigma_k - sigma_k-1)",
-        "engine_on_margins": (
-            "smooth: plain where they hold with the engine off, else "
-            "(T_e / T_ref) margin >= -delta; fixed: plain on on stages, T_e = 0 on off stages; "
-            "on stages run at least at engine_on_min_torque_Nm (the map's edge)"
-        ),
-        "braking_rule": "model's is_traction(T_in); ratio-dependent stages: at the start ratio",
-        "rounding_threshold": ROUNDING_THRESHOLD,
-        "engine_on_min_torque_Nm": engine_running_torque_min_Nm(problem.vehicle),
-        "warm_start": source,
-        "ipopt": options.as_dict(),
-        "problem": problem.describe(),
-        "transcriptions": {},
-    }
+    settings = _settings(problem, name, method, schedules, options, source)
     run = Run(problem, options, source != "heuristic", settings)
-    convexified = relaxation in ("poc", "complementarity", "poc+costate")
-    base = "poc" if relaxation == "poc+costate" else relaxation
-    t_values = [float(t) for t in scholtes_schedule]
-    if relaxation == "complementarity":
-        if not t_values or any(not t >= 0 for t in t_values):
-            raise ValueError(f"scholtes_schedule must be values >= 0, got {scholtes_schedule!r}")
-        settings["scholtes_schedule"] = t_values
-    if convexified:
-        settings["indicator"] = "multiplier sigma in [0, 1] (partial outer convexification)"
-        settings["rounding"] = (
-            f"CIA, switching cost alpha, deviation weight {CIA_DEVIATION_WEIGHT_G} g"
-        )
-    if relaxation.endswith("+costate"):
-        settings["costate_rounds"] = COSTATE_ROUNDS
-    n_solves = (len(eps_values) if smooth else 0) + (relaxation != "smooth")
-    n_solves += len(t_values) if relaxation == "complementarity" else int(base == "poc")
-    with Progress(n_solves, f"NLP {relaxation}", enabled=progress) as bar:
-        if convexified:
-            final = convexified_polish(run, guess, base, t_values, bar)
-        elif smooth:
-            final = continuation(run, guess, eps_values, deltas, bar)
-            if relaxation != "smooth" and final["values"] is not None:
-                final = fixed_solve(
-                    run, final["rounded"], final["rounded"]["engine_on"], True, "polish"
-                )
-                bar.update()
-        else:
-            if schedule is None:
-                schedule = rules.engine_on(guess["engine_torque_Nm"])
-            final = fixed_solve(run, guess, schedule, run.primed, "fixed")
-            bar.update()
-        if relaxation.endswith("+costate"):
-            final = costate_improved(run, final, bar)
-    return _result(run, relaxation, final, start)
+    with Progress(method.n_solves(schedules), f"NLP {name}", enabled=progress) as bar:
+        final = method.run(run, guess, schedules, bar)
+    return _result(run, name, final, start)
 
 
 def _class_mismatches(problem: EMSProblem, tr: HEVTranscription, ratio: np.ndarray) -> int:

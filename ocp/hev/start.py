@@ -19,7 +19,7 @@ from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import evaluate
 from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.powertrain import input_shaft_demand
-from hevopt.ocp.hev_bounds import GUESS_KEYS
+from hevopt.ocp.hev.bounds import GUESS_KEYS
 from hevopt.solution import Solution
 
 HEURISTIC_ENGINE_POWER_W = 8000.0

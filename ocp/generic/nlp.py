@@ -5,7 +5,7 @@
 NLP dict, bounds and :class:`~hevopt.ocp.layout.Layout` objects; a specialised NLP
 grows it with :meth:`~Transcription.add_variables`,
 :meth:`~Transcription.add_constraints` and :meth:`~Transcription.add_cost`. Solvers
-come from :class:`~hevopt.ocp.transcription.SolverCache`, results are assembled by
+come from :class:`~hevopt.ocp.nlp_blocks.SolverCache`, results are assembled by
 :meth:`~Transcription.to_solution` in the common schema (status ``solved``,
 ``infeasible``, ``max_iterations`` or ``failed``; ``cost_parts`` ``stage`` and
 ``terminal``; Ipopt's words in ``message`` and ``metrics["ipopt_status"]``).
@@ -23,7 +23,7 @@ import numpy as np
 
 from hevopt.ocp.ipopt import IpoptOptions, IpoptOutcome
 from hevopt.ocp.layout import Layout
-from hevopt.ocp.transcription import (
+from hevopt.ocp.nlp_blocks import (
     SolverCache,
     block_values,
     bound_violation,
@@ -377,6 +377,31 @@ class Transcription:
             return f"the terminal cost is {terminal!r}"
         return ""
 
+    def _series(self, values, evaluated, outcome: IpoptOutcome):
+        """``(nodes, stages)`` of a Solution: states, controls, outputs, dynamics duals."""
+        N = self.n_stages
+        nodes = {n: values[n] for n in self.state_names}
+        stages: dict[str, np.ndarray] = {n: values[n] for n in self.control_names}
+        for name in self._extra_guess:  # blocks from add_variables
+            if values[name].shape == (N,):
+                stages.setdefault(name, values[name])
+            elif values[name].shape == (N + 1,):
+                nodes.setdefault(name, values[name])
+        stages["stage_cost"] = evaluated["stage_cost"]
+        for name, series in evaluated["outputs"].items():
+            key = name if name not in stages else f"output:{name}"
+            if series.ndim == 1:
+                stages[key] = series
+            else:
+                for i, row in enumerate(series):
+                    stages[f"{key}[{i}]"] = row
+        lam_g = np.asarray(outcome.lam_g, dtype=float).ravel()
+        if lam_g.size == self.constraints.size:
+            duals = self.constraints.unpack(lam_g)
+            for name in self.state_names:
+                stages[f"lam_{name}"] = duals[f"defect:{name}"]
+        return nodes, stages
+
     def to_solution(
         self,
         outcome: IpoptOutcome,
@@ -415,26 +440,7 @@ class Transcription:
             message += (
                 f", but {worst_name} = {worst:.3g} exceeds feasibility_tol = {feasibility_tol:g}"
             )
-        nodes = {n: values[n] for n in self.state_names}
-        stages: dict[str, np.ndarray] = {n: values[n] for n in self.control_names}
-        for name in self._extra_guess:  # blocks from add_variables
-            if values[name].shape == (N,):
-                stages.setdefault(name, values[name])
-            elif values[name].shape == (N + 1,):
-                nodes.setdefault(name, values[name])
-        stages["stage_cost"] = evaluated["stage_cost"]
-        for name, series in evaluated["outputs"].items():
-            key = name if name not in stages else f"output:{name}"
-            if series.ndim == 1:
-                stages[key] = series
-            else:
-                for i, row in enumerate(series):
-                    stages[f"{key}[{i}]"] = row
-        lam_g = np.asarray(outcome.lam_g, dtype=float).ravel()
-        if lam_g.size == self.constraints.size:
-            duals = self.constraints.unpack(lam_g)
-            for name in self.state_names:
-                stages[f"lam_{name}"] = duals[f"defect:{name}"]
+        nodes, stages = self._series(values, evaluated, outcome)
         return Solution(
             solver="nlp",
             success=success,

@@ -2,7 +2,7 @@
 """Rounding a relaxed engine multiplier to a schedule: combinatorial integral approximation.
 
 Given the relaxed multiplier ``sigma_k in [0, 1]`` of the outer-convexified NLP
-(:mod:`hevopt.ocp.hev_poc`), the combinatorial integral approximation (CIA, Sager,
+(:mod:`hevopt.ocp.hev.convexified`), the combinatorial integral approximation (CIA, Sager,
 Jung and Kirches 2011) picks the binary schedule ``b`` whose running integral stays
 close to the multiplier's, which bounds the change of the state trajectory by the
 integrality gap. Here it also prices the engine events, so the rounding respects the

@@ -1,0 +1,45 @@
+# SPDX-License-Identifier: MIT
+"""Relaxations of the HEV NLP's engine on/off decision, and how their answers are rounded.
+
+A relaxation replaces the binary engine-on decision by something Ipopt can
+differentiate (a smooth indicator, a convexified multiplier, Scholtes rows),
+solves, rounds the answer to a schedule and polishes it with the schedule fixed;
+the costate step then re-schedules by the polish's SOC costate while J falls.
+Each is a method object (:class:`Smoothed`, :class:`Fixed`, :class:`Convexified`,
+:class:`Polished`, :class:`Costate`); :data:`METHODS` names the compositions, e.g.
+``Costate(Polished(Convexified()))`` is ``"poc+costate"``.
+"""
+
+# The methods solve the HEV transcriptions: initialise that package first, so that
+# importing this one on its own meets no half-initialised module.
+import hevopt.ocp.hev  # noqa: F401  isort: skip
+from hevopt.ocp.relaxations.costate import priced_schedule
+from hevopt.ocp.relaxations.methods import (
+    METHODS,
+    Convexified,
+    Costate,
+    Fixed,
+    Method,
+    Polished,
+    Schedules,
+    Smoothed,
+    method_named,
+)
+from hevopt.ocp.relaxations.rounding import cia_objective, cia_schedule
+from hevopt.ocp.relaxations.solves import rounded
+
+__all__ = [
+    "METHODS",
+    "Convexified",
+    "Costate",
+    "Fixed",
+    "Method",
+    "Polished",
+    "Schedules",
+    "Smoothed",
+    "cia_objective",
+    "cia_schedule",
+    "method_named",
+    "priced_schedule",
+    "rounded",
+]
