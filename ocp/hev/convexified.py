@@ -41,7 +41,7 @@ from hevopt.model import admissible, rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.ocp.hev.bounds import GUESS_KEYS, variable_bounds
-from hevopt.ocp.hev.nlp import HEVTranscription, NLPSymbols, assemble
+from hevopt.ocp.hev.nlp import HEVTranscription, NLPSymbols, assemble, dynamics_and_braking_rows
 from hevopt.ocp.hev.plan import StagePlan, stage_plan, variable_layout
 from hevopt.ocp.hev.symbolic_model import (
     FRICTION_MARGIN,
@@ -119,9 +119,10 @@ def _bounds(plan: StagePlan):
     return lower, upper
 
 
-def _stage_rows(problem, model, classes, engine_free, blocks, rows):
+def _stage_rows(plan: StagePlan, blocks, rows):
     """Dynamics and plain margins at the applied torque; gated on-mode margins; fuel."""
-    n, dt = problem.cycle.n_stages, problem.cycle.dt_s
+    problem, model, classes = plan.problem, plan.model, plan.classes
+    n = problem.cycle.n_stages
     soc, te, tm, ratio = (blocks[k] for k in GUESS_KEYS)
     sigma = blocks[MULTIPLIER_KEY]
     exo = ca.DM(exogenous(problem))
@@ -130,13 +131,8 @@ def _stage_rows(problem, model, classes, engine_free, blocks, rows):
     soc_next, _, t_in, margins = mapped(applied, soc[1:].T, exo, ca.DM.zeros(1, n))
     on_mode = ca.horzcat(soc[:-1], te, tm, ratio).T
     _, fuel_rate, _, on_margins = mapped(on_mode, soc[1:].T, exo, sigma.T)
-    scale = 3600.0 * problem.vehicle.battery.capacity_Ah / dt  # SOC -> ampere
-    rows.add("defect:soc", (soc[1:].T - soc_next) * scale, np.arange(n), 0.0, 0.0)
-    undecided = np.flatnonzero(~classes.decided & classes.moving)
-    sign = np.where(classes.traction[undecided], 1.0, -1.0)
-    braking = t_in[:, undecided.tolist()] * ca.DM(sign).T
-    rows.add("braking_rule", braking, undecided, 0.0, np.inf, np.arange(undecided.size))
-    on_stages = np.flatnonzero(engine_free)
+    dynamics_and_braking_rows(plan, soc, soc_next, t_in, rows)
+    on_stages = np.flatnonzero(plan.engine_free)
     for name in model.margin_names:
         kind = model.kinds[name]
         if name == FRICTION_MARGIN:
@@ -175,7 +171,7 @@ def transcribe_convexified(
     cycle = problem.cycle
     classes = StageClasses.of(problem, start_ratio)
     plan = stage_plan(problem, relaxation, classes, classes.engine_reachable.copy())
-    model, engine_free = plan.model, plan.engine_free
+    engine_free = plan.engine_free
     layout = variable_layout(plan, MULTIPLIER_KEY)
     lower, upper = _bounds(plan)
     variables = FreeVariables(layout, layout.pack(lower), layout.pack(upper))
@@ -185,7 +181,7 @@ def transcribe_convexified(
         parameters.add("scholtes_t", 1)
     p = ca.SX.sym("p", parameters.size)
     rows = Rows(lambda k: f"transcribe: stage {k} (t = {cycle.time_s[k]:g} s)")
-    fuel_rate = _stage_rows(problem, model, classes, engine_free, blocks, rows)
+    fuel_rate = _stage_rows(plan, blocks, rows)
     sigma = blocks[MULTIPLIER_KEY]
     free = np.flatnonzero(engine_free)
     if relaxation == "complementarity" and free.size:

@@ -360,8 +360,8 @@ def _margin_rows(plan: StagePlan, margins, te, rows, ratio_range):
 
 def _stage_rows(plan: StagePlan, blocks, sigma, rows, ratio_range):
     """The model over the stages: dynamics, braking rule and margin rows; the fuel rate."""
-    problem, model, classes = plan.problem, plan.model, plan.classes
-    n, dt = problem.cycle.n_stages, problem.cycle.dt_s
+    problem, model = plan.problem, plan.model
+    n = problem.cycle.n_stages
     soc, te, tm, ratio = (blocks[k] for k in GUESS_KEYS)
     states = ca.horzcat(soc[:-1], te, tm, ratio)  # N x 4
     if with_inertia(problem):  # the previous ratio drives the model's inertia torque
@@ -370,14 +370,25 @@ def _stage_rows(plan: StagePlan, blocks, sigma, rows, ratio_range):
     soc_next, fuel_rate, t_in, margins = model.function.map(n)(
         states, soc[1:].T, ca.DM(exogenous(problem)), sigma.T
     )
+    dynamics_and_braking_rows(plan, soc, soc_next, t_in, rows)
+    _margin_rows(plan, margins, te, rows, ratio_range)
+    return fuel_rate
+
+
+def dynamics_and_braking_rows(plan: StagePlan, soc, soc_next, t_in, rows: Rows) -> None:
+    """The SOC dynamics rows (scaled to amperes) and the braking rule's sign rows.
+
+    ``soc_next`` is the model's next SOC per stage and ``t_in`` its CVT input torque;
+    the braking rule needs a row only where the stage's class depends on the ratio.
+    """
+    problem, classes = plan.problem, plan.classes
+    n, dt = problem.cycle.n_stages, problem.cycle.dt_s
     defect_scale = 3600.0 * problem.vehicle.battery.capacity_Ah / dt  # SOC -> ampere
     rows.add("defect:soc", (soc[1:].T - soc_next) * defect_scale, np.arange(n), 0.0, 0.0)
     undecided = np.flatnonzero(~classes.decided & classes.moving)
     sign = np.where(classes.traction[undecided], 1.0, -1.0)
     braking = t_in[:, undecided.tolist()] * ca.DM(sign).T
     rows.add("braking_rule", braking, undecided, 0.0, np.inf, np.arange(undecided.size))
-    _margin_rows(plan, margins, te, rows, ratio_range)
-    return fuel_rate
 
 
 def _objective(problem, fuel_rate, event_size, ratio):

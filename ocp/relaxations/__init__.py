@@ -16,6 +16,7 @@ import hevopt.ocp.hev  # noqa: F401  isort: skip
 from hevopt.ocp.relaxations.costate import priced_schedule
 from hevopt.ocp.relaxations.methods import (
     METHODS,
+    After,
     Convexified,
     Costate,
     Fixed,
@@ -30,6 +31,7 @@ from hevopt.ocp.relaxations.solves import rounded
 
 __all__ = [
     "METHODS",
+    "After",
     "Convexified",
     "Costate",
     "Fixed",

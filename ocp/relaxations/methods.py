@@ -147,10 +147,10 @@ class Convexified:
 
 
 @dataclass(frozen=True)
-class Polished:
-    """``inner``, then the fixed-schedule NLP from its rounded answer (phase ``polish``)."""
+class After:
+    """A step run after ``inner``: it checks, describes and counts what ``inner`` does."""
 
-    inner: Smoothed | Convexified
+    inner: Smoothed | Convexified | Polished
 
     @property
     def inertia(self) -> bool:
@@ -167,6 +167,14 @@ class Polished:
         self.inner.describe(settings, schedules)
 
     def n_solves(self, schedules: Schedules) -> int:
+        return self.inner.n_solves(schedules)
+
+
+@dataclass(frozen=True)
+class Polished(After):
+    """``inner``, then the fixed-schedule NLP from its rounded answer (phase ``polish``)."""
+
+    def n_solves(self, schedules: Schedules) -> int:
         return self.inner.n_solves(schedules) + 1
 
     def run(self, run: Run, guess, schedules: Schedules, bar) -> dict[str, Any]:
@@ -180,26 +188,18 @@ class Polished:
 
 
 @dataclass(frozen=True)
-class Costate:
-    """``inner``, then costate-priced schedules polished while the replayed J falls."""
+class Costate(After):
+    """``inner``, then costate-priced schedules polished while the replayed J falls.
 
-    inner: Polished
+    Its solve count is ``inner``'s: how many re-scheduling rounds run is open.
+    """
+
     rounds: int = COSTATE_ROUNDS
-    inertia = False
-
-    @property
-    def smooth(self) -> bool:
-        return self.inner.smooth
-
-    def check(self, schedules: Schedules) -> None:
-        self.inner.check(schedules)
+    inertia = False  # shadows After.inertia: not modelled with the input-side inertia
 
     def describe(self, settings: dict[str, Any], schedules: Schedules) -> None:
         self.inner.describe(settings, schedules)
         settings["costate_rounds"] = self.rounds
-
-    def n_solves(self, schedules: Schedules) -> int:
-        return self.inner.n_solves(schedules)  # the re-scheduling's count is open
 
     def run(self, run: Run, guess, schedules: Schedules, bar) -> dict[str, Any]:
         final = self.inner.run(run, guess, schedules, bar)
