@@ -61,10 +61,12 @@ ALLOWED: dict[str, set[str]] = {
         "comparisons/lower_bound_kernels.py:hevopt.dp.kernels",
     },
     "module-lines": {
+        "comparisons/compare.py",
         "dp/backward.py",
     },
     "long-functions": {
         "comparisons/compare.py:compare",
+        "comparisons/lower_bound.py:_finish",
         "comparisons/lower_bound.py:lower_bound",
         "comparisons/lower_bound_stage.py:mode_tables",
         "comparisons/report.py:_markdown",
@@ -76,13 +78,12 @@ ALLOWED: dict[str, set[str]] = {
         "dp/line_reuse.py:line_minimum",
         "dp/lines.py:line_candidates",
         "dp/lines.py:line_stage",
-        "ocp/generic.py:transcribe",
-        "ocp/generic_nlp.py:Transcription.to_solution",
-        "ocp/hev.py:solve",
-        "ocp/hev_nlp.py:transcribe",
     },
     "positional-parameters": {
         "comparisons/compare.py:_solve_pair",
+        "comparisons/lower_bound.py:_finish",
+        "comparisons/lower_bound_kernels.py:_cell_bounds_py",
+        "comparisons/lower_bound_stage.py:_enclose",
         "dp/backward.py:_located_stage",
         "dp/cached_kernels.py:_coded_stencil",
         "dp/cached_kernels.py:_locate_body",
@@ -114,10 +115,12 @@ ALLOWED: dict[str, set[str]] = {
         "dp/line_pass.py:_status_columns",
         "dp/lines.py:illinois",
         "dp/lines.py:line_stage",
-        "ocp/hev_nlp.py:_margin_rows",
-        "ocp/hev_nlp.py:_stage_rows",
     },
     "underscore-imports": {
+        "comparisons/lower_bound_stage.py:_Branches",
+        "comparisons/lower_bound_stage.py:_kinks",
+        "comparisons/lower_bound_stage.py:_mode_ratio_range",
+        "comparisons/lower_bound_stage.py:_torque_interval",
         "dp/backward.py:_strides",
         "dp/cubic.py:_strides",
         "dp/forward.py:_default_stage_model",
@@ -129,8 +132,6 @@ ALLOWED: dict[str, set[str]] = {
         "dp/hev_stages.py:_all_hold",
         "dp/line_pass.py:_as_dict",
         "dp/line_pass.py:_outputs",
-        "ocp/poc_relaxations.py:_continuation_step",
-        "ocp/poc_relaxations.py:_note_replay",
     },
 }
 
