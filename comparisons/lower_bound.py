@@ -33,8 +33,18 @@ The proof is a chain of lemmas, each keeping ``L <= J`` (each has a test in
 5. **Controls**: the stage's admissible set above, the maps' envelopes included
    (:mod:`~hevopt.comparisons.lower_bound_stage`: the parametrisation by ratio and
    torque fraction covers it exactly; its nodes are checked against every model
-   margin that does not depend on the SOC). The braking stages keep friction and
-   the engine-off traction stages allow ``T_m >= T_in``: a larger set.
+   margin that does not depend on the SOC and every rule of
+   :data:`hevopt.model.admissible.RULES`). The set is the one of
+   :mod:`hevopt.model.admissible`: the engine on only where
+   :func:`~hevopt.model.admissible.engine_may_run` (``T_m = T_in - T_e``); engine
+   off, ``T_m - T_in`` in :func:`~hevopt.model.admissible.friction_brake_range_Nm`
+   within the EM's limits (``T_m = T_in`` in traction, ``T_m >= T_in`` in
+   braking). One superset, declared: engine off in a stage where ``T_in >= 0`` is
+   not proved at every ratio of the mode (``T_in`` changes sign with the ratio,
+   or a standstill's ``T_in = 0`` the enclosure cannot prove), the braking set
+   ``T_m >= T_in`` is taken at every ratio, so those stages' traction ratios
+   admit friction. The rule's allowance
+   (:data:`~hevopt.model.admissible.TORQUE_BALANCE_REL`) is not in the set.
 6. **Inner minimum** per stage, engine state and ratio cell: the cell-bound
    lemma of :mod:`~hevopt.comparisons.lower_bound_stage` (corners minus
    curvature from proved second-derivative enclosures, or a proved value

@@ -20,8 +20,10 @@ from __future__ import annotations
 import numpy as np
 
 from hevopt.comparisons.lower_bound_interval import Taylor, choose
+from hevopt.model.admissible import friction_brake_range_Nm
 from hevopt.model.maps import Table1D, Table2D
 from hevopt.model.powertrain import input_shaft_demand
+from hevopt.model.rules import is_traction
 
 SEGMENTS = 4
 """Pieces of each ratio cell (split at up to three switches of the torque interval)."""
@@ -51,6 +53,13 @@ def speed_range(vehicle, engine_on: bool) -> tuple[float, float]:
 
 def _scalar(x) -> bool:
     return not isinstance(x, Taylor) and np.ndim(x) == 0
+
+
+def _select(where, a, b):
+    """``a`` where ``where`` (bool array), else ``b``, exactly (arrays or Taylor)."""
+    if not isinstance(a, Taylor) and not isinstance(b, Taylor):
+        return np.where(where, a, b)
+    return choose(Taylor.constant(np.where(where, 1.0, -1.0)), a, b)
 
 
 class _Branches:
@@ -116,6 +125,19 @@ class _Branches:
         """``min`` of the terms (the running minimum stays where ``t - out >= 0``)."""
         return self._fold(terms, min, np.minimum, lambda out, t: t - out)
 
+    def upper_where(self, where, bound, term):
+        """``min(bound, term)`` where ``where``, else ``bound`` exactly (bool ``where``).
+
+        The switching function is the constant 1 where ``where`` is False: no
+        kink, no branch to decide (a term ``+inf`` would make interval NaNs).
+        """
+        self.deciders.append(_select(where, term - bound, 1.0))
+        picked = self._pick(self.deciders[-1], bound, term)
+        if picked is None or self.signs is None:
+            return _select(where, np.minimum(bound, term), bound)
+        a, b = (y if isinstance(y, Taylor) else Taylor.constant(y) for y in (bound, term))
+        return _select(where, picked.within(np.minimum(a.lo, b.lo), np.minimum(a.hi, b.hi)), a)
+
     def lower(self, *terms):
         """``max`` of the terms (the running maximum stays where ``out - t >= 0``)."""
         return self._fold(terms, max, np.maximum, lambda out, t: out - t)
@@ -137,11 +159,18 @@ class _Branches:
         return out
 
 
-def torque_interval(vehicle, demand, engine_on: bool, standstill=0.0, branches=None):
+def torque_interval(vehicle, demand, engine_on: bool, standstill=0.0, branches=None, traction=None):
     """Exact torque interval at each ratio: ``(low, high, switching functions)``.
 
-    Engine on: the engine torque; off: the EM torque. Works on arrays and on
-    :class:`~hevopt.comparisons.lower_bound_interval.Taylor` enclosures.
+    Engine on: the engine torque (``T_m = T_in - T_e``: no friction, the engine
+    runs in traction only, :func:`~hevopt.model.admissible.engine_may_run`); off:
+    the EM torque, ``T_m - T_in`` in
+    :func:`~hevopt.model.admissible.friction_brake_range_Nm` of the class
+    ``traction`` (``T_m = T_in`` in traction) and within the EM's limits. Works on
+    arrays and on :class:`~hevopt.comparisons.lower_bound_interval.Taylor`
+    enclosures. ``traction`` (bool, broadcastable) is the class; ``None`` decides
+    it at each point from ``T_in`` (:func:`~hevopt.model.rules.is_traction`,
+    arrays only: an enclosure needs one class over its box, the caller's).
     ``standstill`` (1 where the output shaft stands still) keeps the EM's power
     limit ``P / omega`` finite where ``omega = 0`` (it does not bind there).
     """
@@ -159,8 +188,12 @@ def torque_interval(vehicle, demand, engine_on: bool, standstill=0.0, branches=N
         low = branches.lower(max(0.0, fuel_low), t_in - tm_hi)
         high = branches.upper(t_max, t_in - tm_lo)
     else:
-        low = branches.lower(t_in, tm_lo)
-        high = tm_hi
+        if traction is None:
+            traction = is_traction(np.asarray(t_in, dtype=float))
+        friction_lo, friction_hi = friction_brake_range_Nm(traction)
+        low = branches.lower(t_in + friction_lo, tm_lo)
+        bounded = np.isfinite(friction_hi)  # braking: no upper side, tm_hi exactly
+        high = branches.upper_where(bounded, tm_hi, t_in + np.where(bounded, friction_hi, 0.0))
     return low, high, branches.deciders
 
 
@@ -172,7 +205,7 @@ def _standstill(vehicle, v, a):
     return omega_out, np.where(omega_out > 0, 0.0, 1.0)
 
 
-def _kinks(vehicle, v, a, ends, engine_on: bool, iterations: int = 31):
+def _kinks(vehicle, v, a, ends, engine_on: bool, traction, iterations: int = 31):
     """Two break points per ratio cell at the switches of the torque interval.
 
     The switches are located by bisection on every switching function; cells
@@ -184,7 +217,7 @@ def _kinks(vehicle, v, a, ends, engine_on: bool, iterations: int = 31):
 
     def functions(ratio):
         demand = input_shaft_demand(vehicle, v, a, ratio)
-        found = torque_interval(vehicle, demand, engine_on, still)[2]
+        found = torque_interval(vehicle, demand, engine_on, still, traction=traction)[2]
         return [np.broadcast_to(np.asarray(f, float), ratio.shape) for f in found]
 
     f_left = np.stack(functions(left))  # (J, n, m)
@@ -222,6 +255,22 @@ def _kinks(vehicle, v, a, ends, engine_on: bool, iterations: int = 31):
         points = np.sort(points, axis=0)
         have = have + need
     return np.moveaxis(points[1:-1], 0, -1)
+
+
+def stage_traction(vehicle, v, a, ends, intersects):
+    """Per stage, whether ``T_in >= 0`` is proved at every ratio of the mode (bool ``(n, 1)``).
+
+    An interval enclosure of ``T_in`` over each ratio cell clipped to the mode's
+    range (``ends``, the cells that ``intersects`` it). Those stages are traction
+    at every admissible ratio: their engine-off set is ``T_m = T_in``. The others
+    (``T_in < 0`` somewhere, or not proved) take the braking formula, the set of
+    braking at its ratios and a superset of traction's at the others.
+    """
+    ratio = Taylor.variable(ends[:, :-1], ends[:, 1:])
+    with np.errstate(all="ignore"):
+        t_in = input_shaft_demand(vehicle, v, a, ratio).input_torque_Nm
+    proved = np.broadcast_to(np.asarray(t_in.lo, float) >= 0, intersects.shape)
+    return np.all(proved | ~intersects, axis=1, keepdims=True)
 
 
 def _mode_ratio_range(problem, v, a, engine_on):

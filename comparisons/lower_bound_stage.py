@@ -24,15 +24,24 @@ fraction ``theta`` in ``[0, 1]`` of an exact interval (:func:`torque_interval`):
   limits at ``omega`` intersected with the torque range of its loss table, and
   ``[T_fuel,0, T_fuel,n]`` the torque range of a tabulated fuel map (the
   envelope: a map that starts at 8.5 N m makes "on" mean ``T_e >= 8.5``);
-* engine off: ``T_m = a + theta (b - a)``, ``a = max(T_in, T_m,lo)``,
-  ``b = T_m,hi``: the EM alone, friction brakes taking ``T_m - T_in >= 0``
-  (in traction the problem allows no friction: this set contains it).
+* engine off: ``T_m = a + theta (b - a)``, ``a = max(T_in + f_lo, T_m,lo)``,
+  ``b = min(T_in + f_hi, T_m,hi)`` with ``[f_lo, f_hi]`` the friction brake's
+  range of the stage's class (:func:`hevopt.model.admissible.friction_brake_range_Nm`):
+  ``T_m = T_in`` in traction, ``b = T_m,hi`` in braking (friction takes
+  ``T_m - T_in >= 0``). The class is one per stage and mode
+  (:func:`~hevopt.comparisons.lower_bound_controls.stage_traction`: ``T_in >= 0``
+  proved on every ratio cell of the mode); a stage not proved traction takes
+  the braking formula at every ratio, a superset where its ``T_in >= 0``.
 
-This is the stage's admissible set without the SOC-dependent battery limits:
-the engine on only where ``T_in >= 0``, off means ``T_e = 0``, every limit and
-map envelope. The model's own margins (every one that does not depend on the
-SOC) are evaluated at each tabulated node of that set, and an error is raised
-if one is broken: the parametrisation must stay inside the model's set.
+This is the stage's admissible set (:mod:`hevopt.model.admissible`) without
+the SOC-dependent battery limits: the engine on only where
+:func:`~hevopt.model.admissible.engine_may_run`, off means ``T_e = 0``, every
+limit and map envelope, with the one superset above. The model's margins (every
+one that does not depend on the SOC) and the rules of
+:data:`~hevopt.model.admissible.RULES` are evaluated at each tabulated node of
+that set (``friction_in_traction`` except on the superset's stages), and an
+error is raised if one is broken: the parametrisation must stay inside the
+model's set.
 
 Cell bound (lemma)
 ------------------
@@ -99,9 +108,12 @@ from hevopt.comparisons.lower_bound_controls import (  # noqa: F401 - re-exporte
     _mode_ratio_range,
     _torque_interval,
     speed_range,
+    stage_traction,
     torque_interval,
 )
 from hevopt.comparisons.lower_bound_interval import Taylor
+from hevopt.model import admissible
+from hevopt.model.admissible import engine_may_run
 from hevopt.model.ems import EMSProblem
 from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
 from hevopt.model.rules import is_traction
@@ -173,7 +185,19 @@ def _stage_costs(problem, window, demand, low, high, theta, engine_on):
 
 
 def _enclose(
-    problem, window, v, a, r_lo, r_hi, theta_lo, theta_hi, engine_on, along, still, signs=None
+    problem,
+    window,
+    v,
+    a,
+    r_lo,
+    r_hi,
+    theta_lo,
+    theta_hi,
+    engine_on,
+    along,
+    still,
+    traction,
+    signs=None,
 ):
     """Enclosures over each sub-cell, with derivatives along ``along`` ("ratio" or "theta").
 
@@ -189,7 +213,9 @@ def _enclose(
         *speed_range(problem.vehicle, engine_on)
     )
     branches = _Branches(signs, None if signs is None else 0.5 * (r_hi - r_lo))
-    low, high, deciders = torque_interval(problem.vehicle, demand, engine_on, still, branches)
+    low, high, deciders = torque_interval(
+        problem.vehicle, demand, engine_on, still, branches, traction
+    )
     _, fuel, energy, discriminant = _stage_costs(
         problem, window, demand, low, high, theta, engine_on
     )
@@ -204,13 +230,13 @@ def _enclose(
     }
 
 
-def _point_signs(problem, v, a, r_lo, r_hi, engine_on, still, offset):
+def _point_signs(problem, v, a, r_lo, r_hi, engine_on, still, traction, offset):
     """Every switching function's values at ``i_a + offset``, the middle and ``i_b - offset``."""
     points = [r_lo + offset, 0.5 * (r_lo + r_hi), r_hi - offset]
     per_point = []
     for ratio in points:
         demand = input_shaft_demand(problem.vehicle, v, a, ratio)
-        values = torque_interval(problem.vehicle, demand, engine_on, still)[2]
+        values = torque_interval(problem.vehicle, demand, engine_on, still, traction=traction)[2]
         per_point.append(
             [np.sign(np.broadcast_to(np.asarray(f, float), ratio.shape)) for f in values]
         )
@@ -240,7 +266,8 @@ def mode_tables(
     clip_low = np.minimum(lo_ratio, cvt.ratio_max)  # finite even where the mode is empty
     ends = np.clip(edges, clip_low, np.maximum(hi_ratio, clip_low))
     intersects = (lo_ratio <= hi_ratio) & (edges[:, :-1] <= hi_ratio) & (edges[:, 1:] >= lo_ratio)
-    breaks = _kinks(vehicle, v, a, ends, engine_on)
+    traction = stage_traction(vehicle, v, a, ends, intersects)
+    breaks = _kinks(vehicle, v, a, ends, engine_on, traction)
     bounds = np.concatenate([ends[:, :-1, None], breaks, ends[:, 1:, None]], axis=2)
     ratio = np.empty((n, n_ratio, 2 * SEGMENTS))
     ratio[:, :, 0::2] = bounds[:, :, :-1]
@@ -249,8 +276,9 @@ def mode_tables(
 
     # node values: the model's evaluation
     v3, a3, still3 = v[:, :, None], a[:, :, None], still[:, :, None]
+    traction3 = traction[:, :, None]
     demand = input_shaft_demand(vehicle, v3, a3, ratio[:, :, None])
-    low, high, _ = torque_interval(vehicle, demand, engine_on, still3)
+    low, high, _ = torque_interval(vehicle, demand, engine_on, still3, traction=traction3)
     theta = np.linspace(0.0, 1.0, n_theta + 1)[None, None, :]
     result, fuel, energy, _ = _stage_costs(problem, window, demand, low, high, theta, engine_on)
     shape = np.broadcast(fuel, energy, theta).shape
@@ -260,8 +288,10 @@ def mode_tables(
     node_ok = np.broadcast_to(lo_ratio <= hi_ratio, t_in.shape[:2]).copy()
     node_ok &= (high - low)[:, :, 0] >= 0
     if engine_on:
-        node_ok &= np.asarray(is_traction(t_in[:, :, 0]))
-    _check_model_margins(result, node_ok[:, :, None] & np.ones(shape, dtype=bool))
+        node_ok &= engine_may_run(is_traction(t_in[:, :, 0]))
+    # the stages whose class is not proved constant admit friction in traction
+    exempt = {"friction_in_traction": np.broadcast_to(~traction3, shape)}
+    _check_model_margins(result, node_ok[:, :, None] & np.ones(shape, dtype=bool), exempt)
 
     # enclosures over each piece times a group of theta steps, along the ratio and
     # along theta (a sub-cell's bounds are its group's: a sup over a larger box)
@@ -275,13 +305,13 @@ def mode_tables(
         # along the ratio, one enclosure over all of theta per piece (the curvature
         # in the ratio varies little with the torque, and h_i^2 / 8 is small)
         whole = (v3, a3, r_lo, r_hi, np.zeros((1, 1, 1)), np.ones((1, 1, 1)), engine_on)
-        hull_i = _enclose(problem, window, *whole, "ratio", still3)
-        along_t = _enclose(problem, window, *cell, "theta", still3)
+        hull_i = _enclose(problem, window, *whole, "ratio", still3, traction3)
+        along_t = _enclose(problem, window, *cell, "theta", still3, traction3)
         cell_width = np.repeat(np.diff(ends, axis=1), SEGMENTS, axis=1)[:, :, None]
         offset = np.minimum(KINK_OFFSET_REL * cell_width, 0.25 * (r_hi - r_lo))
-        signs = _point_signs(problem, v3, a3, r_lo, r_hi, engine_on, still3, offset)
+        signs = _point_signs(problem, v3, a3, r_lo, r_hi, engine_on, still3, traction3, offset)
         shrunk = (v3, a3, r_lo + offset, r_hi - offset) + whole[4:]
-        along_i = _enclose(problem, window, *shrunk, "ratio", still3, signs)
+        along_i = _enclose(problem, window, *shrunk, "ratio", still3, traction3, signs)
     valid = ~along_i["failed"] & (hull_i["discriminant"].lo > 0) & (along_t["discriminant"].lo > 0)
     h_i = np.repeat(0.5 * (r_hi - r_lo), 2, axis=1)  # sub-cell widths
     h_t = 1.0 / n_theta
@@ -319,8 +349,8 @@ def mode_tables(
             lows.append(np.broadcast_to(np.where(np.isnan(low_end), -np.inf, low_end), sub_shape))
     # sub-cells proved empty: no torque in the interval, or the engine on in braking
     empty = hull_i["width"].hi < 0
-    if engine_on:
-        empty = empty | (hull_i["t_in"].hi < 0)
+    if engine_on:  # no ratio of the piece in a class where the engine may run
+        empty = empty | ~engine_may_run(is_traction(hull_i["t_in"].hi))
     lows[0] = np.where(spread(empty), np.inf, lows[0])
     proved = float(np.mean(proved_mask)) if proved_mask.size else 1.0
     return ModeTable(
@@ -351,15 +381,23 @@ def _round_up(x) -> np.ndarray:
     return np.where(y.astype(float) < x, np.nextafter(y, np.float32(np.inf)), y).astype(np.float32)
 
 
-def _check_model_margins(result, where: np.ndarray) -> None:
-    """Raise if a tabulated node breaks a model margin that does not depend on the SOC."""
-    margins = result.effective_margins()
+def _check_model_margins(result, where: np.ndarray, exempt=None) -> None:
+    """Raise if a tabulated node breaks a margin of the admissible set not depending on the SOC.
+
+    The model's margins and the rules of :data:`~hevopt.model.admissible.RULES`
+    (:func:`~hevopt.model.admissible.effective_margins`); ``exempt`` maps a margin
+    name to the nodes where the bound's set is a declared superset.
+    """
+    margins = admissible.effective_margins(result)
     kinds = result.margin_set()
+    exempt = exempt or {}
     for name, value in margins.items():
-        if kinds[name].soc_dependent:
+        if name not in admissible.RULES and kinds[name].soc_dependent:
             continue
         value = np.broadcast_to(value, where.shape)
         bad = where & (value < -MARGIN_CHECK_TOL)
+        if name in exempt:
+            bad &= ~exempt[name]
         if bad.any():
             raise RuntimeError(
                 f"lower_bound: the parametrised controls break the model's {name!r} "

@@ -113,13 +113,10 @@ def test_torque_interval_is_the_models(engine_on):
         te, tm = (torque, t_in - torque) if engine_on else (0.0 * torque, torque)
         on = (1.0 if engine_on else 0.0) + 0.0 * torque
         result = powertrain_stage(vehicle, demand, te, tm, 0.6, cycle.dt_s, on)
-        # engine off, the bound's interval admits friction in traction (T_m > T_in): a
-        # relaxation of the model's rule friction_in_traction, which can only lower it
-        relaxed = set() if engine_on else {"friction_in_traction"}
         margins = [
             np.broadcast_to(m, torque.shape)
             for name, m in result.effective_margins().items()
-            if name not in BATTERY_MARGINS and name not in relaxed
+            if name not in BATTERY_MARGINS
         ]
         return np.min(np.stack(margins), axis=0)
 

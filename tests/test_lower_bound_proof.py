@@ -34,6 +34,7 @@ from hevopt.comparisons.lower_bound_stage import (
     ratio_cells,
     torque_interval,
 )
+from hevopt.model.admissible import RULES
 from hevopt.model.components import CVT, RPM, Battery, default_vehicle
 from hevopt.model.ems import EMSProblem
 from hevopt.model.maps import Table1D, tabulate
@@ -214,7 +215,7 @@ def _sample_cost(problem, window, stage, engine_on, ratio, theta):
     margins = result.effective_margins()
     ok = (high - low >= 0) & (np.asarray(t_in) >= 0 if engine_on else True)
     for name, value in margins.items():
-        if not result.margin_set()[name].soc_dependent:
+        if name in RULES or not result.margin_set()[name].soc_dependent:
             ok = ok & (np.asarray(value) >= -1e-9)
     energy, _ = energy_drawn_lower_J(vehicle.battery, window, result.battery_power_W, cycle.dt_s)
     return np.asarray(result.fuel_rate_gps) * cycle.dt_s, np.asarray(energy), ok
