@@ -266,11 +266,20 @@ def stage_traction(vehicle, v, a, ends, intersects):
     (``T_in < 0`` somewhere, or not proved) take the braking formula, the set of
     braking at its ratios and a superset of traction's at the others.
     """
+    low, _ = cell_input_torque(vehicle, v, a, ends)
+    return np.all((low >= 0) | ~intersects, axis=1, keepdims=True)
+
+
+def cell_input_torque(vehicle, v, a, ends):
+    """``(low, high)`` of an enclosure of ``T_in`` over each ratio cell ``ends[:, j:j+2]``."""
     ratio = Taylor.variable(ends[:, :-1], ends[:, 1:])
     with np.errstate(all="ignore"):
         t_in = input_shaft_demand(vehicle, v, a, ratio).input_torque_Nm
-    proved = np.broadcast_to(np.asarray(t_in.lo, float) >= 0, intersects.shape)
-    return np.all(proved | ~intersects, axis=1, keepdims=True)
+    shape = ratio.lo.shape
+    return (
+        np.broadcast_to(np.asarray(t_in.lo, float), shape),
+        np.broadcast_to(np.asarray(t_in.hi, float), shape),
+    )
 
 
 def _mode_ratio_range(problem, v, a, engine_on):

@@ -42,7 +42,7 @@ base: the corner sizes plus the errors)."""
 
 
 def _cell_bounds_py(
-    fuel, energy, fuel_error, energy_error, fuel_low, energy_low, mu, rigorous, group, out
+    fuel, energy, fuel_error, energy_error, fuel_low, energy_low, kept, mu, rigorous, group, out
 ):
     # out[k, c] = min over the `group` sub-cells of cell c and every theta step of
     # max(B1, B2): B1 the least corner of fuel + mu energy less the errors, B2 the
@@ -51,6 +51,9 @@ def _cell_bounds_py(
     value_at = np.empty((rows, cols))
     size_at = np.empty((rows, cols))
     for k in range(n):
+        if not kept[k].any():  # no kept cell (the caller writes +inf there)
+            out[k, :] = np.inf
+            continue
         for s in range(rows):  # each node once: c = energy mu + fuel, and its size
             for t in range(cols):
                 e, f = float(energy[k, s, t]), float(fuel[k, s, t])
@@ -143,6 +146,7 @@ def cell_minima(table, mu: float, rigorous: bool, group: int) -> np.ndarray:
         table.energy_error_J,
         table.fuel_low_g,
         table.energy_low_J,
+        table.kept,
         float(mu),
         bool(rigorous),
         int(group),

@@ -107,6 +107,7 @@ from hevopt.comparisons.lower_bound_controls import (  # noqa: F401 - re-exporte
     _kinks,
     _mode_ratio_range,
     _torque_interval,
+    cell_input_torque,
     speed_range,
     stage_traction,
     torque_interval,
@@ -253,19 +254,57 @@ def mode_tables(
 ) -> ModeTable:
     """Tabulate fuel, the energy bound, their proved errors and enclosures for one mode.
 
-    See the module docstring (parametrisation, cell-bound lemma, rounding).
+    See the module docstring (parametrisation, cell-bound lemma, rounding). The
+    stages where the mode is proved empty (no admissible ratio, or the engine on
+    with ``T_in < 0`` proved on every ratio cell) are not tabulated: their cells
+    are not kept (``+inf``), as the tables would give them.
     """
-    vehicle, cycle = problem.vehicle, problem.cycle
+    cycle = problem.cycle
     v = cycle.stage_mean_speed_mps[stages][:, None]
     a = cycle.stage_acceleration_mps2[stages][:, None]
+    lo_ratio, hi_ratio, _ = _mode_ratio_range(problem, v, a, engine_on)
+    ends, intersects = _clipped_cells(problem, lo_ratio, hi_ratio, n_ratio)
+    live = intersects.any(axis=1)
+    if engine_on:
+        _, t_in_high = cell_input_torque(problem.vehicle, v, a, ends)
+        live &= ~np.all(~engine_may_run(is_traction(t_in_high)) | ~intersects, axis=1)
+    if live.all():
+        return _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta)
     n = v.shape[0]
+    nodes, sub = (n, 2 * SEGMENTS * n_ratio + 1, n_theta + 1), (n, 2 * SEGMENTS * n_ratio, n_theta)
+    full = ModeTable(
+        *(np.zeros(shape, np.float32) for shape in (nodes, nodes, sub, sub)),
+        np.full(sub, np.inf, np.float32),  # proved empty
+        np.zeros(sub, np.float32),
+        np.zeros((n, n_ratio), dtype=bool),
+    )
+    if live.any():
+        part = _tabulate(problem, window, v[live], a[live], engine_on, n_ratio, n_theta)
+        for name in ("fuel_g", "energy_J", "fuel_error_g", "energy_error_J"):
+            getattr(full, name)[live] = getattr(part, name)
+        for name in ("fuel_low_g", "energy_low_J", "kept"):
+            getattr(full, name)[live] = getattr(part, name)
+        full.proved_share = part.proved_share
+    return full
 
-    lo_ratio, hi_ratio, still = _mode_ratio_range(problem, v, a, engine_on)
-    cvt = vehicle.cvt
+
+def _clipped_cells(problem, lo_ratio, hi_ratio, n_ratio):
+    """The ratio cells' ends clipped to the mode's ratio range, and which cells meet it."""
+    cvt = problem.vehicle.cvt
     edges = ratio_cells(problem, n_ratio)[None, :]
     clip_low = np.minimum(lo_ratio, cvt.ratio_max)  # finite even where the mode is empty
     ends = np.clip(edges, clip_low, np.maximum(hi_ratio, clip_low))
     intersects = (lo_ratio <= hi_ratio) & (edges[:, :-1] <= hi_ratio) & (edges[:, 1:] >= lo_ratio)
+    return ends, intersects
+
+
+def _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta) -> ModeTable:
+    """:func:`mode_tables` on the stages of speeds ``v`` and accelerations ``a`` ``(n, 1)``."""
+    vehicle = problem.vehicle
+    n = v.shape[0]
+
+    lo_ratio, hi_ratio, still = _mode_ratio_range(problem, v, a, engine_on)
+    ends, intersects = _clipped_cells(problem, lo_ratio, hi_ratio, n_ratio)
     traction = stage_traction(vehicle, v, a, ends, intersects)
     breaks = _kinks(vehicle, v, a, ends, engine_on, traction)
     bounds = np.concatenate([ends[:, :-1, None], breaks, ends[:, 1:, None]], axis=2)
