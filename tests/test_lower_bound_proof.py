@@ -109,10 +109,11 @@ def test_spline_boxes_enclose_value_and_curvature():
 def test_battery_window_contains_and_attains(tabulated):
     """V_oc, R and |V_oc'| ranges contain a dense sampling; polynomial ranges are attained.
 
-    The OCV here has an interior maximum and the resistance its vertex inside the
-    window: the end values alone would miss both.
+    The OCV's slope here has an interior maximum (the model wants the OCV itself to
+    rise over the window) and the resistance its vertex inside the window: the end
+    values alone would miss both.
     """
-    battery = Battery(ocv_coefficients_V=(2.0, 6.0, -5.0), resistance_reference_soc=0.55)
+    battery = Battery(ocv_coefficients_V=(2.0, 0.0, 9.0, -5.0), resistance_reference_soc=0.55)
     if tabulated:
         soc = np.linspace(0.3, 0.9, 13)
         ocv = Table1D(tuple(soc), tuple(battery.open_circuit_voltage_V(soc) / 72), "soc", "ocv_V")
@@ -125,7 +126,8 @@ def test_battery_window_contains_and_attains(tabulated):
     assert window.voltage_min_V <= v.min() and v.max() <= window.voltage_max_V
     assert window.resistance_min_ohm <= r.min() and r.max() <= window.resistance_max_ohm
     assert slope.max() <= window.voltage_lipschitz_V * (1 + 1e-6)
-    assert v.max() > max(v[0], v[-1]) + 1.0  # the interior maximum matters
+    assert slope.max() > max(slope[0], slope[-1]) + 1.0  # the interior maximum matters
+    assert r.min() < min(r[0], r[-1])
     if not tabulated:
         assert window.voltage_max_V == pytest.approx(v.max(), rel=1e-9)
         assert window.voltage_min_V == pytest.approx(v.min(), rel=1e-9)
