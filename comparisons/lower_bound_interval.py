@@ -57,7 +57,15 @@ def _clean(lo, hi):
     """Outward-rounded interval (a NaN end stays NaN: unknown, see the module docstring)."""
     # NaN (inf - inf, 0 * inf) means "unknown" from here on: every consumer of an
     # enclosure treats a NaN end as unbounded (comparisons with NaN are False)
-    return lo - (np.abs(lo) * WIDEN + TINY), hi + (np.abs(hi) * WIDEN + TINY)
+    # the same operations as lo - (|lo| WIDEN + TINY), with one temporary per end
+    step_lo, step_hi = np.abs(lo), np.abs(hi)
+    if np.ndim(step_lo) == 0 or np.ndim(step_hi) == 0:
+        return lo - (step_lo * WIDEN + TINY), hi + (step_hi * WIDEN + TINY)
+    np.multiply(step_lo, WIDEN, out=step_lo)
+    np.add(step_lo, TINY, out=step_lo)
+    np.multiply(step_hi, WIDEN, out=step_hi)
+    np.add(step_hi, TINY, out=step_hi)
+    return np.subtract(lo, step_lo, out=step_lo), np.add(hi, step_hi, out=step_hi)
 
 
 def iadd(a, b):
