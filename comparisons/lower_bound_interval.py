@@ -83,9 +83,15 @@ def ineg(a):
 def imul(a, b):
     with np.errstate(invalid="ignore"):
         p = (a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1])
-    lo = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
-    hi = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
-    return _clean(lo, hi)
+    shape = np.shape(p[0])
+    if len(shape) == 0 or any(np.shape(x) != shape for x in p):
+        lo = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
+        hi = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+        return _clean(lo, hi)
+    # the same minima and maxima, written into the products (fewer temporaries)
+    lo, low_pair = np.minimum(p[0], p[1]), np.minimum(p[2], p[3])
+    hi, high_pair = np.maximum(p[0], p[1], out=p[0]), np.maximum(p[2], p[3], out=p[2])
+    return _clean(np.minimum(lo, low_pair, out=lo), np.maximum(hi, high_pair, out=hi))
 
 
 def iscale(a, c):
