@@ -32,9 +32,12 @@ Who reads what:
 * the NLP (:mod:`hevopt.ocp.hev.nlp`) imposes one class per stage, the friction
   row in :func:`friction_brake_range_Nm` and ``T_e`` free only where
   :func:`engine_may_run`;
-* the certified lower bound minimises over a superset: it runs the engine only
-  where :func:`engine_may_run` (its step 4), and a relaxation of rule 2 (friction
-  with the engine off in traction) can only lower it.
+* the certified lower bound (:mod:`hevopt.comparisons.lower_bound_controls`)
+  takes the engine-off EM torque from :func:`friction_brake_range_Nm` within the
+  EM limits and runs the engine only where :func:`engine_may_run`; on a stage
+  whose class it cannot prove constant over the ratios (``T_in`` changes sign
+  with the ratio, standstill) it takes the braking set at every ratio, a
+  superset that can only lower the bound.
 
 Round-off and solver tolerance. The DP's split factor meets the traction balance
 exactly in exact arithmetic; in floating point ``(1 - u) T_in + u T_in - T_in``
