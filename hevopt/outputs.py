@@ -267,21 +267,21 @@ def _blocked(out: Path, name: str, own: set[str]) -> bool:
     return path.exists() and name not in own
 
 
-def _move_into(tmp: Path, out: Path, marker: str) -> None:
+def _move_into(tmp: Path, out: Path) -> None:
     """Move the files of ``tmp`` into the existing ``out``, keeping everything not hevopt's."""
+    # Only the files of the list are hevopt's. A directory with the marker and no
+    # list (a hevopt from before the list, or a user's own summary.json) proves
+    # nothing: its files are the user's, and a collision with one is refused.
     own = own_files(out)
     new = [n for n in _files(tmp) if n != MANIFEST]
-    if not (out / MANIFEST).exists() and (out / marker).is_file():
-        # written by a hevopt from before the list: its outputs are the names this
-        # run writes (whatever else is there stays, being possibly the user's)
-        own = {n for n in new if (out / n).is_file() and not (out / n).is_symlink()}
     blocked = [n for n in new if _blocked(out, n, own)]
     if blocked:
         kept = out.parent / f"{out.name}.new-{uuid.uuid4().hex[:8]}"
         os.rename(tmp, kept)
+        unlisted = "" if (out / MANIFEST).exists() else f" (no {MANIFEST}: not known as hevopt's)"
         raise ValidationError(
             f"--out {out}: {blocked[0]} is not a file this command wrote (or was changed "
-            f"since); nothing in {out} was touched, the results are in {kept}"
+            f"since){unlisted}; nothing in {out} was touched, the results are in {kept}"
         )
     digests = {n: _digest(tmp / n) for n in new}
     stale = sorted(own - set(new))
@@ -339,7 +339,7 @@ def output_directory(out: str | Path, marker: str = "summary.json") -> Iterator[
             normal_modes(tmp)
             with _committing():
                 if out.exists():
-                    _move_into(tmp, out, marker)
+                    _move_into(tmp, out)
                 else:
                     _write_manifest(tmp, {n: _digest(tmp / n) for n in _files(tmp)})
                     os.rename(tmp, out)

@@ -125,15 +125,20 @@ def test_a_new_output_on_a_users_file_is_refused_and_kept_beside(tmp_path):
     assert (kept / "fuel.png").read_bytes() == b"png"
 
 
-def test_a_directory_of_an_older_hevopt_keeps_its_other_files(tmp_path):
+def test_a_marker_without_the_list_is_not_taken_for_hevopts(tmp_path):
+    # a summary.json with no list of hevopt's files: an older hevopt's, or the
+    # user's own (found by the property test): either way not known to be ours
     out = tmp_path / "out"
     out.mkdir()
-    (out / "summary.json").write_text("old")  # written before the manifest existed
+    (out / "summary.json").write_text("user's own summary")
     (out / "mine.txt").write_text("mine")
-    with output_directory(out) as tmp:
-        (tmp / "summary.json").write_text("new")
-    assert (out / "summary.json").read_text() == "new"
+    with pytest.raises(ValidationError, match="not known as hevopt's") as error:
+        with output_directory(out) as tmp:
+            (tmp / "summary.json").write_text("new")
+    assert (out / "summary.json").read_text() == "user's own summary"
     assert (out / "mine.txt").read_text() == "mine"
+    kept = Path(str(error.value).rsplit("the results are in ", 1)[1])
+    assert (kept / "summary.json").read_text() == "new"
 
 
 # ------------------------------------------------------------------ real commands
