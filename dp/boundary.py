@@ -239,10 +239,15 @@ def terminal_level_set(
         ``I_N[slot, i_1, ..., i_m]``.
     """
     mesh = np.meshgrid(*grids, indexing="ij")
-    level = np.full(mesh[0].shape if mesh else (), -1.0)
+    # no floor: a floor (it was -1 grid step) flattens the function one step inside the
+    # box, so that the linear interpolation of the level sets of the stages before puts
+    # the edge of the feasible set too far inside it (on DPM's two-state problem the
+    # rollout paid 1.6e-2 for it; measured by benchmarks/bench_dpm.py)
+    level = np.full(mesh[0].shape if mesh else (), -np.inf)
     for x, grid, box in zip(mesh, grids, boxes, strict=True):
         if box is None:
             continue
         step = float(np.min(np.diff(grid)))
         level = np.maximum(level, np.maximum((box[0] - x) / step, (x - box[1]) / step))
+    level = np.where(np.isneginf(level), -1.0, level)  # no boxed state: feasible everywhere
     return np.broadcast_to(level, (n_slots, *level.shape)).copy()

@@ -12,6 +12,7 @@ import numpy as np
 
 from hevopt.dp.backward import BackwardResult, _default_stage_model, landing_values
 from hevopt.dp.evaluation import evaluate_stage
+from hevopt.dp.forward_refine import refine_controls
 from hevopt.dp.refine import refine
 from hevopt.dp.result import (
     _fmt,
@@ -82,7 +83,12 @@ def _value_step(result: BackwardResult, k: int, model_k, x, state):
             f"no control at stage {k} lands in the feasible set of "
             f"stage {k + 1} from state ({_fmt(state)})"
         )
-    return ev, (0, j), {name: float(v[j]) for name, v in controls.flat.items()}
+    u = {name: float(v[j]) for name, v in controls.flat.items()}
+    if options.refine_controls > 0:
+        better = refine_controls(result, k, model_k, x, u, float(q[0, j]), options.refine_controls)
+        if better is not None:
+            return better
+    return ev, (0, j), u
 
 
 def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, rollout):

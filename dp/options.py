@@ -17,6 +17,7 @@ _COUNTS = {
     "reuse_max_bytes": 0,
     "refine_tail": 0,
     "line_max_iter": 0,
+    "refine_controls": 0,
 }
 _SWITCHES = ("store_cost_to_go", "progress", "compiled", "reuse_evaluations", "bridge_holes")
 
@@ -133,6 +134,12 @@ class DPOptions:
         two-state benchmark of ``benchmarks/bench_dp_engine.py``, 51 x 51
         states and 200 stages, 32 stages take the rollout from 1.6e-2 above the
         optimum to below 1e-3).
+    refine_controls : int
+        ``forward="value"``: search controls between the grid nodes around the
+        best grid control at the simulated state, on local grids of ``2 m + 1``
+        points per control (two rounds; :mod:`hevopt.dp.forward_refine`); 0
+        (default) keeps the grid controls. A local control replaces the grid's
+        only when its value (stage cost plus stored cost-to-go) is lower.
     level_set_tol : float
         Feasibility tolerance on the interpolated level-set value, in grid steps.
     terminal_tol : float, mapping of name -> float, or None
@@ -166,6 +173,7 @@ class DPOptions:
     line_root_tol: float = 1e-12
     bridge_holes: bool = False
     refine_tail: int = 0
+    refine_controls: int = 0
     level_set_tol: float = 1e-6
     terminal_tol: float | Mapping[str, float] | None = None
     margin_tol: float = 0.0

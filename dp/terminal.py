@@ -89,13 +89,14 @@ def _level_set(problem, space, options, box, cost, slot_ok) -> bnd.TerminalLevel
 
     def exact_level(points, slot):
         slot = np.asarray(slot, dtype=np.intp)
-        value = np.full(np.broadcast(*points, slot).shape, -1.0)
+        value = np.full(np.broadcast(*points, slot).shape, -np.inf)  # unfloored, as I_N
         for point, b, step in zip(points, clipped, steps, strict=True):
             if b is None:
                 continue
             if math.isnan(b[0]):
                 return np.full(value.shape, np.inf)
             value = np.maximum(value, np.maximum((b[0] - point) / step, (point - b[1]) / step))
+        value = np.where(np.isneginf(value), -1.0, value)
         return np.where(slot_ok[slot], value, np.inf)
 
     def exact_cost(points, slot):

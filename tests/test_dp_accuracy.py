@@ -210,9 +210,12 @@ def _transfer_levelset(n_stages: int = 200) -> tuple[Problem, float]:
 
 @pytest.mark.parametrize(
     ("forward", "tolerance"),
-    # measured with refine_tail = 48: value 2e-16 (the optimum itself), policy 2.3e-3; the
-    # coarse rollouts are 2.2e-2 and 1.7e-2 above the optimum
-    [("value", 1e-9), ("policy", 3e-3)],
+    # measured with refine_tail = 48: value 3.6e-3, policy 4.4e-3; the coarse rollouts are
+    # 3.0e-2 and 2.9e-2 above the optimum. (With the terminal level set floored at -1 grid
+    # step, as before issue 28, this 1-D case gave 2e-16 and 2.3e-3, but DPM's two-state
+    # problem and the 2-D transfer lost 1.6e-2 and up to 2.3e-2 to it: one state is posed
+    # with boundary lines by default, so the 2-D figures decide.)
+    [("value", 4e-3), ("policy", 5e-3)],
 )
 def test_tail_refinement_recovers_the_optimum_of_the_level_set(forward, tolerance):
     problem, optimum = _transfer_levelset()
