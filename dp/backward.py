@@ -449,6 +449,8 @@ def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResu
         if name not in [c.name for c in problem.controls]:
             raise ValueError(f"{problem.name}: nearest_controls names unknown control {name!r}")
     method = resolve_boundary(problem, options.boundary)
+    # forward="auto" rolls out the policy too where it pays (boundary lines)
+    auto_policy = options.forward == "auto" and method == "line"
     space = StateSpace(problem)
     controls = ControlGrid(problem)
     stage_model = options.stage_model or _default_stage_model(problem)
@@ -478,7 +480,7 @@ def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResu
                 label=problem.name,
                 cache=cache,
             )
-            if not options.keep_policy and k > 0:
+            if not (options.keep_policy or auto_policy) and k > 0:
                 # stage 0 keeps its policy: it is tiny next to the rest and handy to inspect
                 ctg.policy = None
             maps[k] = ctg

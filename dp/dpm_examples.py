@@ -28,7 +28,14 @@ import numpy as np
 from hevopt import backend as B
 from hevopt.problem import ContinuousState, Control, Problem, StageOutput
 
-__all__ = ["FISHERY_OPTIMUM_CONTINUOUS", "TWO_STATE_OPTIMUM_CONTINUOUS", "fishery", "two_state"]
+__all__ = [
+    "FISHERY_OPTIMUM_CONTINUOUS",
+    "TWO_STATE_OPTIMUM_CONTINUOUS",
+    "fishery",
+    "fishery_optimum",
+    "two_state",
+    "two_state_optimum",
+]
 
 # the continuous-time optimum of the two-state problem (Elbert et al.): 2 ln 2
 TWO_STATE_OPTIMUM_CONTINUOUS = 2.0 * math.log(2.0)
@@ -101,3 +108,55 @@ def two_state(n_x: int = 51, n_u: int = 21, n_stages: int = 200) -> Problem:
         terminal_cost=terminal_cost,
         name="DPM two-state",
     )
+
+
+def fishery_optimum(problem) -> float:
+    """The fishery's discrete-time optimum with continuous controls (Ipopt, tol 1e-12).
+
+    The same discretisation as :func:`fishery` (its grid ends as bounds), posed
+    directly in CasADi: the reference of the DP's error.
+    """
+    import casadi as ca
+
+    n, dt = int(problem.n_stages), float(problem.dt_s)
+    opti = ca.Opti()
+    x, u = opti.variable(n + 1), opti.variable(n)
+    opti.subject_to(x[0] == problem.initial_state["x"])
+    opti.subject_to(x[1:] == x[:-1] + dt * (0.02 * (x[:-1] - x[:-1] ** 2 / 1000.0) - u))
+    opti.subject_to(opti.bounded(0.0, u, 10.0))
+    opti.subject_to(opti.bounded(0.0, x, 1000.0))
+    opti.subject_to(x[n] >= 750.0)
+    opti.minimize(-dt * ca.sum1(u))
+    opti.set_initial(u, 5.0)
+    opti.set_initial(x, 500.0)
+    return _ipopt(opti)
+
+
+def two_state_optimum(problem) -> float:
+    """The two-state problem's discrete-time optimum with continuous controls (Ipopt).
+
+    ``|u2 - 0.5|`` is split into two non-negative parts so that the NLP is smooth.
+    """
+    import casadi as ca
+
+    n, dt = int(problem.n_stages), float(problem.dt_s)
+    decay = math.exp(-0.5 * dt)
+    opti = ca.Opti()
+    x1, x2 = opti.variable(n + 1), opti.variable(n + 1)
+    u1, above, below = opti.variable(n), opti.variable(n), opti.variable(n)
+    u2 = 0.5 + above - below
+    gain = 2.0 * (1.0 - decay) * u1
+    opti.subject_to([x1[0] == 0.0, x2[0] == 0.0])
+    opti.subject_to(x1[1:] == decay * x1[:-1] + gain * u2)
+    opti.subject_to(x2[1:] == decay * x2[:-1] + gain * (1.0 - u2))
+    for v in (u1, u2, x1, x2):
+        opti.subject_to(opti.bounded(0.0, v, 1.0))
+    opti.subject_to([above >= 0.0, below >= 0.0, x1[n] >= 0.5, x2[n] >= 0.5])
+    opti.minimize(dt * ca.sum1(u1 + 0.1 * (above + below)))
+    opti.set_initial(u1, 0.5)
+    return _ipopt(opti)
+
+
+def _ipopt(opti) -> float:
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": 1e-12, "sb": "yes"})
+    return float(opti.solve().value(opti.f))

@@ -23,11 +23,12 @@ cruises and constant decelerations; :data:`TEN_MODE`, :data:`FIFTEEN_MODE`),
 as recalled from the Japanese regulation's published table: its totals
 (660 s) match the published ones and its distance is within 1 % of the published
 4.16 km (the 15-mode segment's last cruise and idling fitted to these totals),
-but it is **not verified against the regulation text nor against DPM's file**, and the gear numbers are a
-speed-threshold rule (:data:`GEAR_UPSHIFT_KMH`), not DPM's shift schedule. So
-the fuel mass of this problem is *not* comparable with DPM's 0.120305 kg to
-better than a few per cent; ``benchmarks/bench_dpm.py`` measures the engine's
-error on it against a fine-grid DP of the same problem instead.
+but it is **not verified against the regulation text nor against DPM's
+file**, and the gear numbers are a speed-threshold rule
+(:data:`GEAR_UPSHIFT_KMH`), not DPM's shift schedule. So the fuel mass of
+this problem is *not* comparable with DPM's 0.120305 kg (it is 14 % lower);
+``benchmarks/bench_dpm.py`` measures the engine's error on it against a
+fine-grid DP of the same problem instead.
 """
 
 from __future__ import annotations

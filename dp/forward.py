@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping
@@ -13,6 +14,7 @@ import numpy as np
 from hevopt.dp.backward import BackwardResult, _default_stage_model, landing_values
 from hevopt.dp.evaluation import evaluate_stage
 from hevopt.dp.forward_refine import refine_controls
+from hevopt.dp.options import DPModelError
 from hevopt.dp.refine import refine
 from hevopt.dp.result import (
     _fmt,
@@ -275,6 +277,9 @@ def _tail_cost(result: BackwardResult, rollout: _Rollout, tolerances):
 def forward(result: BackwardResult) -> Solution:
     """Forward pass from the initial state; returns the :class:`~hevopt.solution.Solution`.
 
+    ``forward="auto"`` runs the value and (with boundary lines) the policy
+    rollout and returns the better (see :class:`~hevopt.dp.options.DPOptions`).
+
     Status words: ``"solved"``; ``"infeasible"`` when the initial state lies
     outside the feasible set, the forward pass finds no feasible control, the
     rollout ends outside the terminal box (message starting
@@ -290,6 +295,8 @@ def forward(result: BackwardResult) -> Solution:
     -------
     Solution
     """
+    if result.options.forward == "auto":
+        return _auto_forward(result)
     problem, space = result.problem, result.space
     start = time.perf_counter()
     tolerances = _terminal_tolerances(problem, space, result.options)
@@ -342,3 +349,38 @@ def forward(result: BackwardResult) -> Solution:
         diagnostics=diagnostics,
         **fields,
     )
+
+
+def _auto_forward(result: BackwardResult) -> Solution:
+    """``forward="auto"``: the better of the value and (boundary lines) policy rollouts."""
+    # a discrete state is never interpolated: an interpolated control can be no node of it
+    line = result.method == "line" and not result.problem.discrete_states
+    modes = ("value", "policy") if line else ("value",)
+    start = time.perf_counter()
+    best, costs = None, {}
+    for mode in modes:
+        sub = dataclasses.replace(result, options=dataclasses.replace(result.options, forward=mode))
+        try:
+            sol = forward(sub)
+        except DPModelError as error:
+            if mode == "value":
+                raise
+            # the model refuses a control between the nodes: the value rollout stands
+            costs[mode] = {"error": str(error)}
+            continue
+        costs[mode] = {"cost": sol.cost, "success": sol.success}
+        # success first, then the lower cost on the model (NaN, a failed rollout, never wins)
+        if best is None or (sol.success, -_nan_inf(sol.cost)) > (
+            best.success,
+            -_nan_inf(best.cost),
+        ):
+            best = sol
+    best.diagnostics["forward_rollouts"] = costs
+    best.settings["forward_requested"] = "auto"
+    best.timings_s["forward"] = time.perf_counter() - start
+    best.timings_s["total"] = result.time_s + best.timings_s["forward"]
+    return best
+
+
+def _nan_inf(value: float) -> float:
+    return math.inf if not np.isfinite(value) else float(value)

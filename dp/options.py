@@ -21,7 +21,7 @@ _COUNTS = {
 }
 _SWITCHES = ("store_cost_to_go", "progress", "compiled", "reuse_evaluations", "bridge_holes")
 
-FORWARD_MODES = ("value", "policy")
+FORWARD_MODES = ("auto", "value", "policy")
 BOUNDARY_METHODS = ("auto", "line", "levelset", "none")
 INTERPOLATIONS = ("linear", "cubic")
 
@@ -40,9 +40,16 @@ class DPOptions:
 
     Parameters
     ----------
-    forward : {"value", "policy"}
+    forward : {"auto", "value", "policy"}
         Forward pass: re-optimise each stage from the stored cost-to-go
-        (``"value"``) or interpolate the stored optimal-control map (``"policy"``).
+        (``"value"``) or interpolate the stored optimal-control map
+        (``"policy"``). ``"auto"`` (default): with boundary lines both, keeping
+        the better rollout (a successful one first, then the lower cost on the
+        model; ``diagnostics["forward_rollouts"]`` gives both), otherwise
+        ``"value"``. The policy rollout's controls lie between the grid nodes,
+        as DPM's do: on DPM's fishery it is 1.3e-7 above the optimum with
+        continuous controls where the value rollout is 2.1e-4 above; on DPM's
+        HEV the value rollout is the better one (``benchmarks/bench_dpm.py``).
     interpolation : {"linear", "cubic"}
         How the cost-to-go is interpolated at the landings, in the backward
         pass, on the boundary lines and in ``forward="value"``: ``"linear"``
@@ -156,7 +163,7 @@ class DPOptions:
         Model outputs summed along the trajectory into ``Solution.cost_parts``.
     """
 
-    forward: str = "value"
+    forward: str = "auto"
     interpolation: str = "linear"
     boundary: str = "auto"
     store_cost_to_go: bool = False

@@ -191,8 +191,13 @@ def test_tabled_recursion_matches_the_generic_engine(rate_penalty):
     rec.backward()
     slot0 = 10 if rate_penalty else 0
     ctg0 = float(rec.landing(0, np.array([0.2]), np.array([slot0]))[0])
+    # the value forward of both (the engine's default "auto" may keep its policy rollout)
     reference = solve(
-        _generic(rate_penalty), boundary="line", interpolation="linear", progress=False
+        _generic(rate_penalty),
+        boundary="line",
+        interpolation="linear",
+        forward="value",
+        progress=False,
     )
     assert reference.success, reference.message
     assert ctg0 == pytest.approx(reference.metrics["cost_to_go_initial"], rel=1e-9)

@@ -1,0 +1,154 @@
+# SPDX-License-Identifier: MIT
+"""The generic DP engine on DPM 1.1's three example problems, against DPM's figures.
+
+The problems are posed as DPM poses them (:mod:`hevopt.dp.dpm_examples` and
+:mod:`hevopt.dp.dpm_hev`: grids, stages, terminal sets, data):
+
+``fishery``
+    201 x 21 grid, 1001 stages, terminal interval [750, 1000] (boundary lines).
+``hev``
+    DPM's parallel HEV, 61 x 21 grid, 661 stages of a *reconstructed* 10-15 mode
+    (DPM's data file is not available: see :mod:`hevopt.dp.dpm_hev`), terminal
+    SOC in [0.55, 0.56] (boundary lines).
+``two-state``
+    Elbert, Ebbesen and Guzzella (2013): 51 x 51 states, 21 x 21 controls, 200
+    stages, terminal box [0.5, 1]^2 (level set).
+
+Each problem's error is measured against its discrete-time optimum with
+continuous controls on the same discretisation: computed here by Ipopt (CasADi)
+for the fishery and the two-state problem (a second or two); for the HEV, whose
+model is a table-driven, non-smooth one, by the engine itself on a fine grid
+(``--hev-reference`` nodes, default 301 x 101, within 2.2e-6 of 601 x 201;
+cached in ``--cache``, 16 s),
+so the HEV figure is the error against a grid-converged DP, not against Ipopt.
+Times are medians over ``--repeat`` solves after a first solve that loads the
+compiled kernels (numba cache warm). DPM 1.1's figures (measured under Octave on
+a 2-core machine for issue 28, the same machine as hevopt's figures there) are
+printed beside them; DPM's HEV figure is on DPM's own cycle data, so the two HEV
+fuel masses are not comparable (the error columns are).
+
+Run::
+
+    python benchmarks/bench_dpm.py [--repeat 3] [--cases fishery,hev,two-state]
+        [--forward auto,value,policy] [--cache dpm_reference.json] [--json figures.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import time
+
+from _checks import check_arguments
+
+from hevopt.dp import dpm_examples, dpm_hev
+from hevopt.dp.engine import solve
+
+# issue 28: DPM 1.1 under Octave on the project's 2-core machine, its example settings
+DPM_FIGURES = {
+    "fishery": {"time_s": 11.47, "cost": -451.69353},
+    "hev": {"time_s": 32.85, "cost": 0.120305},
+    "two-state": {"time_s": 125.12, "cost": 1.3900},
+}
+
+
+def hev_reference(n_x: int, n_u: int, cache: str | None) -> float:
+    """The HEV problem on a fine grid (value and policy rollouts, the better), cached."""
+    key = f"hev {n_x}x{n_u}"
+    stored = {}
+    if cache and os.path.exists(cache):
+        with open(cache) as f:
+            stored = json.load(f)
+    if key not in stored:
+        sol = solve(dpm_hev.hev(n_x, n_u), progress=False)
+        if not sol.success:
+            raise SystemExit(f"the HEV reference on {key} failed: {sol.message}")
+        stored[key] = sol.cost
+        if cache:
+            with open(cache, "w") as f:
+                json.dump(stored, f, indent=2)
+    return float(stored[key])
+
+
+def measure(problem, optimum: float, repeat: int, forward: str) -> dict:
+    solve(problem, progress=False, forward=forward)  # kernels loaded, stage caches warm
+    runs = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        sol = solve(problem, progress=False, forward=forward)
+        runs.append((time.perf_counter() - start, sol))
+    sol = runs[0][1]
+    final = {name: float(v[-1]) for name, v in sol.nodes.items()}
+    return {
+        "forward": forward,
+        "cost": sol.cost,
+        "error": abs(sol.cost - optimum) / abs(optimum),
+        "cost_to_go_initial": sol.metrics.get("cost_to_go_initial"),
+        "success": sol.success,
+        "final_state": final,
+        "time_s": statistics.median(t for t, _ in runs),
+        "rollouts": sol.diagnostics.get("forward_rollouts"),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--cases", default="fishery,hev,two-state")
+    parser.add_argument("--forward", default="auto", help="forward modes, comma-separated")
+    parser.add_argument("--hev-reference", default="301x101", help="fine grid of the HEV")
+    parser.add_argument("--cache", default="dpm_reference.json", help="HEV reference cache")
+    parser.add_argument("--json", help="also write the figures here (JSON)")
+    args = parser.parse_args()
+    check_arguments(parser, args, outputs=[("--json", args.json), ("--cache", args.cache)])
+    wanted = args.cases.split(",")
+    unknown = sorted(set(wanted) - set(DPM_FIGURES))
+    if unknown:
+        parser.error(f"--cases: unknown case {unknown[0]!r} (known: {', '.join(DPM_FIGURES)})")
+    modes = args.forward.split(",")
+    bad = [m for m in modes if m not in ("auto", "value", "policy")]
+    if bad:
+        parser.error(f"--forward: unknown mode {bad[0]!r} (auto, value, policy)")
+    try:
+        ref_x, ref_u = (int(v) for v in args.hev_reference.split("x"))
+    except ValueError:
+        parser.error(f"--hev-reference: expected NXxNU, got {args.hev_reference!r}")
+    print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
+    print(
+        f"{'problem':10s} {'forward':7s} {'optimum':>12s} {'cost':>12s} {'error':>9s} "
+        f"{'DPM error':>9s} {'time s':>7s} {'DPM s':>7s} {'speed':>6s} ok  final state"
+    )
+    report = []
+    for case in wanted:
+        if case == "fishery":
+            problem = dpm_examples.fishery()
+            optimum = dpm_examples.fishery_optimum(problem)
+        elif case == "two-state":
+            problem = dpm_examples.two_state()
+            optimum = dpm_examples.two_state_optimum(problem)
+        else:
+            problem = dpm_hev.hev()
+            optimum = hev_reference(ref_x, ref_u, args.cache)
+        dpm = DPM_FIGURES[case]
+        # DPM's error on its own problem (its HEV figure is on its own cycle: not shown)
+        dpm_error = abs(dpm["cost"] - optimum) / abs(optimum) if case != "hev" else math.nan
+        for mode in modes:
+            r = measure(problem, optimum, args.repeat, mode)
+            final = ", ".join(f"{k}={v:.6g}" for k, v in r["final_state"].items())
+            print(
+                f"{case:10s} {mode:7s} {optimum:12.7g} {r['cost']:12.7g} {r['error']:9.2e} "
+                f"{dpm_error:9.2e} {r['time_s']:7.2f} {dpm['time_s']:7.2f} "
+                f"{dpm['time_s'] / r['time_s']:5.1f}x {'y' if r['success'] else 'n':3s} {final}",
+                flush=True,
+            )
+            report.append({"case": case, "optimum": optimum, "dpm": dpm, **r})
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"repeat": args.repeat, "runs": report}, f, indent=2, default=str)
+
+
+if __name__ == "__main__":
+    main()
