@@ -75,8 +75,12 @@ map instead (the "signal map"; controls listed in ``nearest_controls`` and all
 discrete states are taken from the nearest node); where the interpolated
 control is infeasible or lands outside the feasible set of the next stage
 (between two nodes whose own controls are fine, e.g. as the terminal set
-closes), that stage is re-optimised as ``forward="value"`` does, and the stage
-is listed in ``diagnostics["policy_fallback_stages"]``. ``cost`` is the rollout cost
+closes), and with the level set wherever the state's cell has a corner outside
+the level set (the policy map holds the nearest miss's control there), that
+stage is re-optimised as ``forward="value"`` does, and the stage is listed in
+``diagnostics["policy_fallback_stages"]``. ``forward="auto"`` (default) runs the
+value rollout and, with boundary lines, the policy rollout too, and keeps the
+better (:class:`~hevopt.dp.options.DPOptions`). ``cost`` is the rollout cost
 (stage costs plus terminal cost along the forward trajectory, evaluated by the
 model); ``metrics["cost_to_go_initial"]`` is the cost-to-go interpolated at the
 initial state; the two agree within the grid's interpolation error.

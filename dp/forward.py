@@ -11,7 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from hevopt.dp import interp
 from hevopt.dp.backward import BackwardResult, _default_stage_model, landing_values
+from hevopt.dp.boundary import LevelSetCostToGo, TerminalLevelSet
 from hevopt.dp.evaluation import evaluate_stage
 from hevopt.dp.forward_refine import refine_controls
 from hevopt.dp.options import DPModelError
@@ -111,7 +113,9 @@ def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, ro
     )
     index = (0, 0)
     landing = result.maps[k + 1].landing(ev.next_cont, ev.next_slot)
-    if not (ev.feasible[index] and np.isfinite(landing[index])):
+    if not (ev.feasible[index] and np.isfinite(landing[index])) or _next_to_a_miss(
+        result.maps[k], points, slot
+    ):
         # an interpolated control can leave the feasible set between two nodes whose
         # controls are feasible (near an edge, or as the terminal set closes): this stage
         # is re-optimised on the stored cost-to-go instead, as forward="value" does
@@ -127,6 +131,21 @@ def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, ro
                 "and the model gives no next state"
             )
     return ev, index, u
+
+
+def _next_to_a_miss(ctg, points, slot) -> bool:
+    """Level set: does the state's cell have a corner outside the level set?
+
+    There the policy map holds the nearest miss's control (the one that minimises
+    the level set, not the cost) and its interpolation is neither: on DPM's two-state
+    problem, whose optimum rides the edge of the feasible set, the interpolated
+    controls left it (8.6e-3 above the optimum, ending 0.004 outside the box).
+    """
+    if not isinstance(ctg, LevelSetCostToGo) or isinstance(ctg, TerminalLevelSet):
+        return False
+    outside = np.where(np.isfinite(ctg.level), (ctg.level > ctg.tol).astype(float), 1.0)
+    share = interp.multilinear(outside, ctg.grids, points, np.array(slot))
+    return bool(share > 0)
 
 
 def _roll_out(result: BackwardResult, xc, slot, rollout: _Rollout):

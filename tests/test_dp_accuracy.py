@@ -125,10 +125,13 @@ def test_policy_forward_ends_inside_the_terminal_box(rule):
     for name, (low, high) in problem.terminal_box.items():
         assert low - 1e-9 <= sol.nodes[name][-1] <= high + 1e-9
     # the interpolated control of the last stage misses the box on this grid: the guard
-    # re-optimised that stage (without it the rollout ended outside)
-    assert sol.diagnostics["policy_fallback_stages"] == [39]
-    # 21 x 21 nodes, 11 x 11 controls: coarse; measured 3.5e-2 and 3.2e-2
-    assert abs(sol.cost - optimum) / optimum < 5e-2
+    # re-optimised that stage (without it the rollout ended outside); so are the stages
+    # whose cell has a corner outside the level set (36 and 38 with the linear rule)
+    assert sol.diagnostics["policy_fallback_stages"][-1] == 39
+    # 21 x 21 nodes, 11 x 11 controls: coarse; measured 5.4e-2 and 6.4e-2 (3.5e-2 and
+    # 3.2e-2 when the policy of the nearest misses was interpolated next to the edge, which
+    # on DPM's two-state problem left the feasible set: tests/test_dp_dpm.py)
+    assert abs(sol.cost - optimum) / optimum < 7e-2
 
 
 @pytest.mark.slow

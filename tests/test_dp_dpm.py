@@ -66,13 +66,19 @@ def test_refined_controls_bring_the_value_rollout_to_the_optimum(fishery):
     assert abs(refined.cost - optimum) / abs(optimum) <= 1e-5
 
 
-def test_two_state_at_the_defaults_is_as_accurate_as_dpm(two_state):
+@pytest.mark.parametrize("forward", ["auto", "policy"])
+def test_two_state_at_the_defaults_is_as_accurate_as_dpm(two_state, forward):
     problem, optimum = two_state
     assert optimum == pytest.approx(dpm_examples.TWO_STATE_OPTIMUM_CONTINUOUS, rel=1e-4)
-    sol = solve(problem, progress=False)
+    sol = solve(problem, forward=forward, progress=False)
     assert sol.success and _inside(problem, sol), sol.message
-    # measured 2.67e-3 (1.6e-2 with the terminal level set floored at -1 grid step)
+    # measured 2.67e-3 in both modes (1.6e-2 and 2.2e-2 with the terminal level set
+    # floored at -1 grid step; the policy rollout 8.6e-3, ending 0.004 outside the box,
+    # while it interpolated the nearest misses' controls next to the edge)
     assert (sol.cost - optimum) / optimum <= 2.7e-3
+    if forward == "policy":
+        # the optimum rides the edge of the feasible set: most stages are re-optimised
+        assert len(sol.diagnostics["policy_fallback_stages"]) > 100
 
 
 def test_terminal_level_set_is_the_signed_distance_deep_inside_the_box():
