@@ -115,7 +115,9 @@ def main() -> None:
     try:
         ref_x, ref_u = (int(v) for v in args.hev_reference.split("x"))
     except ValueError:
-        parser.error(f"--hev-reference: expected NXxNU, got {args.hev_reference!r}")
+        ref_x = ref_u = 0
+    if ref_x < 2 or ref_u < 2:
+        parser.error(f"--hev-reference: expected NXxNU, each >= 2, got {args.hev_reference!r}")
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
     print(
         f"{'problem':10s} {'forward':7s} {'optimum':>12s} {'cost':>12s} {'error':>9s} "
