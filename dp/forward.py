@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping
@@ -10,8 +11,12 @@ from typing import Any
 
 import numpy as np
 
+from hevopt.dp import interp
 from hevopt.dp.backward import BackwardResult, _default_stage_model, landing_values
+from hevopt.dp.boundary import LevelSetCostToGo, TerminalLevelSet
 from hevopt.dp.evaluation import evaluate_stage
+from hevopt.dp.forward_refine import refine_controls
+from hevopt.dp.options import DPModelError
 from hevopt.dp.refine import refine
 from hevopt.dp.result import (
     _fmt,
@@ -82,7 +87,12 @@ def _value_step(result: BackwardResult, k: int, model_k, x, state):
             f"no control at stage {k} lands in the feasible set of "
             f"stage {k + 1} from state ({_fmt(state)})"
         )
-    return ev, (0, j), {name: float(v[j]) for name, v in controls.flat.items()}
+    u = {name: float(v[j]) for name, v in controls.flat.items()}
+    if options.refine_controls > 0:
+        better = refine_controls(result, k, model_k, x, u, float(q[0, j]), options.refine_controls)
+        if better is not None:
+            return better
+    return ev, (0, j), u
 
 
 def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, rollout):
@@ -103,7 +113,9 @@ def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, ro
     )
     index = (0, 0)
     landing = result.maps[k + 1].landing(ev.next_cont, ev.next_slot)
-    if not (ev.feasible[index] and np.isfinite(landing[index])):
+    if not (ev.feasible[index] and np.isfinite(landing[index])) or _next_to_a_miss(
+        result.maps[k], points, slot
+    ):
         # an interpolated control can leave the feasible set between two nodes whose
         # controls are feasible (near an edge, or as the terminal set closes): this stage
         # is re-optimised on the stored cost-to-go instead, as forward="value" does
@@ -119,6 +131,21 @@ def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, ro
                 "and the model gives no next state"
             )
     return ev, index, u
+
+
+def _next_to_a_miss(ctg, points, slot) -> bool:
+    """Level set: does the state's cell have a corner outside the level set?
+
+    There the policy map holds the nearest miss's control (the one that minimises
+    the level set, not the cost) and its interpolation is neither: on DPM's two-state
+    problem, whose optimum rides the edge of the feasible set, the interpolated
+    controls left it (8.6e-3 above the optimum, ending 0.004 outside the box).
+    """
+    if not isinstance(ctg, LevelSetCostToGo) or isinstance(ctg, TerminalLevelSet):
+        return False
+    outside = np.where(np.isfinite(ctg.level), (ctg.level > ctg.tol).astype(float), 1.0)
+    share = interp.multilinear(outside, ctg.grids, points, np.array(slot))
+    return bool(share > 0)
 
 
 def _roll_out(result: BackwardResult, xc, slot, rollout: _Rollout):
@@ -269,6 +296,9 @@ def _tail_cost(result: BackwardResult, rollout: _Rollout, tolerances):
 def forward(result: BackwardResult) -> Solution:
     """Forward pass from the initial state; returns the :class:`~hevopt.solution.Solution`.
 
+    ``forward="auto"`` runs the value and (with boundary lines) the policy
+    rollout and returns the better (see :class:`~hevopt.dp.options.DPOptions`).
+
     Status words: ``"solved"``; ``"infeasible"`` when the initial state lies
     outside the feasible set, the forward pass finds no feasible control, the
     rollout ends outside the terminal box (message starting
@@ -284,6 +314,8 @@ def forward(result: BackwardResult) -> Solution:
     -------
     Solution
     """
+    if result.options.forward == "auto":
+        return _auto_forward(result)
     problem, space = result.problem, result.space
     start = time.perf_counter()
     tolerances = _terminal_tolerances(problem, space, result.options)
@@ -336,3 +368,38 @@ def forward(result: BackwardResult) -> Solution:
         diagnostics=diagnostics,
         **fields,
     )
+
+
+def _auto_forward(result: BackwardResult) -> Solution:
+    """``forward="auto"``: the better of the value and (boundary lines) policy rollouts."""
+    # a discrete state is never interpolated: an interpolated control can be no node of it
+    line = result.method == "line" and not result.problem.discrete_states
+    modes = ("value", "policy") if line else ("value",)
+    start = time.perf_counter()
+    best, costs = None, {}
+    for mode in modes:
+        sub = dataclasses.replace(result, options=dataclasses.replace(result.options, forward=mode))
+        try:
+            sol = forward(sub)
+        except DPModelError as error:
+            if mode == "value":
+                raise
+            # the model refuses a control between the nodes: the value rollout stands
+            costs[mode] = {"error": str(error)}
+            continue
+        costs[mode] = {"cost": sol.cost, "success": sol.success}
+        # success first, then the lower cost on the model (NaN, a failed rollout, never wins)
+        if best is None or (sol.success, -_nan_inf(sol.cost)) > (
+            best.success,
+            -_nan_inf(best.cost),
+        ):
+            best = sol
+    best.diagnostics["forward_rollouts"] = costs
+    best.settings["forward_requested"] = "auto"
+    best.timings_s["forward"] = time.perf_counter() - start
+    best.timings_s["total"] = result.time_s + best.timings_s["forward"]
+    return best
+
+
+def _nan_inf(value: float) -> float:
+    return math.inf if not np.isfinite(value) else float(value)

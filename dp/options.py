@@ -17,10 +17,11 @@ _COUNTS = {
     "reuse_max_bytes": 0,
     "refine_tail": 0,
     "line_max_iter": 0,
+    "refine_controls": 0,
 }
 _SWITCHES = ("store_cost_to_go", "progress", "compiled", "reuse_evaluations", "bridge_holes")
 
-FORWARD_MODES = ("value", "policy")
+FORWARD_MODES = ("auto", "value", "policy")
 BOUNDARY_METHODS = ("auto", "line", "levelset", "none")
 INTERPOLATIONS = ("linear", "cubic")
 
@@ -39,9 +40,16 @@ class DPOptions:
 
     Parameters
     ----------
-    forward : {"value", "policy"}
+    forward : {"auto", "value", "policy"}
         Forward pass: re-optimise each stage from the stored cost-to-go
-        (``"value"``) or interpolate the stored optimal-control map (``"policy"``).
+        (``"value"``) or interpolate the stored optimal-control map
+        (``"policy"``). ``"auto"`` (default): with boundary lines both, keeping
+        the better rollout (a successful one first, then the lower cost on the
+        model; ``diagnostics["forward_rollouts"]`` gives both), otherwise
+        ``"value"``. The policy rollout's controls lie between the grid nodes,
+        as DPM's do: on DPM's fishery it is 1.3e-7 above the optimum with
+        continuous controls where the value rollout is 2.1e-4 above; on DPM's
+        HEV the value rollout is the better one (``benchmarks/bench_dpm.py``).
     interpolation : {"linear", "cubic"}
         How the cost-to-go is interpolated at the landings, in the backward
         pass, on the boundary lines and in ``forward="value"``: ``"linear"``
@@ -133,6 +141,12 @@ class DPOptions:
         two-state benchmark of ``benchmarks/bench_dp_engine.py``, 51 x 51
         states and 200 stages, 32 stages take the rollout from 1.6e-2 above the
         optimum to below 1e-3).
+    refine_controls : int
+        ``forward="value"``: search controls between the grid nodes around the
+        best grid control at the simulated state, on local grids of ``2 m + 1``
+        points per control (two rounds; :mod:`hevopt.dp.forward_refine`); 0
+        (default) keeps the grid controls. A local control replaces the grid's
+        only when its value (stage cost plus stored cost-to-go) is lower.
     level_set_tol : float
         Feasibility tolerance on the interpolated level-set value, in grid steps.
     terminal_tol : float, mapping of name -> float, or None
@@ -149,7 +163,7 @@ class DPOptions:
         Model outputs summed along the trajectory into ``Solution.cost_parts``.
     """
 
-    forward: str = "value"
+    forward: str = "auto"
     interpolation: str = "linear"
     boundary: str = "auto"
     store_cost_to_go: bool = False
@@ -166,6 +180,7 @@ class DPOptions:
     line_root_tol: float = 1e-12
     bridge_holes: bool = False
     refine_tail: int = 0
+    refine_controls: int = 0
     level_set_tol: float = 1e-6
     terminal_tol: float | Mapping[str, float] | None = None
     margin_tol: float = 0.0
