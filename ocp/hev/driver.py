@@ -31,8 +31,8 @@ import numpy as np
 
 from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
+from hevopt.model.evaluate import trajectory_demand
 from hevopt.model.margins import engine_running_torque_min_Nm
-from hevopt.model.powertrain import input_shaft_demand
 from hevopt.model.validation import check_solver_supports
 from hevopt.ocp.hev.nlp import HEVTranscription
 from hevopt.ocp.hev.start import guess_from
@@ -174,16 +174,7 @@ def solve(
 
 def _class_mismatches(problem: EMSProblem, tr: HEVTranscription, ratio: np.ndarray) -> int:
     """Stages whose braking class at ``ratio`` differs from the one the NLP imposed."""
-    cycle = problem.cycle
-    previous = np.concatenate([[problem.ratio_previous], ratio[:-1]])
-    demand = input_shaft_demand(
-        problem.vehicle,
-        cycle.stage_mean_speed_mps,
-        cycle.stage_acceleration_mps2,
-        ratio,
-        previous,
-        cycle.dt_s,
-    )
+    demand = trajectory_demand(problem, ratio)
     traction = np.asarray(rules.is_traction(demand.input_torque_Nm), dtype=bool)
     return int(np.sum((traction != tr.classes.traction) & tr.classes.moving))
 
