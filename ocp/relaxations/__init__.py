@@ -32,11 +32,14 @@ cost, the initial engine state). What the two share, and what stays the HEV's:
   gated ``sigma m >= 0``; the generic construction combines every mode's outputs
   with the combined margin ``sum omega_j c_j >= 0``, so on the HEV it would be
   another relaxation (only the fuel term, ``sigma mdot`` with no fuel off, is the
-  same). Its fixed-schedule polish solves the HEV's own transcription (events a
-  constant, the engine-on factor data), which is not a :class:`~hevopt.problem.Problem`
-  that :func:`.mi_methods.fixed_integers` could fix; the costate step
-  (:mod:`.costate`) prices the schedule by the SOC costate, a rounding the
-  generic pipelines do not have.
+  same); the costate step (:mod:`.costate`) prices the schedule by the SOC
+  costate, a rounding the generic pipelines do not have;
+* the polish: one step, "fix the integers and re-solve"
+  (:func:`.mi_fixed.fix_and_resolve`), each problem giving its fixed-integer NLP as
+  a hook: a :class:`~hevopt.problem.Problem` its hull NLP with the integer blocks
+  fixed (:class:`.mi_fixed.ProblemFixedNLP`), the HEV its fixed-schedule
+  transcription (:class:`.solves.HEVFixedNLP`: events a constant, the engine-on
+  factor data).
 """
 
 # The methods solve the HEV transcriptions: initialise that package first, so that

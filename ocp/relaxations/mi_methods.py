@@ -25,14 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from hevopt.ocp.generic import solve as solve_nlp
-from hevopt.ocp.generic import transcribe
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
+from hevopt.ocp.relaxations.mi_fixed import ProblemFixedNLP, fix_and_resolve
 from hevopt.ocp.relaxations.mi_polish import polish_switches
 from hevopt.ocp.relaxations.mi_relax import (
     Relaxed,
     fractional_stages,
-    hull_problem,
     transcribe_relaxed,
 )
 from hevopt.ocp.relaxations.mi_replay import Replay, replay
@@ -224,26 +222,17 @@ def fixed_integers(
 ) -> tuple[dict[str, np.ndarray], str, bool, int]:
     """The continuous controls re-optimised with the integer controls fixed.
 
+    The generic step :func:`.mi_fixed.fix_and_resolve` with the problem's hook
+    (:class:`.mi_fixed.ProblemFixedNLP`), the same step the HEV's polish takes.
+
     Returns
     -------
     (controls, message, success, iterations)
         Every control's trajectory. Without continuous controls, ``integers``
         itself ("nothing to re-optimise", no solve).
     """
-    controls = {name: np.asarray(v, dtype=float) for name, v in integers.items()}
-    continuous = [c for c in problem.controls if not isinstance(c, IntegerControl)]
-    if not continuous:
-        return controls, "no continuous controls: the rounded controls are the answer", True, 0
-    tr = transcribe(hull_problem(problem))
-    for name, series in controls.items():
-        block = tr.variables.slice(name)
-        tr.lbx[block] = series
-        tr.ubx[block] = series
-    guess = {k: v for k, v in (start or {}).items() if k in tr.variables}
-    solution = solve_nlp(tr, initial_guess={**guess, **controls}, options=options)
-    for control in continuous:
-        controls[control.name] = np.asarray(solution.stages[control.name], dtype=float)
-    return controls, solution.message, bool(solution.success), int(solution.iterations)
+    result = fix_and_resolve(ProblemFixedNLP(problem, options), integers, start)
+    return result.controls, result.message, result.success, result.iterations
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,9 @@
     Engine schedule fixed (:func:`fixed_solve`); fuel ``e_k mdot``, events a
     constant, so the objective is exactly the model's cost J.
 Polish
-    A rounded answer's schedule, then :func:`fixed_solve` from the rounded point.
+    A rounded answer's schedule, then :func:`fixed_solve` from the rounded point:
+    the generic fixed-integer step (:func:`.mi_fixed.fix_and_resolve`) with the
+    HEV's hook (:class:`HEVFixedNLP`).
 
 Each solve leaves one record (the common phase record, plus
 ``eps``, ``speed_relaxation`` and its iterate's replay) for
@@ -36,11 +38,13 @@ import numpy as np
 from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import VIOLATION_TOLERANCE, evaluate
 from hevopt.model.margins import engine_running_torque_min_Nm
+from hevopt.ocp.hev.bounds import GUESS_KEYS
 from hevopt.ocp.hev.nlp import HEVTranscription, transcribe
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
 from hevopt.ocp.nlp_blocks import phase_record
+from hevopt.ocp.relaxations.mi_fixed import Resolved, fix_and_resolve
 from hevopt.ocp.relaxations.mi_rounding import nearest_rounding
-from hevopt.ocp.relaxations.rounding import engine_multipliers
+from hevopt.ocp.relaxations.rounding import ENGINE_CONTROL, engine_multipliers
 from hevopt.solution import Solution
 
 DEFAULT_EPS_SCHEDULE_NM: tuple[float, ...] = (4.0, 1.0, 0.25)
@@ -249,18 +253,48 @@ def continuation(run: Run, guess, eps_values, deltas, bar) -> dict[str, Any]:
     return final
 
 
+@dataclass(frozen=True)
+class HEVFixedNLP:
+    """The HEV's hook of the generic fixed-integer step (:mod:`.mi_fixed`).
+
+    Its NLP with the engine-on control fixed is the fixed-schedule transcription
+    (:func:`hevopt.ocp.hev.nlp.transcribe`, ``"fixed"``), built and solved as one
+    phase ``name`` of ``run``; ``primed``: the start is a solution (small barrier).
+    """
+
+    run: Run
+    primed: bool
+    name: str
+
+    def continuous_controls(self) -> list[str]:
+        return list(GUESS_KEYS[1:])
+
+    def transcribe_fixed(self, integers, start) -> HEVTranscription:
+        schedule = integers[ENGINE_CONTROL]
+        return self.run.build(self.name, "fixed", schedule, start_ratio=start["ratio"])
+
+    def solve_fixed(self, transcription, integers, start) -> Resolved:
+        run, tr = self.run, transcription
+        options = first_options(run.options, self.primed, fixed=True)
+        solver = run.timed("setup", tr.solver, options)
+        outcome = run_ipopt(solver, **tr.solver_args(tr.initial_point(start)))
+        run.timings["solve"] += outcome.wall_time_s
+        record = _record(self.name, None, None, outcome)
+        run.phases.append(record)
+        final: dict[str, Any] = {"transcription": tr, "outcome": outcome, "values": None}
+        final["torques"] = None
+        controls: dict[str, np.ndarray] = {}
+        if np.all(np.isfinite(outcome.x)):
+            values = tr.unpack(outcome.x)
+            note_replay(record, replay(run.problem, values, self.name))
+            final.update(values=values, sigma=tr.schedule.copy(), torques=values)
+            controls = {**{k: values[k] for k in GUESS_KEYS[1:]}, **integers}
+        return Resolved(
+            controls, outcome.status, bool(outcome.success), int(outcome.iterations), final
+        )
+
+
 def fixed_solve(run: Run, guess, schedule, primed: bool, name: str) -> dict[str, Any]:
-    """The fixed-schedule NLP from ``guess``."""
-    tr = run.build(name, "fixed", schedule, start_ratio=guess["ratio"])
-    solver = run.timed("setup", tr.solver, first_options(run.options, primed, fixed=True))
-    outcome = run_ipopt(solver, **tr.solver_args(tr.initial_point(guess)))
-    run.timings["solve"] += outcome.wall_time_s
-    record = _record(name, None, None, outcome)
-    run.phases.append(record)
-    final: dict[str, Any] = {"transcription": tr, "outcome": outcome, "values": None}
-    final["torques"] = None
-    if np.all(np.isfinite(outcome.x)):
-        values = tr.unpack(outcome.x)
-        note_replay(record, replay(run.problem, values, name))
-        final.update(values=values, sigma=tr.schedule.copy(), torques=values)
-    return final
+    """The fixed-schedule NLP from ``guess``: the generic fixed-integer step, the HEV's hook."""
+    hook = HEVFixedNLP(run, primed, name)
+    return fix_and_resolve(hook, {ENGINE_CONTROL: schedule}, guess).detail
