@@ -3,20 +3,29 @@
 
 Partial outer convexification (Sager's method) writes the stage as the convex
 combination of its two modes, engine on and engine off, with a multiplier
-``sigma_k`` per stage (a decision variable, ``0`` where the engine cannot run):
+``sigma_k`` per stage (a decision variable, ``0`` where the engine cannot run).
+The rule is the generic one of :mod:`hevopt.ocp.relaxations.mi_relax`
+(:func:`~hevopt.ocp.relaxations.mi_relax.stage_in_control`, the stage written in a
+declared binary control, relaxed to its hull); this module gives the HEV's
+declarations (:func:`engine_declaration`) and its own stage function:
 
-* ``T_e`` is the torque of the engine-on mode; the torque the engine applies to the
-  shaft is ``sigma T_e`` (the off mode applies none). The model's stage is evaluated
-  with the applied torque for the dynamics, the braking rule and every margin that
-  binds whatever the engine does;
+* the control scales the engine torque: ``T_e`` is the torque of the engine-on
+  mode; the torque the engine applies to the shaft is ``sigma T_e`` (the off mode
+  applies none), and the model's stage is evaluated with the applied torque for
+  the dynamics, the braking rule and every margin that binds whatever the engine does;
 * the fuel is the on mode's, weighted: ``sigma mdot(T_e, omega)`` (the model's own
-  engine-on factor), and the engine-on-only margins are those of the on mode, gated:
-  ``sigma m(T_e, i) >= 0`` (void with the engine off); ``T_e`` keeps the running
-  floor :func:`~hevopt.model.margins.engine_running_torque_min_Nm` (where the
-  on-mode torque set starts, the lower edge of a bench map) and is capped by the
-  largest full-load torque over the engine's speed range (which every binary
-  answer meets, so the relaxation stays a relaxation);
-* events are ``|sigma_k - sigma_k-1|``, by slacks, as in the smoothed relaxation.
+  engine-on factor, affine in the control);
+* the control gates the model's engine-on margins: those of the on mode,
+  ``sigma m(T_e, i) >= 0`` (void with the engine off).
+
+What the HEV's transcription adds, as it does for every relaxation: the on-mode
+margins that are bounds on ``T_e`` are bounds on the on mode's torque (not gated
+rows); ``T_e`` keeps the running floor
+:func:`~hevopt.model.margins.engine_running_torque_min_Nm` (where the on-mode
+torque set starts, the lower edge of a bench map) and is capped by the largest
+full-load torque over the engine's speed range (which every binary answer meets,
+so the relaxation stays a relaxation); the friction margin is held to the stage's
+class; events are ``|sigma_k - sigma_k-1|``, by slacks, as in the smoothed relaxation.
 
 With ``sigma`` binary this is exactly the model; with ``sigma`` fractional it is
 its convexification in the mode, the relaxation whose integrality gap the
@@ -50,14 +59,27 @@ from hevopt.ocp.hev.symbolic_model import (
 )
 from hevopt.ocp.layout import Layout
 from hevopt.ocp.nlp_blocks import FreeVariables, Rows
-from hevopt.ocp.relaxations.mi_relax import scholtes_excess
+from hevopt.ocp.relaxations.mi_relax import (
+    PartialConvexification,
+    applied_inputs,
+    scholtes_excess,
+    stage_in_control,
+)
 from hevopt.ocp.relaxations.rounding import ENGINE_CONTROL
+from hevopt.problem import StageOutput
 
 POC_RELAXATIONS = ("poc", "complementarity")
 """Relaxations built here: the convexified stage, and the same with Scholtes rows."""
 
 MULTIPLIER_KEY = ENGINE_CONTROL
 """Name of the multiplier block ``sigma`` among the NLP variables: the engine-on control's."""
+
+
+ENGINE_SCALED = ("engine_torque_Nm",)
+"""The inputs the engine on/off control multiplies: the engine applies ``sigma T_e``."""
+
+_ENGINE = PartialConvexification(MULTIPLIER_KEY, scaled=ENGINE_SCALED)
+"""The scaling part of :func:`engine_declaration` (what needs no stage model)."""
 
 
 class ConvexifiedTranscription(HEVTranscription):
@@ -121,33 +143,54 @@ def _bounds(plan: StagePlan):
     return lower, upper
 
 
+def engine_declaration(model) -> PartialConvexification:
+    """The HEV's declarations of its engine on/off control (:mod:`.mi_relax`).
+
+    The control multiplies the engine torque (the shaft sees ``sigma T_e``) and
+    gates the model's engine-on margins (``model``: the :class:`StageModel`, whose
+    tags say which those are); the model's fuel is ``on mdot`` with ``on`` its
+    engine-on factor, affine in the control.
+    """
+    gated = tuple(n for n in model.margin_names if model.kinds[n].engine_on)
+    return PartialConvexification(MULTIPLIER_KEY, scaled=ENGINE_SCALED, gated=gated)
+
+
 def _stage_rows(plan: StagePlan, blocks, rows):
-    """Dynamics and plain margins at the applied torque; gated on-mode margins; fuel."""
+    """The stage in the engine control (:func:`.mi_relax.stage_in_control`) as rows; the fuel.
+
+    Rows of its plain margins (friction by the stage's class), of its gated ones
+    (those that are not bounds on the on mode's ``T_e``), the dynamics and the
+    braking rule.
+    """
     problem, model, classes = plan.problem, plan.model, plan.classes
     n = problem.cycle.n_stages
     soc, te, tm, ratio = (blocks[k] for k in GUESS_KEYS)
     sigma = blocks[MULTIPLIER_KEY]
     exo = ca.DM(exogenous(problem))
     mapped = model.function.map(n)
-    applied = ca.horzcat(soc[:-1], sigma * te, tm, ratio).T
-    soc_next, _, t_in, margins = mapped(applied, soc[1:].T, exo, ca.DM.zeros(1, n))
-    on_mode = ca.horzcat(soc[:-1], te, tm, ratio).T
-    _, fuel_rate, _, on_margins = mapped(on_mode, soc[1:].T, exo, sigma.T)
-    dynamics_and_braking_rows(plan, soc, soc_next, t_in, rows)
+
+    def evaluate(inputs, on):
+        x = ca.vertcat(*(inputs[k] for k in GUESS_KEYS))
+        soc_next, fuel_rate, t_in, margins = mapped(x, soc[1:].T, exo, on)
+        rows_of = {name: margins[model.row(name), :] for name in model.margin_names}
+        return StageOutput({"soc": soc_next}, fuel_rate, rows_of, outputs={"t_in": t_in})
+
+    inputs = {"soc": soc[:-1].T, "engine_torque_Nm": te.T, "em_torque_Nm": tm.T, "ratio": ratio.T}
+    stage = stage_in_control(evaluate, inputs, sigma.T, engine_declaration(model))
+    dynamics_and_braking_rows(plan, soc, stage.next_state["soc"], stage.outputs["t_in"], rows)
     on_stages = np.flatnonzero(plan.engine_free)
     for name in model.margin_names:
-        kind = model.kinds[name]
+        kind, margin = model.kinds[name], stage.margins[name]
         if name == FRICTION_MARGIN:
             stages = np.flatnonzero(classes.moving)  # the class's interval, the model's
             lower, upper = admissible.friction_brake_range_Nm(classes.traction[stages])
-            rows.add(name, margins[model.row(name), :], stages, lower, upper)
+            rows.add(name, margin, stages, lower, upper)
         elif not kind.engine_on:
             if kind.bound_of is None:
-                rows.add(f"margin:{name}", margins[model.row(name), :], np.arange(n), 0.0, np.inf)
+                rows.add(f"margin:{name}", margin, np.arange(n), 0.0, np.inf)
         elif kind.bound_of != "engine_torque_Nm":  # those are bounds on the on mode's T_e
-            gated = on_margins[model.row(name), :] * sigma.T
-            rows.add(f"{name}:product", gated, on_stages, 0.0, np.inf)
-    return fuel_rate
+            rows.add(f"{name}:product", margin, on_stages, 0.0, np.inf)
+    return stage.cost
 
 
 def transcribe_convexified(
@@ -207,7 +250,7 @@ def applied_torques(
     tm = np.asarray(values["em_torque_Nm"], dtype=float)
     sigma = np.asarray(values[MULTIPLIER_KEY], dtype=float)
     on = np.asarray(schedule) > 0.5
-    applied = sigma * te
+    applied = applied_inputs({"engine_torque_Nm": te}, sigma, _ENGINE)["engine_torque_Nm"]
     running = np.maximum(te, floor_Nm)  # the on mode's torque set starts at the floor
     return {
         "soc": np.asarray(values["soc"], dtype=float),

@@ -27,13 +27,17 @@ cost, the initial engine state). What the two share, and what stays the HEV's:
   eliminated (:func:`.rounding.engine_multipliers`); the smoothed indicator is
   rounded by the generic nearest-value rounding (:func:`.mi_rounding.nearest_rounding`,
   exactly ``sigma > 0.5``, in :func:`rounded`);
-* the HEV's own: its convexified stage (:mod:`hevopt.ocp.hev.convexified`) is
-  *partial*: the dynamics at the applied torque ``sigma T_e``, the on-mode margins
-  gated ``sigma m >= 0``; the generic construction combines every mode's outputs
-  with the combined margin ``sum omega_j c_j >= 0``, so on the HEV it would be
-  another relaxation (only the fuel term, ``sigma mdot`` with no fuel off, is the
-  same); the costate step (:mod:`.costate`) prices the schedule by the SOC
-  costate, a rounding the generic pipelines do not have;
+* the convexified stage: one rule, the *partial* convexification of a declared
+  binary control (:func:`.mi_relax.stage_in_control`): the HEV declares that its
+  engine control scales the engine torque and gates the engine-on margins
+  (:func:`hevopt.ocp.hev.convexified.engine_declaration`), so the dynamics are at
+  the applied torque ``sigma T_e`` and the on-mode margins gated ``sigma m >= 0``;
+  a :class:`~hevopt.problem.Problem` with the same declarations gets the same
+  relaxation (:func:`.mi_relax.declared_problem`, then its hull). Without
+  declarations the generic outer convexification combines every mode's outputs
+  with the combined margin ``sum omega_j c_j >= 0``, another relaxation; the
+  costate step (:mod:`.costate`) prices the schedule by the SOC costate, a
+  rounding the generic pipelines do not have;
 * the polish: one step, "fix the integers and re-solve"
   (:func:`.mi_fixed.fix_and_resolve`), each problem giving its fixed-integer NLP as
   a hook: a :class:`~hevopt.problem.Problem` its hull NLP with the integer blocks

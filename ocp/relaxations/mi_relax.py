@@ -22,6 +22,20 @@ Outer convexification (:func:`convexified_problem`)
     constraints (the vanishing-constraint form ``omega_j c_j >= 0`` is degenerate
     for Ipopt and is not used).
 
+Partial (inner) convexification (:func:`declared_problem`)
+    For a model whose binary control ``v`` switches a part of it on and off (the
+    HEV's engine) but which is written in that part's own inputs, a
+    :class:`PartialConvexification` declares the inputs ``v`` multiplies (the
+    engine torque: the physics sees ``v u``) and the margins that bind only at
+    ``v = 1`` (gated: ``v c >= 0``, void at ``v = 0``); :func:`stage_in_control`
+    writes the stage as a function of ``v`` from them. Its hull relaxation, ``v``
+    continuous in ``[0, 1]``, is the partial outer convexification (Sager): the
+    dynamics and the plain margins at the applied inputs ``omega u``, the cost of
+    the on mode weighted (the model's cost affine in ``v``), the on-mode margins
+    in the vanishing-constraint form ``omega c >= 0``. One rule for any problem;
+    the HEV's convexified NLP (:mod:`hevopt.ocp.hev.convexified`) evaluates it on
+    its own stage function.
+
 Scholtes rows ``omega_j (1 - omega_j) <= t`` (``scholtes_t``) push the
 multipliers to the vertices along a homotopy ``t -> 0``; ``t`` is a decision
 variable fixed by its bounds, so one solver serves every ``t``.
@@ -97,6 +111,118 @@ class Modes:
         columns = np.column_stack([np.asarray(controls[c.name], float) for c in self.controls])
         distance = np.abs(columns[:, None, :] - self.values[None, :, :]).max(axis=2)
         return np.argmin(distance, axis=1)
+
+
+@dataclass(frozen=True)
+class PartialConvexification:
+    """What a model declares of its binary control for the partial convexification.
+
+    Attributes
+    ----------
+    control : str
+        The binary control (values 0 and 1), e.g. the HEV's engine on/off.
+    scaled : tuple of str
+        The inputs the control multiplies: the stage's physics (next states, plain
+        margins, outputs) sees ``v u``, the input applied (the HEV: the engine
+        torque; the input itself is the on mode's).
+    gated : tuple of str
+        The margins that bind only at ``v = 1``, taken at the mode's own inputs and
+        gated ``v c >= 0`` (the HEV: its engine-on margins).
+
+    The model's cost is taken at the mode's own inputs with the control at its
+    value, and must be affine in it (the HEV: the fuel ``v mdot(T_e)``); the rest
+    of the model must not depend on the control's value. The stage of
+    :func:`stage_in_control` is then the model itself at ``v`` in ``{0, 1}``.
+    """
+
+    control: str
+    scaled: tuple[str, ...] = ()
+    gated: tuple[str, ...] = ()
+
+
+def stage_in_control(evaluate, inputs, value, declaration: PartialConvexification) -> StageOutput:
+    """The stage as a function of the declared binary control (module docstring).
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``evaluate(inputs, value) -> StageOutput``: the model at the given inputs
+        with the control at ``value`` (numbers or CasADi expressions, per stage or
+        for many stages at once).
+    inputs : dict
+        The mode's own inputs by name (those of ``declaration.scaled`` among them).
+    value : number or expression
+        The control's value: 0 or 1, or its relaxed multiplier ``omega`` in ``[0, 1]``.
+    declaration : PartialConvexification
+
+    Returns
+    -------
+    StageOutput
+        Next states, outputs and plain margins at the applied inputs ``value * u``;
+        the cost at the mode's own inputs; the gated margins ``c * value``.
+    """
+    at_applied = evaluate(applied_inputs(inputs, value, declaration), value)
+    in_mode = evaluate(dict(inputs), value)
+    gated = set(declaration.gated)
+    margins = {k: v for k, v in at_applied.margins.items() if k not in gated}
+    margins.update({k: in_mode.margins[k] * value for k in declaration.gated})
+    return StageOutput(
+        next_state=at_applied.next_state,
+        cost=in_mode.cost,
+        margins=margins,
+        outputs=at_applied.outputs,
+    )
+
+
+def applied_inputs(inputs, value, declaration: PartialConvexification) -> dict[str, Any]:
+    """The inputs the stage's physics sees: each scaled one times the control's value.
+
+    ``inputs`` may hold only some of the inputs (those not given are not scaled).
+    """
+    applied = dict(inputs)
+    for name in declaration.scaled:
+        if name in applied:
+            applied[name] = value * inputs[name]
+    return applied
+
+
+def declared_problem(problem: Problem, declaration: PartialConvexification) -> Problem:
+    """The problem with its model written in the declared binary control.
+
+    At the control's values 0 and 1 the new model is the declared model (the
+    scaled inputs void and the gated margins void with the control at 0), so the
+    DP solves it as the original problem; its hull relaxation
+    (:func:`transcribe_relaxed`, ``"hull"``) is the partial convexification.
+
+    Raises
+    ------
+    ValueError
+        A control that is not binary ``(0, 1)``, or a scaled input that is not a
+        continuous control of the problem.
+    """
+    by_name = {c.name: c for c in problem.controls}
+    control = by_name.get(declaration.control)
+    if not isinstance(control, IntegerControl) or control.values.tolist() != [0.0, 1.0]:
+        raise ValueError(
+            f"{problem.name}: partial convexification: {declaration.control!r} must be a "
+            f"binary integer control with values (0, 1)"
+        )
+    wrong = [n for n in declaration.scaled if isinstance(by_name.get(n, control), IntegerControl)]
+    if wrong:
+        raise ValueError(
+            f"{problem.name}: partial convexification: scaled inputs {wrong} are not "
+            f"continuous controls"
+        )
+    inner, name = problem.model, declaration.control
+
+    def model(x, u, w, dt_s):
+        def evaluate(inputs, value):
+            return inner(x, {**inputs, name: value}, w, dt_s)
+
+        own = {k: v for k, v in u.items() if k != name}
+        return stage_in_control(evaluate, own, u[name], declaration)
+
+    return replace(problem, model=model, name=f"{problem.name} (declared {name})")
 
 
 def check_relaxable(problem: Problem, relaxation: str) -> None:
