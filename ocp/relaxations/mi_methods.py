@@ -29,6 +29,7 @@ from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
 from hevopt.ocp.relaxations.mi_fixed import ProblemFixedNLP, fix_and_resolve
 from hevopt.ocp.relaxations.mi_polish import polish_switches
 from hevopt.ocp.relaxations.mi_relax import (
+    SCHOLTES_T,
     Relaxed,
     fractional_stages,
     transcribe_relaxed,
@@ -178,10 +179,45 @@ def _objective_scaled(options: IpoptOptions, start_objective: float) -> IpoptOpt
     return replace(options, extra={**options.extra, "obj_scaling_factor": 1.0 / magnitude})
 
 
+def _vertex_start(relaxed: Relaxed, values: dict[str, np.ndarray]) -> np.ndarray | None:
+    """The start of the Scholtes solves: the first answer's sum-up rounding, replayed.
+
+    The multipliers at the vertices (one-hot modes, or the integer values on the
+    hull), the continuous controls kept and the states of the model's replay of
+    them; ``None`` when the replay has no finite trajectory (the first answer is
+    then the start).
+    """
+    problem, tr = relaxed.problem, relaxed.transcription
+    index = sum_up_rounding(relaxed.multipliers(values))
+    integers = relaxed.modes.control_values(index)
+    controls = {c.name: values[c.name] for c in problem.controls if c.name in values}
+    controls.update(integers)
+    result = replay(problem, controls)
+    nodes = {s.name: np.asarray(result.nodes[s.name], dtype=float) for s in problem.states}
+    if not all(np.all(np.isfinite(v)) for v in nodes.values()):
+        return None
+    start = {k: v for k, v in values.items() if k in tr.variables and k != SCHOLTES_T}
+    start.update(nodes)
+    if relaxed.kind == "convexified":
+        for j, name in enumerate(relaxed.modes.names):
+            start[name] = (index == j).astype(float)
+    else:
+        start.update(integers)
+    return tr.initial_point(start)[0]
+
+
 def solve_relaxed(
     relaxed: Relaxed, options: IpoptOptions | None = None, schedule=SCHOLTES_SCHEDULE
 ) -> tuple[dict[str, np.ndarray], Any, list[dict[str, Any]]]:
     """Solve a relaxed NLP (along the Scholtes ``t`` values when it has the rows).
+
+    With the Scholtes rows, the first solve (``t = 0.25``: rows inactive) is the
+    relaxation itself; the later ones start from its sum-up rounding
+    (:func:`_vertex_start`, the record's ``"start": "sum-up rounding"``), not from
+    the relaxed answer: followed from a fractional answer, the homotopy drives the
+    multipliers to a vertex with few switches, a poor local point (fishing, 0.05 s
+    stages: 1.43658 from the relaxed answer, 1.34472 from its rounding; the relaxed
+    optimum is 1.34427).
 
     Returns
     -------
@@ -196,21 +232,27 @@ def solve_relaxed(
         guess = {name: 1.0 / relaxed.modes.size for name in relaxed.modes.names}
     x0, _ = tr.initial_point(guess)
     options = _objective_scaled(options, tr.evaluate(x0)["objective"])
-    phases, warm, outcome = [], None, None
+    phases, warm, outcome, restart = [], None, None, None
     for j, t in enumerate(schedule if relaxed.scholtes else [None]):
-        step = options if j == 0 else replace(options, extra={**WARM_IPOPT, **options.extra})
+        cold = j == 0 or restart is not None
+        step = options if cold else replace(options, extra={**WARM_IPOPT, **options.extra})
         outcome = _ipopt_outcome(relaxed, step, x0, t, warm)
-        phases.append(
-            {
-                "t": t,
-                "status": outcome.status,
-                "iterations": int(outcome.iterations),
-                "objective": float(outcome.objective),
-            }
-        )
+        record = {
+            "t": t,
+            "status": outcome.status,
+            "iterations": int(outcome.iterations),
+            "objective": float(outcome.objective),
+        }
+        if restart is not None:
+            record["start"] = restart
+        phases.append(record)
         if not outcome.success:
             break
-        x0, warm = outcome.x, {"lam_x0": outcome.lam_x, "lam_g0": outcome.lam_g}
+        x0, warm, restart = outcome.x, {"lam_x0": outcome.lam_x, "lam_g0": outcome.lam_g}, None
+        if j == 0 and relaxed.scholtes:
+            vertex = _vertex_start(relaxed, tr.variables.unpack(np.asarray(x0, dtype=float)))
+            if vertex is not None:
+                x0, warm, restart = vertex, None, "sum-up rounding"
     return tr.variables.unpack(np.asarray(outcome.x, dtype=float)), outcome, phases
 
 
