@@ -14,7 +14,7 @@ import numpy as np
 from hevopt.model import rules
 from hevopt.model.ems import EMSProblem
 from hevopt.model.margins import engine_running_torque_min_Nm
-from hevopt.ocp.hev.symbolic_model import StageClasses, exogenous
+from hevopt.ocp.hev.symbolic_model import StageClasses, engine_schedule_values, exogenous
 
 GUESS_KEYS = ("soc", "engine_torque_Nm", "em_torque_Nm", "ratio")
 """The variable blocks a starting point gives (SOC at the nodes, controls per stage)."""
@@ -23,13 +23,11 @@ _NODE_OF = {"soc": 0, "soc_next": 1}  # node offset of a stage's SOC symbols
 
 
 def check_schedule(problem: EMSProblem, schedule, classes: StageClasses) -> np.ndarray:
-    """The fixed relaxation's schedule as 0/1 floats, refused where the engine cannot run."""
-    n = problem.cycle.n_stages
-    if schedule is None:
-        raise ValueError("transcribe: the fixed relaxation needs an engine schedule")
-    sched = np.asarray(schedule, dtype=float).ravel()
-    if sched.size != n or not np.all((sched == 0) | (sched == 1)):
-        raise ValueError(f"transcribe: the schedule must be {n} values of 0 or 1")
+    """The fixed relaxation's schedule as 0/1 floats, refused where the engine cannot run.
+
+    Its form is checked first (:func:`~hevopt.ocp.hev.symbolic_model.engine_schedule_values`).
+    """
+    sched = engine_schedule_values(problem, schedule, "transcribe")
     bad = np.flatnonzero((sched == 1) & ~classes.engine_reachable)
     if bad.size:
         raise ValueError(

@@ -36,11 +36,12 @@ from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.model.validation import check_solver_supports
 from hevopt.ocp.hev.nlp import HEVTranscription
 from hevopt.ocp.hev.start import guess_from
-from hevopt.ocp.hev.symbolic_model import with_inertia
+from hevopt.ocp.hev.symbolic_model import engine_schedule_values, with_inertia
 from hevopt.ocp.ipopt import IpoptOptions, IpoptOutcome
 from hevopt.ocp.nlp_blocks import status_word
 from hevopt.ocp.relaxations.convexified import DEFAULT_SCHOLTES_SCHEDULE
-from hevopt.ocp.relaxations.methods import METHODS, Method, Schedules, method_named
+from hevopt.ocp.relaxations.homotopy import numbers
+from hevopt.ocp.relaxations.methods import METHODS, Fixed, Method, Schedules, method_named
 from hevopt.ocp.relaxations.solves import (
     DEFAULT_EPS_SCHEDULE_NM,
     ROUNDING_THRESHOLD,
@@ -59,15 +60,28 @@ INERTIA_RELAXATIONS = tuple(name for name, method in METHODS.items() if method.i
 """Relaxations whose transcription passes the previous ratio to the model (inertia on)."""
 
 
-def _schedules(method: Method, eps_schedule, speed_relaxation, scholtes_schedule, schedule):
-    """The method's sequences, checked; ``delta`` defaults exact last for a bare smoothing."""
-    eps_values = [float(e) for e in eps_schedule]
+def _schedules(problem, name, method: Method, sequences, schedule):
+    """The method's sequences, checked at the door (one line each, before any solve).
+
+    ``sequences`` is ``(eps_schedule, speed_relaxation, scholtes_schedule)``; ``delta``
+    defaults exact last for a bare smoothing. An engine ``schedule`` is taken by
+    ``"fixed"`` only, one 0/1 value per stage.
+    """
+    eps_schedule, speed_relaxation, scholtes_schedule = sequences
+    eps_values = numbers("eps_schedule", eps_schedule)
     deltas = (
         default_speed_relaxation(eps_values, exact_last=method == METHODS["smooth"])
         if speed_relaxation is None
-        else [float(d) for d in speed_relaxation]
+        else numbers("speed_relaxation", speed_relaxation)
     )
-    t_values = [float(t) for t in scholtes_schedule]
+    t_values = numbers("scholtes_schedule", scholtes_schedule)
+    if schedule is not None:
+        if not isinstance(method, Fixed):
+            raise ValueError(
+                f"NLP {name}: an engine schedule is taken by the relaxation 'fixed' only "
+                "(the others find their own)"
+            )
+        schedule = engine_schedule_values(problem, schedule, f"NLP {name}")
     schedules = Schedules(eps_values, deltas, t_values, schedule)
     method.check(schedules)
     return schedules
@@ -156,7 +170,8 @@ def solve(
         ``replay_success``).
     """
     name, method = method_named(relaxation)
-    schedules = _schedules(method, eps_schedule, speed_relaxation, scholtes_schedule, schedule)
+    sequences = (eps_schedule, speed_relaxation, scholtes_schedule)
+    schedules = _schedules(problem, name, method, sequences, schedule)
     check_solver_supports(problem, "NLP")
     if with_inertia(problem) and not method.inertia:
         raise ValueError(

@@ -53,6 +53,7 @@ from hevopt.ocp.hev.symbolic_model import (
     FRICTION_MARGIN,
     StageClasses,
     StageModel,
+    engine_schedule_values,
     exogenous,
     holds_when_off,
     with_inertia,
@@ -436,6 +437,8 @@ def transcribe(
     start = time.perf_counter()
     if relaxation not in ("smooth", "fixed"):
         raise ValueError(f"transcribe: relaxation must be 'smooth' or 'fixed', got {relaxation!r}")
+    if relaxation == "fixed":  # at the door: before anything reads it
+        schedule = engine_schedule_values(problem, schedule, "transcribe")
     if start_ratio is None:
         from hevopt.ocp.hev.start import heuristic_start
 

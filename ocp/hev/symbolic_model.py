@@ -202,6 +202,52 @@ def exogenous(problem: EMSProblem) -> np.ndarray:
 # ---------------------------------------------------------------- stage classes
 
 
+def engine_schedule_values(problem: EMSProblem, schedule, where: str) -> np.ndarray:
+    """An engine schedule (on/off per stage) as ``(N,)`` floats 0/1, refused at the door.
+
+    Parameters
+    ----------
+    problem : EMSProblem
+    schedule : array_like
+        One value per stage of ``problem.cycle``: 0 (engine off) or 1 (on).
+    where : str
+        The caller, first word of the message.
+
+    Raises
+    ------
+    ValueError
+        In one line: not numbers, not one value per stage (expected and given
+        length), or a value other than 0 and 1 (the first such stage, its time and
+        value, and how many).
+    """
+    n = problem.cycle.n_stages
+    expected = f"{n} values 0 (engine off) or 1 (on), one per stage"
+    if schedule is None:
+        raise ValueError(f"{where}: the engine schedule is missing; expected {expected}")
+    if isinstance(schedule, str | bytes):
+        raise ValueError(f"{where}: the engine schedule must be {expected}, got a string")
+    try:
+        values = np.asarray(schedule, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{where}: the engine schedule must be {expected}; it holds a value that is "
+            "not a number"
+        ) from None
+    if values.size != n or (values.ndim > 1 and max(values.shape) != n):
+        shape = "one value" if values.ndim == 0 else f"{values.size} values"
+        raise ValueError(f"{where}: the engine schedule must be {expected}, got {shape}")
+    values = values.ravel()
+    bad = np.flatnonzero((values != 0) & (values != 1))
+    if bad.size:
+        k = int(bad[0])
+        raise ValueError(
+            f"{where}: the engine schedule is {values[k]:g} at stage {k} "
+            f"(t = {problem.cycle.time_s[k]:g} s); allowed values 0 (engine off) and 1 (on) "
+            f"({bad.size} such stage(s))"
+        )
+    return values
+
+
 @dataclass(frozen=True)
 class StageClasses:
     """What the model's rules decide about each stage (numpy, length N).
@@ -244,6 +290,11 @@ class StageClasses:
         schedule : array_like of 0/1, optional
             A fixed engine schedule: its on stages are traction where the ratio can
             make them so.
+
+        Raises
+        ------
+        ValueError
+            For a malformed schedule (:func:`engine_schedule_values`).
         """
         vehicle, cycle = problem.vehicle, problem.cycle
         grid = ratio_grid(problem)
@@ -262,7 +313,8 @@ class StageClasses:
             decided, rule[:, 0], np.asarray(rules.is_traction(at_start.input_torque_Nm), bool)
         )
         if schedule is not None:
-            traction = traction | (~decided & (np.asarray(schedule) == 1))
+            on = engine_schedule_values(problem, schedule, "stage classes") == 1
+            traction = traction | (~decided & on)
         # the engine may run only where the model's admissible set lets it (traction)
         runs_at_start = _engine_runs(problem, at_start) & admissible.engine_may_run(
             rules.is_traction(at_start.input_torque_Nm)

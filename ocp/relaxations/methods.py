@@ -35,6 +35,7 @@ from hevopt.ocp.relaxations.convexified import (
     convexified,
     costate_improved,
 )
+from hevopt.ocp.relaxations.homotopy import checked_t_values, numbers
 from hevopt.ocp.relaxations.mi_methods import Rounding
 from hevopt.ocp.relaxations.solves import Run, continuation, fixed_solve
 
@@ -68,15 +69,16 @@ class Smoothed:
     smooth = True  # walks the eps continuation
 
     def check(self, schedules: Schedules) -> None:
-        eps_values = schedules.eps_Nm
-        if not eps_values or any(not e > 0 for e in eps_values):
+        eps_values, deltas = schedules.eps_Nm, schedules.speed_relaxation
+        if not eps_values:
+            raise ValueError("eps_schedule must be a non-empty sequence of widths > 0 (N m)")
+        numbers("eps_schedule", eps_values, minimum=0.0, strict=True)
+        if len(deltas) != len(eps_values):
             raise ValueError(
-                f"eps_schedule must be a non-empty sequence of values > 0, got {eps_values!r}"
+                f"speed_relaxation needs one value >= 0 per eps: {len(eps_values)} values, "
+                f"got {len(deltas)}"
             )
-        if len(schedules.speed_relaxation) != len(schedules.eps_Nm) or any(
-            d < 0 for d in schedules.speed_relaxation
-        ):
-            raise ValueError("speed_relaxation needs one value >= 0 per eps")
+        numbers("speed_relaxation", deltas, minimum=0.0)
 
     def describe(self, settings: dict[str, Any], schedules: Schedules) -> None:
         settings["eps_schedule_Nm"] = schedules.eps_Nm
@@ -133,9 +135,8 @@ class Convexified:
         return "complementarity" if self.scholtes else "poc"
 
     def check(self, schedules: Schedules) -> None:
-        t_values = schedules.scholtes_t
-        if self.scholtes and (not t_values or any(not t >= 0 for t in t_values)):
-            raise ValueError(f"scholtes_schedule must be values >= 0, got {t_values!r}")
+        if self.scholtes:
+            checked_t_values("scholtes_schedule", schedules.scholtes_t)
 
     def describe(self, settings: dict[str, Any], schedules: Schedules) -> None:
         if self.scholtes:

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
+from hevopt.ocp.relaxations.homotopy import checked_t_values
 from hevopt.ocp.relaxations.mi_fixed import ProblemFixedNLP, fix_and_resolve
 from hevopt.ocp.relaxations.mi_polish import polish_switches
 from hevopt.ocp.relaxations.mi_relax import (
@@ -224,7 +225,13 @@ def solve_relaxed(
     (values, outcome, phases)
         The unpacked variables of the last answer, its Ipopt outcome, one record per
         solve (``t``, status, iterations, objective).
+
+    Raises
+    ------
+    ValueError
+        For a ``schedule`` that is no non-empty sequence of finite ``t >= 0``.
     """
+    t_values = checked_t_values("solve_relaxed: schedule", schedule) if relaxed.scholtes else [None]
     options = options or IpoptOptions()
     tr = relaxed.transcription
     guess: dict[str, Any] = {}
@@ -233,7 +240,7 @@ def solve_relaxed(
     x0, _ = tr.initial_point(guess)
     options = _objective_scaled(options, tr.evaluate(x0)["objective"])
     phases, warm, outcome, restart = [], None, None, None
-    for j, t in enumerate(schedule if relaxed.scholtes else [None]):
+    for j, t in enumerate(t_values):
         cold = j == 0 or restart is not None
         step = options if cold else replace(options, extra={**WARM_IPOPT, **options.extra})
         outcome = _ipopt_outcome(relaxed, step, x0, t, warm)
