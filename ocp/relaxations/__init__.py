@@ -21,8 +21,14 @@ cost, the initial engine state). What the two share, and what stays the HEV's:
   object of :mod:`.mi_methods` (the priced CIA, ``CIA(norm="sum")``, solved by the
   exact recursion of :mod:`.mi_cia_binary`), its admissibility (engine off where
   it cannot run, on where only it can) passed as per-stage admissible modes;
-* the Scholtes rows: one expression (:func:`.mi_relax.scholtes_excess`); each
-  keeps its measured ``t`` schedule;
+* the Scholtes rows: one expression (:func:`.mi_relax.scholtes_excess`);
+* the homotopy: one loop (:func:`.homotopy.run_homotopy`) for the generic
+  Scholtes homotopy, the HEV's complementarity homotopy and its ``eps``
+  continuation; each caller gives its data (:class:`.homotopy.Homotopy`): its
+  measured ``t`` or ``eps`` schedule, the Ipopt options of its first and warm
+  solves, its stop rule (the generic one stops at a failed solve, the HEV's at a
+  non-finite one) and its restart (the generic one restarts once from the sum-up
+  rounding, the HEV's warm-starts every solve from its predecessor);
 * the multipliers: the HEV's ``sigma`` is the two-mode simplex with the off mode
   eliminated (:func:`.rounding.engine_multipliers`); the smoothed indicator is
   rounded by the generic nearest-value rounding (:func:`.mi_rounding.nearest_rounding`,

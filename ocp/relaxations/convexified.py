@@ -35,6 +35,7 @@ from hevopt.model.margins import engine_running_torque_min_Nm
 from hevopt.ocp.hev.convexified import MULTIPLIER_KEY, applied_torques, transcribe_convexified
 from hevopt.ocp.hev.symbolic_model import StageClasses
 from hevopt.ocp.relaxations.costate import PricingGrid, balanced_schedules, soc_costate_g
+from hevopt.ocp.relaxations.homotopy import Homotopy, Step, not_finite, run_homotopy
 from hevopt.ocp.relaxations.mi_methods import CIA, Rounding
 from hevopt.ocp.relaxations.mi_relax import fractional_stages
 from hevopt.ocp.relaxations.rounding import engine_multipliers, engine_schedule
@@ -100,23 +101,16 @@ def convexified(
     )
     run.timed("derivatives", tr.derivatives)
     run.settings["transcriptions"][relaxation] = tr.describe()
-    steps = list(t_values) if relaxation == "complementarity" else [None]
-    x0 = tr.initial_point(guess)
-    duals: dict[str, np.ndarray] = {}
     final: dict[str, Any] = {"transcription": tr, "values": None, "torques": None}
-    for j, t in enumerate(steps):
-        # never primed: a solution's schedule starts the multiplier on its bounds
-        # (0 or 1), and the small initial barrier of a primed solve keeps it there
-        # (UDDS, default weights, from the exact DP: 2039 iterations primed, 506 not,
-        # same events and J within 0.2 %); the relaxed problem barely depends on the
-        # start anyway, so Ipopt's own barrier is the better choice
-        opts = first_options(run.options, False) if j == 0 else continuation_options(run.options)
-        solver = run.timed("setup", tr.solver, opts)
-        args = tr.solver_args(x0, t, **duals)
-        step = continuation_step(run, solver, args, (relaxation, t, None), bar, final)
-        if step is None:
-            break
-        outcome, record = step
+
+    def solve(step: Step):
+        solver = run.timed("setup", tr.solver, step.options)
+        args = tr.solver_args(step.x0, step.value, **step.duals)
+        phase = (relaxation, step.value, None)
+        return continuation_step(run, solver, args, phase, bar, final)
+
+    def accept(step: Step, outcome) -> None:
+        record = run.phases[-1]
         values = tr.unpack(outcome.x)
         schedule = rounded_schedule(run, tr, values, rounding)
         answer = applied_torques(
@@ -124,9 +118,22 @@ def convexified(
         )
         note_replay(record, replay(run.problem, answer, relaxation))
         sigma = np.asarray(values[MULTIPLIER_KEY], dtype=float)
-        final.update(values=values, sigma=sigma, rounded=answer, torques=answer, eps=t)
+        final.update(values=values, sigma=sigma, rounded=answer, torques=answer, eps=step.value)
         record["multiplier_fractional"] = fractional_stages(engine_multipliers(sigma))
-        x0, duals = outcome.x, {"lam_x0": outcome.lam_x, "lam_g0": outcome.lam_g}
+
+    # never primed: a solution's schedule starts the multiplier on its bounds
+    # (0 or 1), and the small initial barrier of a primed solve keeps it there
+    # (UDDS, default weights, from the exact DP: 2039 iterations primed, 506 not,
+    # same events and J within 0.2 %); the relaxed problem barely depends on the
+    # start anyway, so Ipopt's own barrier is the better choice. The later
+    # solves start from the previous answer, primal and dual (no restart).
+    homotopy = Homotopy(
+        values=list(t_values) if relaxation == "complementarity" else [None],
+        first_options=first_options(run.options, False),
+        warm_options=continuation_options(run.options),
+        stop=not_finite,
+    )
+    run_homotopy(homotopy, tr.initial_point(guess), solve, accept)
     return final
 
 

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
-from hevopt.ocp.relaxations.homotopy import checked_t_values
+from hevopt.ocp.relaxations.homotopy import Homotopy, Step, checked_t_values, failed, run_homotopy
 from hevopt.ocp.relaxations.mi_fixed import ProblemFixedNLP, fix_and_resolve
 from hevopt.ocp.relaxations.mi_polish import polish_switches
 from hevopt.ocp.relaxations.mi_relax import (
@@ -158,14 +158,6 @@ Rounding = SumUp | Nearest | CIA
 """Any rounding of mode multipliers (each has ``name`` and ``round``)."""
 
 
-def _ipopt_outcome(relaxed: Relaxed, options: IpoptOptions, x0, t, warm):
-    tr = relaxed.transcription
-    if relaxed.scholtes:
-        relaxed.set_scholtes_t(t)
-    solver = tr.solver(options, name="relaxed" if warm is None else "homotopy")
-    return run_ipopt(solver, **tr.solver_args(x0, **(warm or {})))
-
-
 def _objective_scaled(options: IpoptOptions, start_objective: float) -> IpoptOptions:
     """Scale a small objective to about 1 at the start (unless the caller set a scaling).
 
@@ -239,27 +231,36 @@ def solve_relaxed(
         guess = {name: 1.0 / relaxed.modes.size for name in relaxed.modes.names}
     x0, _ = tr.initial_point(guess)
     options = _objective_scaled(options, tr.evaluate(x0)["objective"])
-    phases, warm, outcome, restart = [], None, None, None
-    for j, t in enumerate(t_values):
-        cold = j == 0 or restart is not None
-        step = options if cold else replace(options, extra={**WARM_IPOPT, **options.extra})
-        outcome = _ipopt_outcome(relaxed, step, x0, t, warm)
+    phases: list[dict[str, Any]] = []
+
+    def solve(step: Step):
+        if relaxed.scholtes:
+            relaxed.set_scholtes_t(step.value)
+        solver = tr.solver(step.options, name="homotopy" if step.duals else "relaxed")
+        outcome = run_ipopt(solver, **tr.solver_args(step.x0, **step.duals))
         record = {
-            "t": t,
+            "t": step.value,
             "status": outcome.status,
             "iterations": int(outcome.iterations),
             "objective": float(outcome.objective),
         }
-        if restart is not None:
-            record["start"] = restart
+        if step.start is not None:
+            record["start"] = step.start
         phases.append(record)
-        if not outcome.success:
-            break
-        x0, warm, restart = outcome.x, {"lam_x0": outcome.lam_x, "lam_g0": outcome.lam_g}, None
-        if j == 0 and relaxed.scholtes:
-            vertex = _vertex_start(relaxed, tr.variables.unpack(np.asarray(x0, dtype=float)))
-            if vertex is not None:
-                x0, warm, restart = vertex, None, "sum-up rounding"
+        return outcome
+
+    def restart(outcome):
+        vertex = _vertex_start(relaxed, tr.variables.unpack(np.asarray(outcome.x, dtype=float)))
+        return None if vertex is None else (vertex, "sum-up rounding")
+
+    homotopy = Homotopy(
+        values=t_values,
+        first_options=options,
+        warm_options=replace(options, extra={**WARM_IPOPT, **options.extra}),
+        stop=failed,
+        restart=restart if relaxed.scholtes else None,
+    )
+    outcome = run_homotopy(homotopy, x0, solve)
     return tr.variables.unpack(np.asarray(outcome.x, dtype=float)), outcome, phases
 
 

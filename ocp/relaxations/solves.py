@@ -42,6 +42,7 @@ from hevopt.ocp.hev.bounds import GUESS_KEYS
 from hevopt.ocp.hev.nlp import HEVTranscription, transcribe
 from hevopt.ocp.ipopt import IpoptOptions, run_ipopt
 from hevopt.ocp.nlp_blocks import phase_record
+from hevopt.ocp.relaxations.homotopy import Homotopy, Step, not_finite, run_homotopy
 from hevopt.ocp.relaxations.mi_fixed import Resolved, fix_and_resolve
 from hevopt.ocp.relaxations.mi_rounding import nearest_rounding
 from hevopt.ocp.relaxations.rounding import ENGINE_CONTROL, engine_multipliers
@@ -207,49 +208,54 @@ def _record(name, eps, delta, outcome) -> dict[str, Any]:
 def continuation_step(run, solver, args, phase, bar, final):
     """One Ipopt solve of a continuation: timed, recorded, kept as the latest outcome.
 
-    ``phase`` is ``(name, eps, delta)`` of the solve's record.
-    Returns ``(outcome, record)``, or ``None`` when the solve returned non-finite
-    values (``final`` then holds no values or torques and the continuation stops).
+    ``phase`` is ``(name, eps, delta)`` of the solve's record. When the solve
+    returned non-finite values, ``final`` holds no values or torques (the stop rule
+    :func:`~.homotopy.not_finite` then ends the continuation).
     """
     outcome = run_ipopt(solver, **args)
     run.timings["solve"] += outcome.wall_time_s
-    record = _record(*phase, outcome)
-    run.phases.append(record)
+    run.phases.append(_record(*phase, outcome))
     bar.update()
     final["outcome"] = outcome
-    if not np.all(np.isfinite(outcome.x)):
+    if not_finite(outcome):
         final["values"] = final["torques"] = None
-        return None
-    return outcome, record
+    return outcome
 
 
 def continuation(run: Run, guess, eps_values, deltas, bar) -> dict[str, Any]:
-    """The smoothed relaxation along the eps schedule; returns the last iterate, rounded."""
+    """The smoothed relaxation along the eps schedule; returns the last iterate, rounded.
+
+    The one homotopy loop (:func:`~.homotopy.run_homotopy`) along ``(eps, delta)``,
+    each solve after the first warm-started primal and dual from its predecessor.
+    """
     tr = run.build("smooth", "smooth", start_ratio=guess["ratio"])
     products = [tr.constraints.slice(n) for n in tr.constraints if n.endswith(":product")]
-    x0 = tr.initial_point(guess, eps_values[0])
-    duals: dict[str, np.ndarray] = {}
     final: dict[str, Any] = {"transcription": tr, "values": None, "torques": None}
-    for j, (eps, delta) in enumerate(zip(eps_values, deltas, strict=True)):
-        opts = (
-            first_options(run.options, run.primed) if j == 0 else continuation_options(run.options)
-        )
-        solver = run.timed("setup", tr.solver, opts)
-        args = tr.solver_args(x0, eps, **duals)
+
+    def solve(step: Step):
+        eps, delta = step.value
+        solver = run.timed("setup", tr.solver, step.options)
+        args = tr.solver_args(step.x0, eps, **step.duals)
         args["lbg"] = tr.lbg.copy()
         for rows in products:
             args["lbg"][rows] = -delta
-        step = continuation_step(run, solver, args, ("smooth", eps, delta), bar, final)
-        if step is None:
-            break
-        outcome, record = step
+        return continuation_step(run, solver, args, ("smooth", eps, delta), bar, final)
+
+    def accept(step: Step, outcome) -> None:
+        eps = step.value[0]
         values = tr.unpack(outcome.x)
         sigma = tr.report(outcome.x, eps)["engine_indicator"]
         answer = rounded(values, sigma, engine_running_torque_min_Nm(run.problem.vehicle))
-        note_replay(record, replay(run.problem, answer, "smooth"))
+        note_replay(run.phases[-1], replay(run.problem, answer, "smooth"))
         final.update(values=values, sigma=sigma, rounded=answer, torques=answer, eps=eps)
-        x0 = outcome.x
-        duals = {"lam_x0": outcome.lam_x, "lam_g0": outcome.lam_g}
+
+    homotopy = Homotopy(
+        values=list(zip(eps_values, deltas, strict=True)),
+        first_options=first_options(run.options, run.primed),
+        warm_options=continuation_options(run.options),
+        stop=not_finite,
+    )
+    run_homotopy(homotopy, tr.initial_point(guess, eps_values[0]), solve, accept)
     return final
 
 
