@@ -65,7 +65,7 @@ from hevopt.ocp.relaxations.mi_relax import (
     scholtes_excess,
     stage_in_control,
 )
-from hevopt.ocp.relaxations.rounding import ENGINE_CONTROL
+from hevopt.ocp.relaxations.rounding import ENGINE_CONTROL, scheduled_torques
 from hevopt.problem import StageOutput
 
 POC_RELAXATIONS = ("poc", "complementarity")
@@ -247,15 +247,6 @@ def applied_torques(
     applied ``sigma T_e``. ``floor_Nm`` is the model's least running torque.
     """
     te = np.asarray(values["engine_torque_Nm"], dtype=float)
-    tm = np.asarray(values["em_torque_Nm"], dtype=float)
     sigma = np.asarray(values[MULTIPLIER_KEY], dtype=float)
-    on = np.asarray(schedule) > 0.5
     applied = applied_inputs({"engine_torque_Nm": te}, sigma, _ENGINE)["engine_torque_Nm"]
-    running = np.maximum(te, floor_Nm)  # the on mode's torque set starts at the floor
-    return {
-        "soc": np.asarray(values["soc"], dtype=float),
-        "engine_torque_Nm": np.where(on, running, 0.0),
-        "em_torque_Nm": np.where(on, tm + applied - running, tm + applied),
-        "ratio": np.asarray(values["ratio"], dtype=float),
-        "engine_on": on.astype(float),
-    }
+    return scheduled_torques(values, np.asarray(schedule) > 0.5, applied, floor_Nm)

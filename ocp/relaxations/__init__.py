@@ -32,7 +32,9 @@ cost, the initial engine state). What the two share, and what stays the HEV's:
 * the multipliers: the HEV's ``sigma`` is the two-mode simplex with the off mode
   eliminated (:func:`.rounding.engine_multipliers`); the smoothed indicator is
   rounded by the generic nearest-value rounding (:func:`.mi_rounding.nearest_rounding`,
-  exactly ``sigma > 0.5``, in :func:`rounded`);
+  exactly ``sigma > 0.5``, in :func:`rounded`) the torques of a rounded schedule are one step
+  for both HEV relaxations (:func:`.rounding.scheduled_torques`, the shaft torque
+  the relaxed engine applied kept);
 * the convexified stage: one rule, the *partial* convexification of a declared
   binary control (:func:`.mi_relax.stage_in_control`): the HEV declares that its
   engine control scales the engine torque and gates the engine-on margins

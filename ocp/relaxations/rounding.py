@@ -105,3 +105,43 @@ def engine_schedule(problem: EMSProblem, sigma, allowed=None, required=None, *, 
         np.column_stack([~must, on]),
     )
     return np.asarray(index, dtype=float)
+
+
+def scheduled_torques(values, on, applied_Nm, floor_Nm: float) -> dict[str, np.ndarray]:
+    """The torques of a relaxed answer under a binary engine schedule, balance kept.
+
+    The one step from a relaxed HEV answer to the controls of its rounded schedule
+    (the smoothed relaxation's :func:`~hevopt.ocp.relaxations.solves.rounded`, the
+    convexified one's :func:`~hevopt.ocp.hev.convexified.applied_torques`): on, the
+    engine runs at least at ``floor_Nm`` (the model's least running torque); the EM
+    takes what the relaxed engine applied (``applied_Nm``: ``T_e`` of the smoothed
+    relaxation, ``sigma T_e`` of the convexified one) less what the engine now gives.
+
+    Parameters
+    ----------
+    values : mapping
+        The relaxed answer: ``soc`` (nodes), ``engine_torque_Nm``, ``em_torque_Nm``,
+        ``ratio`` (stages).
+    on : array_like of bool
+        The schedule.
+    applied_Nm : array_like
+        The engine torque the relaxed answer applies to the shaft, per stage.
+    floor_Nm : float
+
+    Returns
+    -------
+    dict
+        ``soc``, ``engine_torque_Nm``, ``em_torque_Nm``, ``ratio`` and ``engine_on``
+        (0/1 floats).
+    """
+    on = np.asarray(on, dtype=bool)
+    te = np.asarray(values["engine_torque_Nm"], dtype=float)
+    tm = np.asarray(values["em_torque_Nm"], dtype=float)
+    running = np.maximum(te, floor_Nm)  # the on mode's torque set starts at the floor
+    return {
+        "soc": np.asarray(values["soc"], dtype=float),
+        "engine_torque_Nm": np.where(on, running, 0.0),
+        "em_torque_Nm": np.where(on, tm + applied_Nm - running, tm + applied_Nm),
+        "ratio": np.asarray(values["ratio"], dtype=float),
+        "engine_on": on.astype(float),
+    }

@@ -45,7 +45,7 @@ from hevopt.ocp.nlp_blocks import phase_record
 from hevopt.ocp.relaxations.homotopy import Homotopy, Step, not_finite, run_homotopy
 from hevopt.ocp.relaxations.mi_fixed import Resolved, fix_and_resolve
 from hevopt.ocp.relaxations.mi_rounding import nearest_rounding
-from hevopt.ocp.relaxations.rounding import ENGINE_CONTROL, engine_multipliers
+from hevopt.ocp.relaxations.rounding import ENGINE_CONTROL, engine_multipliers, scheduled_torques
 from hevopt.solution import Solution
 
 DEFAULT_EPS_SCHEDULE_NM: tuple[float, ...] = (4.0, 1.0, 0.25)
@@ -166,15 +166,10 @@ def rounded(
     """
     on = nearest_rounding(engine_multipliers(sigma)) == 1
     te = np.asarray(values["engine_torque_Nm"], dtype=float)
-    tm = np.asarray(values["em_torque_Nm"], dtype=float)
-    running = np.maximum(te, floor_Nm)
-    return {
-        "soc": np.asarray(values["soc"], dtype=float),
-        "engine_torque_Nm": np.where(on, running, 0.0),
-        "em_torque_Nm": np.where(on, tm + te - running, tm + np.maximum(te, 0.0)),
-        "ratio": np.asarray(values["ratio"], dtype=float),
-        "engine_on": on.astype(float),
-    }
+    # the smoothed relaxation applies T_e itself (the indicator weights the fuel
+    # only); rounded off, the torque it applied (never a negative one) moves to the EM
+    applied = np.where(on, te, np.maximum(te, 0.0))
+    return scheduled_torques(values, on, applied, floor_Nm)
 
 
 def replay(problem: EMSProblem, torques: Mapping[str, np.ndarray], label: str) -> Solution:
