@@ -8,7 +8,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hevopt.dp import kernels
 from hevopt.dp.engine import costtogo as bnd
+from hevopt.dp.engine._kernels import illinois as illinois_kernels
 from hevopt.dp.engine._kernels import lines as line_kernels
 from hevopt.dp.engine.evaluation import StageInfo, evaluate_stage, read_only
 from hevopt.dp.engine.grids import ControlGrid, StateSpace
@@ -174,6 +176,7 @@ def illinois(
     ftol: float,
     max_iter: int = 60,
     masked: bool = False,
+    compiled: bool = False,
 ) -> tuple[np.ndarray, int]:
     """Vectorised Illinois (modified regula falsi) root finding on brackets.
 
@@ -194,6 +197,10 @@ def illinois(
         Iteration cap (each iteration is one vectorised call of ``residual``).
     masked : bool
         Pass the mask of the entries still iterating to ``residual``.
+    compiled : bool
+        Update the brackets by the compiled loops of
+        :mod:`hevopt.dp.engine._kernels.illinois` (numba needed): the same roots
+        bit for bit, without a dozen numpy calls per iteration.
 
     Returns
     -------
@@ -204,6 +211,8 @@ def illinois(
     """
     a, b = a.astype(float).copy(), b.astype(float).copy()
     fa, fb = fa.astype(float).copy(), fb.astype(float).copy()
+    if compiled:
+        return _illinois_compiled(residual, (a, b, fa, fb), (xtol, ftol), max_iter, masked)
     with np.errstate(invalid="ignore", divide="ignore"):
         root = np.where(fb != fa, (a * fb - b * fa) / (fb - fa), 0.5 * (a + b))
     active = (fa * fb < 0.0) & (np.abs(b - a) > xtol)
@@ -228,6 +237,17 @@ def illinois(
         with np.errstate(invalid="ignore", divide="ignore"):
             step = np.where(fb != fa, (a * fb - b * fa) / (fb - fa), 0.5 * (a + b))
         root = np.where(active, step, root)
+    return root, evaluations
+
+
+def _illinois_compiled(residual, bracket, tols, max_iter: int, masked: bool):
+    # illinois() with its bracket updates compiled (the brackets updated in place)
+    root, active, count = illinois_kernels.start(bracket, tols[0])
+    evaluations = 0
+    while count and evaluations < max_iter:
+        fr = residual(root, active) if masked else residual(root)
+        evaluations += 1
+        count = illinois_kernels.update(bracket, np.asarray(fr, dtype=float), tols, root, active)
     return root, evaluations
 
 
@@ -406,6 +426,7 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
             ftol=1e-3 * tol,
             max_iter=ctx.options.line_max_iter,
             masked=True,
+            compiled=ctx.options.compiled and kernels.AVAILABLE,
         )
         ctx.info.refinement_calls += calls
         root = np.minimum(np.maximum(root, xa), xb)  # np.clip (NaN stays), without its overhead
