@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hevopt.dp import kernels
+from hevopt.dp.engine._kernels import checks as check_kernels
 from hevopt.dp.engine.grids import StateSpace
 from hevopt.dp.engine.options import DPModelError
 from hevopt.problem import StageOutput
@@ -75,6 +77,7 @@ def evaluate_stage(
     *,
     margin_tol: float = 0.0,
     label: str = "problem",
+    compiled: bool = False,
 ) -> StageEval:
     """Evaluate the stage-``k`` model on a block and check what it returns.
 
@@ -92,6 +95,11 @@ def evaluate_stage(
         Margins ``>= -margin_tol`` count as satisfied.
     label : str
         Problem name for messages.
+    compiled : bool
+        Check the stage cost and the continuous landings by the compiled loops of
+        :mod:`hevopt.dp.engine._kernels.checks` (numba needed; blocks of one or two
+        axes): the same outputs bit for bit, a fraction of the numpy calls on a
+        small block. A NaN where it matters still raises from the numpy checks.
 
     Returns
     -------
@@ -119,6 +127,10 @@ def evaluate_stage(
     checks = _Checks(label, k, x, u, shape)
     feasible = _margins_feasible(checks, out, margin_tol)
     cost = checks.full(out.cost, "stage cost")
+    if compiled and kernels.AVAILABLE and 1 <= len(shape) <= 2 and not space.discrete:
+        fast = _compiled_checks(checks, space, out, feasible, cost)
+        if fast is not None:
+            return fast
     finite = np.isfinite(cost)
     all_finite = finite.all()
     if not all_finite:
@@ -136,6 +148,32 @@ def evaluate_stage(
     if not isinstance(feasible, np.ndarray):  # a 0-d block: comparisons give numpy scalars
         feasible = np.asarray(feasible)
     return StageEval(next_cont, next_raw, slot, cost, feasible, out, shape)
+
+
+def _compiled_checks(checks, space: StateSpace, out: StageOutput, allowed, cost):
+    """The checks of the cost and continuous landings compiled, or None for the numpy ones.
+
+    None when a NaN (or ``-inf`` cost) matters: the numpy checks then raise naming it.
+    """
+    shape = checks.shape
+    flat = shape if len(shape) == 2 else (1, shape[0])
+    feasible = np.empty(flat, dtype=bool)
+    given = None if allowed is None else allowed.reshape(flat)
+    if not check_kernels.cost_feasible(cost.reshape(flat), given, feasible):
+        return None
+    next_cont, next_raw = [], []
+    for s, grid, step in zip(space.continuous, space.grids, space.steps, strict=True):
+        raw = checks.full(out.next_state[s.name], f"next {s.name!r}")
+        slack = float(1e-9 * step)
+        first, last = float(grid[0]), float(grid[-1])
+        clamped = np.empty(flat)
+        bounds = (first - slack, last + slack, first, last)
+        if not check_kernels.landings(raw.reshape(flat), bounds, feasible, clamped):
+            return None
+        next_raw.append(raw)
+        next_cont.append(clamped.reshape(shape))
+    slot = np.zeros(shape, dtype=np.intp)
+    return StageEval(next_cont, next_raw, slot, cost, feasible.reshape(shape), out, shape)
 
 
 class _Checks:

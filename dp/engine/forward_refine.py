@@ -124,6 +124,7 @@ def refine_controls(result, k: int, model_k, x, best_u: dict, best_q: float, m: 
                 u_block,
                 margin_tol=options.margin_tol,
                 label=result.problem.name,
+                compiled=options.compiled,
             )
         except DPModelError:
             break  # the model refuses a control between the nodes: the grid's stands

@@ -363,6 +363,7 @@ class _LineContext:
             u,
             margin_tol=self.options.margin_tol,
             label=self.label,
+            compiled=self.options.compiled,
         )
         self.info.evaluations += int(np.prod(ev.shape))
         return ev

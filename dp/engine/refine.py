@@ -61,7 +61,14 @@ def local_grids(result: BackwardResult, k0: int, state: dict[str, float], m: int
     model_k = result.stage_model(k0)
     x = {name: np.full((1, 1), value) for name, value in state.items()}
     ev = evaluate_stage(
-        space, model_k, k0, x, controls.row(), margin_tol=options.margin_tol, label="tail"
+        space,
+        model_k,
+        k0,
+        x,
+        controls.row(),
+        margin_tol=options.margin_tol,
+        label="tail",
+        compiled=options.compiled,
     )
     feasible = ev.feasible[0]
     if not feasible.any():

@@ -78,6 +78,7 @@ def _value_step(result: BackwardResult, k: int, model_k, x, state):
         controls.row(),
         margin_tol=options.margin_tol,
         label=result.problem.name,
+        compiled=options.compiled,
     )
     cubic = options.interpolation == "cubic"
     landing = landing_values(result.maps[k + 1], ev.next_cont, ev.next_slot, cubic)
@@ -111,7 +112,14 @@ def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, ro
     }
     u_block = {name: np.full((1, 1), v) for name, v in u.items()}
     ev = evaluate_stage(
-        space, model_k, k, x, u_block, margin_tol=options.margin_tol, label=result.problem.name
+        space,
+        model_k,
+        k,
+        x,
+        u_block,
+        margin_tol=options.margin_tol,
+        label=result.problem.name,
+        compiled=options.compiled,
     )
     index = (0, 0)
     landing = result.maps[k + 1].landing(ev.next_cont, ev.next_slot)

@@ -115,6 +115,7 @@ class _BellmanStage:
             self.u_row,
             margin_tol=self.options.margin_tol,
             label=self.label,
+            compiled=self.options.compiled,
         )
 
     def run(self, cache: reuse.StageCache | None) -> tuple[bnd.CostToGo, StageInfo]:
