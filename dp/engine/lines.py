@@ -374,12 +374,30 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
 
     Both lines in one Illinois iteration (one model call per step, on the
     crossings still iterating only): every operation is elementwise, so each
-    crossing takes the steps it took alone.
+    crossing takes the steps it took alone. With the compiled kernels
+    (``DPOptions.compiled``), the selection of the crossings, the bracket
+    updates and the lines from the roots are loops of
+    :mod:`hevopt.dp.engine._kernels.illinois`: the same lines bit for bit.
     """
     space = ctx.space
     grid, step = space.grids[0], space.steps[0]
     tol = ctx.options.boundary_tol * step
     reach = 2.0 * space.largest_steps[0]
+    settings = {
+        "xtol": ctx.options.line_root_tol * step,
+        "ftol": 1e-3 * tol,
+        "max_iter": ctx.options.line_max_iter,
+        "masked": True,
+    }
+    if ctx.options.compiled and kernels.AVAILABLE:
+        picked, n_low = illinois_kernels.pick(found, reach, np.ascontiguousarray(grid, float))
+        d_idx, j_idx, _, target, xa, xb, fa, fb = picked
+        root = xa
+        if d_idx.size:
+            residual = _line_residual(ctx, d_idx, j_idx, target)
+            root, calls = illinois(residual, xa, xb, fa, fb, compiled=True, **settings)
+            ctx.info.refinement_calls += calls
+        return illinois_kernels.side_lines(found, picked, root, n_low)
     points, picked = {}, []
     with np.errstate(invalid="ignore"):  # inf - inf where a slot has no candidate
         for side in ("low", "high"):
@@ -397,38 +415,8 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
     d_idx, j_idx, c, target, fa, fb = (np.concatenate([p[i] for p in picked]) for i in range(1, 7))
     if d_idx.size:
         xa, xb = grid[c], grid[c + 1]
-        slot_x = space.slot_values(d_idx)
-        u_sel = ctx.controls.at(j_idx)
-        name = space.continuous[0].name
-        expected_slot = None  # the landing slot of the first evaluation, per crossing
-
-        def residual(xv, active):
-            nonlocal expected_slot
-            where = np.flatnonzero(active)
-            state = {n: v[where] for n, v in slot_x.items()}
-            state[name] = xv[where]
-            ev = ctx.evaluate(state, {n: v[where] for n, v in u_sel.items()})
-            slot = read_only(ev.next_slot, where.shape)
-            if expected_slot is None:
-                expected_slot = np.zeros(xv.shape, dtype=slot.dtype)
-                expected_slot[where] = slot
-            r = np.full(xv.shape, np.nan)
-            same = slot == expected_slot[where]
-            r[where] = np.where(same, ev.next_raw[0] - target[where], np.nan)
-            return r
-
-        root, calls = illinois(
-            residual,
-            xa,
-            xb,
-            fa,
-            fb,
-            xtol=ctx.options.line_root_tol * step,
-            ftol=1e-3 * tol,
-            max_iter=ctx.options.line_max_iter,
-            masked=True,
-            compiled=ctx.options.compiled and kernels.AVAILABLE,
-        )
+        residual = _line_residual(ctx, d_idx, j_idx, target)
+        root, calls = illinois(residual, xa, xb, fa, fb, **settings)
         ctx.info.refinement_calls += calls
         root = np.minimum(np.maximum(root, xa), xb)  # np.clip (NaN stays), without its overhead
         first = 0
@@ -442,6 +430,39 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
             line = point.min(axis=1) if side == "low" else point.max(axis=1)
             lines[side] = np.where(np.isfinite(line), line, np.nan)
     return lines
+
+
+def _line_residual(ctx: _LineContext, d_idx, j_idx, target):
+    """``residual(x, active)`` of the crossings: landing minus line, on the active ones.
+
+    NaN where the landing leaves the slot of the first evaluation (discrete states).
+    """
+    space = ctx.space
+    slot_x = space.slot_values(d_idx)
+    u_sel = ctx.controls.at(j_idx)
+    name = space.continuous[0].name
+    discrete = bool(space.discrete)
+    expected_slot = None  # the landing slot of the first evaluation, per crossing
+
+    def residual(xv, active):
+        nonlocal expected_slot
+        where = np.flatnonzero(active)
+        state = {n: v[where] for n, v in slot_x.items()}
+        state[name] = xv[where]
+        ev = ctx.evaluate(state, {n: v[where] for n, v in u_sel.items()})
+        r = np.full(xv.shape, np.nan)
+        if not discrete:  # one slot: every landing stays in it
+            r[where] = ev.next_raw[0] - target[where]
+            return r
+        slot = read_only(ev.next_slot, where.shape)
+        if expected_slot is None:
+            expected_slot = np.zeros(xv.shape, dtype=slot.dtype)
+            expected_slot[where] = slot
+        same = slot == expected_slot[where]
+        r[where] = np.where(same, ev.next_raw[0] - target[where], np.nan)
+        return r
+
+    return residual
 
 
 def _lines_values(ctx: _LineContext, next_ctg, lines, values, policy):

@@ -4,8 +4,10 @@
 :func:`hevopt.dp.engine.lines.illinois` refines the crossings of a boundary-line
 stage on the model: each iteration is one call of the model on the crossings
 still iterating and some fifteen numpy passes over a few dozen entries to
-update the brackets, each costing more in call overhead than in arithmetic.
-:func:`start` and :func:`update` are those passes as one loop each, operation
+update the brackets, each costing more in call overhead than in arithmetic;
+as many again select the crossings to refine and form the lines from the roots.
+:func:`start` and :func:`update`, :func:`pick` and :func:`side_lines` are those
+passes as one loop each, operation
 for operation the numpy rule's (the same products, quotients and comparisons in
 the same order, elementwise), so the roots are the same bit for bit
 (``tests/test_dp_engine_stages.py``). Compiled on first use by the project's
@@ -18,7 +20,9 @@ import numpy as np
 
 from hevopt.dp.jit import KernelRegistry
 
-_REGISTRY = KernelRegistry(globals())
+_REGISTRY = KernelRegistry(globals(), inline={"_secant"})
+# the fields of one side of the line candidates (hevopt.dp.engine._kernels.lines)
+FIELDS = ("", "_cell", "_target", "_ya", "_yb")
 
 
 @_REGISTRY.kernel(error_model="numpy")
@@ -90,3 +94,89 @@ def update(bracket, fr, tols, root, active) -> int:
     ``tols`` is ``(xtol, ftol)``; ``root`` and ``active`` are :func:`start`'s.
     """
     return int(_update(bracket, fr, (float(tols[0]), float(tols[1])), root, active))
+
+
+@_REGISTRY.kernel(error_model="numpy")
+def _pick_side(side, candidates, reach, grid, out, n):
+    # the crossings of one side within reach of its slot's extreme (np.min / np.max over
+    # the controls, NaN first), in np.nonzero's row-major order, appended from entry n on
+    point, cell, target, ya, yb = candidates
+    d_out, j_out, c_out, t_out, a_out, b_out, fa_out, fb_out = out
+    s, n_u = point.shape
+    for si in range(s):
+        extreme = point[si, 0]
+        for j in range(1, n_u):
+            v = point[si, j]
+            if extreme != extreme:
+                break
+            if v != v or (v < extreme if side == 0 else v > extreme):
+                extreme = v
+        for j in range(n_u):
+            c = cell[si, j]
+            if c >= 0 and abs(point[si, j] - extreme) <= reach:
+                aim = target[si, j]
+                d_out[n], j_out[n], c_out[n], t_out[n] = si, j, c, aim
+                a_out[n], b_out[n] = grid[c], grid[c + 1]
+                fa_out[n], fb_out[n] = ya[si, j] - aim, yb[si, j] - aim
+                n += 1
+    return n
+
+
+@_REGISTRY.kernel(error_model="numpy")
+def _side_line(side, point, picked, first, last, lines):
+    # the refined crossings (root clipped into its cell as np.minimum(np.maximum(...))) in
+    # place of their estimates, then the slot's extreme over the controls (NaN first), NaN
+    # where it is not finite
+    d, j, root, a, b = picked
+    values = point.copy()
+    for i in range(first, last):
+        r = root[i]
+        if not (r > a[i] or r != r):
+            r = a[i]
+        if not (r < b[i] or r != r):
+            r = b[i]
+        values[d[i], j[i]] = r
+    s, n_u = values.shape
+    for si in range(s):
+        extreme = values[si, 0]
+        for jj in range(1, n_u):
+            v = values[si, jj]
+            if extreme != extreme:
+                break
+            if v != v or (v < extreme if side == 0 else v > extreme):
+                extreme = v
+        lines[side, si] = extreme if np.isfinite(extreme) else np.nan
+
+
+def pick(found, reach: float, grid: np.ndarray):
+    """The crossings of both sides to refine: ``(d, j, cell, target, xa, xb, fa, fb), n_low``.
+
+    The selection of :func:`hevopt.dp.engine.lines._refine_lines` (the crossings
+    within ``reach`` of their slot's extreme, the low side first), as one loop:
+    arrays of the picked entries and the number of low ones.
+    """
+    _REGISTRY.compile()
+    s, n_u = found["low"].shape
+    size = 2 * s * n_u
+    out = (
+        np.empty(size, dtype=np.int64),
+        np.empty(size, dtype=np.int64),
+        np.empty(size, dtype=np.int64),
+        *(np.empty(size) for _ in range(5)),
+    )
+    reach = float(reach)
+    sides = [tuple(found[side + name] for name in FIELDS) for side in ("low", "high")]
+    n_low = _pick_side(0, sides[0], reach, grid, out, 0)
+    n = _pick_side(1, sides[1], reach, grid, out, n_low)
+    return tuple(v[:n] for v in out), int(n_low)
+
+
+def side_lines(found, picked, root, n_low: int) -> dict[str, np.ndarray]:
+    """The lines of every slot from the refined roots of :func:`pick`'s entries."""
+    s = found["low"].shape[0]
+    lines = np.empty((2, s))
+    d, j, _, _, a, b, _, _ = picked
+    entries = (d, j, root, a, b)
+    _side_line(0, found["low"], entries, 0, n_low, lines)
+    _side_line(1, found["high"], entries, n_low, d.size, lines)
+    return {"low": lines[0], "high": lines[1]}
