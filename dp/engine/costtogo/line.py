@@ -12,6 +12,7 @@ import numpy as np
 
 from hevopt.dp import interp, kernels
 from hevopt.dp.engine._kernels import lines as line_kernels
+from hevopt.dp.engine._kernels import policy as policy_kernels
 from hevopt.dp.engine.costtogo.base import CostToGo
 from hevopt.dp.engine.costtogo.cubic import catmull_rom
 from hevopt.dp.engine.evaluation import read_only
@@ -244,6 +245,10 @@ class LineCostToGo(CostToGo):
         return inside.reshape(self.values.shape) & np.isfinite(self.values)
 
     def control(self, points, slot, control_values, nearest=frozenset()):
+        if self.compiled and kernels.AVAILABLE and np.ndim(points[0]) == 0 and np.ndim(slot) == 0:
+            found = self._control_compiled(float(points[0]), int(slot), control_values, nearest)
+            if found is not None:
+                return found
         tables = self._policy_tables(control_values)
         valid = np.isfinite(self.values) & (self.policy >= 0)
         slot = np.asarray(slot, dtype=np.intp)
@@ -270,6 +275,22 @@ class LineCostToGo(CostToGo):
                 value = wa * va + wb * vb
             result[name] = np.where(wa + wb > 0.0, value, np.nan)
         return result
+
+    def _control_compiled(self, y, slot, control_values, nearest):
+        """:meth:`control` at one state by :func:`.._kernels.policy.line_control`, or None."""
+        lines = (self.lower, self.upper, self.policy_lower, self.policy_upper)
+        if self.policy is None or any(v is None for v in lines[2:]):
+            return None  # the numpy rule says what is missing
+        names = list(control_values)
+        table = np.array([np.asarray(control_values[n], dtype=float) for n in names])
+        near = np.array([n in nearest for n in names], dtype=bool)
+        n_slots = self.values.shape[0]
+        maps = (self.values.reshape(n_slots, -1), self.policy.reshape(n_slots, -1))
+        grid = np.asarray(self.grids[0], dtype=float)
+        out = policy_kernels.line_control(y, slot, maps, lines, grid, (table, near))
+        if out is None:
+            return None
+        return {name: np.asarray(out[k]) for k, name in enumerate(names)}
 
 
 def _policy_value(grid_values: np.ndarray, policy) -> np.ndarray:
