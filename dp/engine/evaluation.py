@@ -127,10 +127,11 @@ def evaluate_stage(
     checks = _Checks(label, k, x, u, shape)
     feasible = _margins_feasible(checks, out, margin_tol)
     cost = checks.full(out.cost, "stage cost")
-    if compiled and kernels.AVAILABLE and 1 <= len(shape) <= 2 and not space.discrete:
-        fast = _compiled_checks(checks, space, out, feasible, cost)
-        if fast is not None:
-            return fast
+    compiled = compiled and kernels.AVAILABLE and check_kernels.ENABLED
+    if compiled and 1 <= len(shape) <= 2 and not space.discrete:
+        checked = _compiled_checks(checks, space, out, feasible, cost)
+        if checked is not None:
+            return checked
     finite = np.isfinite(cost)
     all_finite = finite.all()
     if not all_finite:

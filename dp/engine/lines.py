@@ -389,7 +389,7 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
         "max_iter": ctx.options.line_max_iter,
         "masked": True,
     }
-    if ctx.options.compiled and kernels.AVAILABLE:
+    if ctx.options.compiled and kernels.AVAILABLE and illinois_kernels.ENABLED:
         picked, n_low = illinois_kernels.pick(found, reach, np.ascontiguousarray(grid, float))
         d_idx, j_idx, _, target, xa, xb, fa, fb = picked
         root = xa

@@ -21,6 +21,8 @@ import numpy as np
 
 from hevopt.dp.jit import KernelRegistry
 
+# False: the callers take their numpy rule (the tests compare the two)
+ENABLED = True
 _REGISTRY = KernelRegistry(globals())
 
 

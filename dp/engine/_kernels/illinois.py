@@ -20,6 +20,8 @@ import numpy as np
 
 from hevopt.dp.jit import KernelRegistry
 
+# False: the callers take their numpy rule (the tests compare the two)
+ENABLED = True
 _REGISTRY = KernelRegistry(globals(), inline={"_secant"})
 # the fields of one side of the line candidates (hevopt.dp.engine._kernels.lines)
 FIELDS = ("", "_cell", "_target", "_ya", "_yb")

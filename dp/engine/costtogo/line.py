@@ -245,7 +245,8 @@ class LineCostToGo(CostToGo):
         return inside.reshape(self.values.shape) & np.isfinite(self.values)
 
     def control(self, points, slot, control_values, nearest=frozenset()):
-        if self.compiled and kernels.AVAILABLE and np.ndim(points[0]) == 0 and np.ndim(slot) == 0:
+        one = np.ndim(points[0]) == 0 and np.ndim(slot) == 0
+        if self.compiled and kernels.AVAILABLE and policy_kernels.ENABLED and one:
             found = self._control_compiled(float(points[0]), int(slot), control_values, nearest)
             if found is not None:
                 return found
