@@ -243,3 +243,22 @@ def test_solves_equal_the_numpy_per_stage_path(monkeypatch, case):
     assert counts.get("landings", 0) > 0
     if case != "two-state":  # boundary lines: the refinement and the policy map ran compiled
         assert counts.get("update", 0) > 0 and counts.get("line_control", 0) > 0
+
+
+def test_compiled_bellman_minimum_equals_numpy():
+    from hevopt.dp.engine.evaluation import StageEval, bellman_minimum
+
+    rng = np.random.default_rng(7)
+    shape = (40, 9)
+    cost = rng.choice([0.5, 1.0, 2.0, np.inf], shape)
+    landing = rng.choice([0.0, 1.5, -0.5, np.inf, np.nan], shape)
+    feasible = rng.random(shape) < 0.7
+    cost[0], landing[0], feasible[0] = 1.0, 1.0, True  # ties: the first one
+    feasible[1] = False  # none feasible: control 0 at +inf
+    cost[2, 4], feasible[2, 4] = np.nan, True  # a NaN sum comes first, as in np.argmin
+    for row_cost in (cost, cost[:1]):  # a full and a broadcast stage cost
+        ev = StageEval([], [], np.zeros(shape, dtype=np.intp), row_cost, feasible, None, shape)
+        numpy_best, numpy_q = bellman_minimum(ev, landing)
+        best, q = bellman_minimum(ev, landing, compiled=True)
+        np.testing.assert_array_equal(best, numpy_best)
+        np.testing.assert_array_equal(q, numpy_q)

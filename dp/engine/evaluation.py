@@ -151,30 +151,74 @@ def evaluate_stage(
     return StageEval(next_cont, next_raw, slot, cost, feasible, out, shape)
 
 
+def bellman_minimum(ev: StageEval, landing: np.ndarray, compiled: bool = False):
+    """``(best, best_q)``: the first minimising control of each row of a block and its value.
+
+    The Bellman sum is ``cost + landing`` where the pair is feasible and the
+    landing finite, ``+inf`` elsewhere; ``best`` is ``np.argmin`` of each row.
+    With ``compiled`` (numba, a block of two axes) one loop of
+    :func:`hevopt.dp.engine._kernels.checks.row_minimum` gives the same numbers.
+    """
+    if compiled and kernels.AVAILABLE and check_kernels.ENABLED and len(ev.shape) == 2:
+        shape = ev.shape
+        return check_kernels.row_minimum(
+            read_only(ev.cost, shape), read_only(landing, shape), read_only(ev.feasible, shape)
+        )
+    ok = ev.feasible & np.isfinite(landing)
+    q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
+    best = np.argmin(q, axis=1)
+    return best, q[np.arange(q.shape[0]), best]
+
+
 def _compiled_checks(checks, space: StateSpace, out: StageOutput, allowed, cost):
     """The checks of the cost and continuous landings compiled, or None for the numpy ones.
 
     None when a NaN (or ``-inf`` cost) matters: the numpy checks then raise naming it.
     """
     shape = checks.shape
-    flat = shape if len(shape) == 2 else (1, shape[0])
+    two = len(shape) == 2
+    bounds = space.__dict__.get("_landing_bounds")
+    if bounds is None:
+        bounds = space.__dict__["_landing_bounds"] = _landing_bounds(space)
+    if len(bounds) == 1:  # one continuous state: one call
+        name = space.continuous[0].name
+        raw = checks.full(out.next_state[name], f"next {name!r}")
+        if allowed is not None and not two:
+            allowed = allowed[None]
+        ok, feasible, clamped = check_kernels.one_state(
+            cost if two else cost[None], allowed, raw if two else raw[None], bounds[0]
+        )
+        if not ok:
+            return None
+        if not two:
+            feasible, clamped = feasible[0], clamped[0]
+        slot = np.zeros(shape, dtype=np.intp)
+        return StageEval([clamped], [raw], slot, cost, feasible, out, shape)
+    flat = shape if two else (1, shape[0])
     feasible = np.empty(flat, dtype=bool)
     given = None if allowed is None else allowed.reshape(flat)
     if not check_kernels.cost_feasible(cost.reshape(flat), given, feasible):
         return None
     next_cont, next_raw = [], []
-    for s, grid, step in zip(space.continuous, space.grids, space.steps, strict=True):
+    for s, limits in zip(space.continuous, bounds, strict=True):
         raw = checks.full(out.next_state[s.name], f"next {s.name!r}")
-        slack = float(1e-9 * step)
-        first, last = float(grid[0]), float(grid[-1])
         clamped = np.empty(flat)
-        bounds = (first - slack, last + slack, first, last)
-        if not check_kernels.landings(raw.reshape(flat), bounds, feasible, clamped):
+        if not check_kernels.landings(raw.reshape(flat), limits, feasible, clamped):
             return None
         next_raw.append(raw)
         next_cont.append(clamped.reshape(shape))
     slot = np.zeros(shape, dtype=np.intp)
     return StageEval(next_cont, next_raw, slot, cost, feasible.reshape(shape), out, shape)
+
+
+def _landing_bounds(space: StateSpace) -> list[tuple[float, float, float, float]]:
+    """``(first - slack, last + slack, first, last)`` of each continuous grid (as checked)."""
+    bounds = []
+    for grid, step in zip(space.grids, space.steps, strict=True):
+        slack = float(1e-9 * step)  # the numpy checks' slack, formed as they form it
+        first, last = float(grid[0]), float(grid[-1])
+        bounds.append((first - slack, last + slack, first, last))
+    return bounds
 
 
 class _Checks:

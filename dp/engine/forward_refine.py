@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hevopt.dp.engine.evaluation import evaluate_stage
+from hevopt.dp.engine.evaluation import bellman_minimum, evaluate_stage
 from hevopt.dp.engine.options import DPModelError
 from hevopt.dp.engine.stage import landing_values
 from hevopt.problem import IntegerControl
@@ -129,12 +129,11 @@ def refine_controls(result, k: int, model_k, x, best_u: dict, best_q: float, m: 
         except DPModelError:
             break  # the model refuses a control between the nodes: the grid's stands
         landing = landing_values(result.maps[k + 1], ev.next_cont, ev.next_slot, cubic)
-        ok = ev.feasible & np.isfinite(landing)
-        q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
-        j = int(np.argmin(q[0]))
-        if not q[0, j] < best_q:
+        best, q_best = bellman_minimum(ev, landing, options.compiled)
+        j = int(best[0])
+        if not q_best[0] < best_q:
             break
-        best_q = float(q[0, j])
+        best_q = float(q_best[0])
         centre = [float(u_block[name][0, j]) for name in controls.names]
         found = ev, (0, j), dict(zip(controls.names, centre, strict=True))
         widths = [(a[1] - a[0]) if a.size > 1 else 0.0 for a in axes]

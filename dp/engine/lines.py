@@ -12,7 +12,7 @@ from hevopt.dp import kernels
 from hevopt.dp.engine import costtogo as bnd
 from hevopt.dp.engine._kernels import illinois as illinois_kernels
 from hevopt.dp.engine._kernels import lines as line_kernels
-from hevopt.dp.engine.evaluation import StageInfo, evaluate_stage, read_only
+from hevopt.dp.engine.evaluation import StageInfo, bellman_minimum, evaluate_stage, read_only
 from hevopt.dp.engine.grids import ControlGrid, StateSpace
 from hevopt.dp.engine.options import DPOptions
 from hevopt.problem import StageOutput
@@ -489,10 +489,7 @@ def _lines_values(ctx: _LineContext, next_ctg, lines, values, policy):
             landing = next_ctg.smooth_landing(ev.next_cont, ev.next_slot)
         else:
             landing = next_ctg.landing(ev.next_cont, ev.next_slot)
-        ok = ev.feasible & np.isfinite(landing)
-        q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
-        j = np.argmin(q, axis=1)
-        q_best = q[np.arange(slots.size), j]
+        j, q_best = bellman_minimum(ev, landing, ctx.options.compiled)
         n_low = defined["low"].size
         for side, part in (("low", slice(0, n_low)), ("high", slice(n_low, None))):
             value[side][defined[side]] = q_best[part]

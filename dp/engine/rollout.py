@@ -13,7 +13,7 @@ import numpy as np
 
 from hevopt.dp import interp
 from hevopt.dp.engine.costtogo import LevelSetCostToGo, TerminalLevelSet
-from hevopt.dp.engine.evaluation import evaluate_stage
+from hevopt.dp.engine.evaluation import bellman_minimum, evaluate_stage
 from hevopt.dp.engine.forward_refine import refine_controls, refine_points
 from hevopt.dp.engine.options import DPModelError
 from hevopt.dp.engine.recursion import BackwardResult
@@ -82,17 +82,16 @@ def _value_step(result: BackwardResult, k: int, model_k, x, state):
     )
     cubic = options.interpolation == "cubic"
     landing = landing_values(result.maps[k + 1], ev.next_cont, ev.next_slot, cubic)
-    ok = ev.feasible & np.isfinite(landing)
-    q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
-    j = int(np.argmin(q[0]))
-    if not np.isfinite(q[0, j]):
+    best, best_q = bellman_minimum(ev, landing, options.compiled)
+    j, q_j = int(best[0]), float(best_q[0])
+    if not np.isfinite(q_j):
         return (
             f"no control at stage {k} lands in the feasible set of "
             f"stage {k + 1} from state ({state_text(state)})"
         )
     u = {name: float(v[j]) for name, v in controls.flat.items()}
     if options.refine_controls > 0:
-        better = refine_controls(result, k, model_k, x, u, float(q[0, j]), options.refine_controls)
+        better = refine_controls(result, k, model_k, x, u, q_j, options.refine_controls)
         if better is not None:
             return better
     return ev, (0, j), u

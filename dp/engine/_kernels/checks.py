@@ -80,3 +80,55 @@ def landings(raw: np.ndarray, bounds, feasible: np.ndarray, clamped: np.ndarray)
     """
     _REGISTRY.compile()
     return bool(_landings(raw, bounds, feasible, clamped))
+
+
+@_REGISTRY.kernel
+def _one_state(cost, allowed, use_allowed, raw, bounds):
+    # _cost_feasible then _landings on fresh outputs: the checks of a one-state block
+    feasible = np.empty(cost.shape, dtype=np.bool_)
+    clamped = np.empty(cost.shape)
+    ok = _cost_feasible(cost, allowed, use_allowed, feasible)
+    if ok:
+        ok = _landings(raw, bounds, feasible, clamped)
+    return ok, feasible, clamped
+
+
+def one_state(cost: np.ndarray, allowed: np.ndarray | None, raw: np.ndarray, bounds):
+    """:func:`cost_feasible` and :func:`landings` of a one-state block in one call (2-D).
+
+    Returns ``(ok, feasible, clamped)``; ``ok`` False on an allowed NaN or ``-inf``
+    cost or a feasible NaN landing (the outputs are then meaningless).
+    """
+    _REGISTRY.compile()
+    use = 0 if allowed is None else 1
+    return _one_state(cost, cost if allowed is None else allowed, use, raw, bounds)
+
+
+@_REGISTRY.kernel
+def _row_minimum(cost, landing, feasible, best, best_q):
+    # q = where(feasible & isfinite(landing), cost + landing, inf); np.argmin of each row
+    # (the first minimum, the first NaN if any) and its value
+    rows, cols = feasible.shape
+    for r in range(rows):
+        at, low = 0, np.inf
+        for c in range(cols):
+            v = landing[r, c]
+            q = cost[r, c] + v if feasible[r, c] and np.isfinite(v) else np.inf
+            if c == 0 or q < low or (q != q and low == low):
+                at, low = c, q
+        best[r] = at
+        best_q[r] = low
+
+
+def row_minimum(cost: np.ndarray, landing: np.ndarray, feasible: np.ndarray):
+    """``(best, best_q)``: ``np.argmin`` of each row of the Bellman sum and its value (2-D).
+
+    The sum is ``cost + landing`` where ``feasible`` and the landing is finite,
+    ``+inf`` elsewhere, as the numpy minimum forms it.
+    """
+    _REGISTRY.compile()
+    rows = feasible.shape[0]
+    best = np.empty(rows, dtype=np.int64)
+    best_q = np.empty(rows)
+    _row_minimum(cost, landing, feasible, best, best_q)
+    return best, best_q
