@@ -214,7 +214,8 @@ def _maps(problem, options):
 def test_solves_equal_the_numpy_per_stage_path(monkeypatch, case):
     problem = CASES[case]()
     counts = {}
-    _counted(monkeypatch, check_kernels, "landings", counts)
+    for name in ("landings", "one_state", "row_minimum"):
+        _counted(monkeypatch, check_kernels, name, counts)
     _counted(monkeypatch, illinois_kernels, "update", counts)
     _counted(monkeypatch, policy_kernels, "line_control", counts)
     options = DPOptions(progress=False, store_cost_to_go=True)
@@ -240,9 +241,10 @@ def test_solves_equal_the_numpy_per_stage_path(monkeypatch, case):
             np.testing.assert_array_equal(sol.nodes[name], values)
         for name, values in want.stages.items():
             np.testing.assert_array_equal(sol.stages[name], values)
-    assert counts.get("landings", 0) > 0
+    assert counts.get("landings", 0) + counts.get("one_state", 0) > 0
     if case != "two-state":  # boundary lines: the refinement and the policy map ran compiled
         assert counts.get("update", 0) > 0 and counts.get("line_control", 0) > 0
+        assert counts.get("row_minimum", 0) > 0
 
 
 def test_compiled_bellman_minimum_equals_numpy():
