@@ -83,14 +83,11 @@ def landings(raw: np.ndarray, bounds, feasible: np.ndarray, clamped: np.ndarray)
 
 
 @_REGISTRY.kernel
-def _one_state(cost, allowed, use_allowed, raw, bounds):
-    # _cost_feasible then _landings on fresh outputs: the checks of a one-state block
-    feasible = np.empty(cost.shape, dtype=np.bool_)
-    clamped = np.empty(cost.shape)
-    ok = _cost_feasible(cost, allowed, use_allowed, feasible)
-    if ok:
-        ok = _landings(raw, bounds, feasible, clamped)
-    return ok, feasible, clamped
+def _one_state(cost, allowed, use_allowed, raw, bounds, feasible, clamped):
+    # _cost_feasible then _landings: the checks of a one-state block
+    if not _cost_feasible(cost, allowed, use_allowed, feasible):
+        return False
+    return _landings(raw, bounds, feasible, clamped)
 
 
 def one_state(cost: np.ndarray, allowed: np.ndarray | None, raw: np.ndarray, bounds):
@@ -100,8 +97,12 @@ def one_state(cost: np.ndarray, allowed: np.ndarray | None, raw: np.ndarray, bou
     cost or a feasible NaN landing (the outputs are then meaningless).
     """
     _REGISTRY.compile()
+    feasible, clamped = np.empty(cost.shape, dtype=np.bool_), np.empty(cost.shape)
     use = 0 if allowed is None else 1
-    return _one_state(cost, cost if allowed is None else allowed, use, raw, bounds)
+    given = feasible if allowed is None else allowed  # (unread without a mask)
+    # arrays as arguments, not in tuples nor returned: each costs a microsecond a call
+    ok = _one_state(cost, given, use, raw, bounds, feasible, clamped)
+    return bool(ok), feasible, clamped
 
 
 @_REGISTRY.kernel
