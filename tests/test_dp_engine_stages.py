@@ -25,6 +25,7 @@ from hevopt.dp import kernels
 from hevopt.dp.engine import solve
 from hevopt.dp.engine._kernels import checks as check_kernels
 from hevopt.dp.engine._kernels import illinois as illinois_kernels
+from hevopt.dp.engine._kernels import line_pass
 from hevopt.dp.engine._kernels import policy as policy_kernels
 from hevopt.dp.engine.costtogo import LineCostToGo
 from hevopt.dp.engine.evaluation import evaluate_stage
@@ -39,7 +40,7 @@ pytest.importorskip("numba")
 pytestmark = pytest.mark.skipif(
     not kernels.AVAILABLE, reason="HEVOPT_DP_NUMBA=0: the engine runs its numpy path"
 )
-MODULES = (illinois_kernels, check_kernels, policy_kernels)
+MODULES = (illinois_kernels, check_kernels, policy_kernels, line_pass)
 
 
 def _counted(monkeypatch, module, name, counts):
@@ -218,6 +219,7 @@ def test_solves_equal_the_numpy_per_stage_path(monkeypatch, case):
         _counted(monkeypatch, check_kernels, name, counts)
     _counted(monkeypatch, illinois_kernels, "update", counts)
     _counted(monkeypatch, policy_kernels, "line_control", counts)
+    _counted(monkeypatch, line_pass, "general_fix", counts)
     options = DPOptions(progress=False, store_cost_to_go=True)
     runs = []
     for enabled in (True, False):
@@ -244,7 +246,7 @@ def test_solves_equal_the_numpy_per_stage_path(monkeypatch, case):
     assert counts.get("landings", 0) + counts.get("one_state", 0) > 0
     if case != "two-state":  # boundary lines: the refinement and the policy map ran compiled
         assert counts.get("update", 0) > 0 and counts.get("line_control", 0) > 0
-        assert counts.get("row_minimum", 0) > 0
+        assert counts.get("row_minimum", 0) > 0 and counts.get("general_fix", 0) > 0
 
 
 def test_compiled_bellman_minimum_equals_numpy():

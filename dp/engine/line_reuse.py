@@ -146,8 +146,20 @@ def line_minimum(ev, next_ctg: LineCostToGo, tables, threads: int = 1, search=No
 
 
 def _general_rows(next_ctg, rule, fix, *, y, slot, cost, out, status, raw) -> None:
-    """The rows the compiled pass flagged: their landings by the general rule, in numpy."""
+    """The rows the compiled pass flagged: their landings by the general rule.
+
+    In one compiled pass for a map of one slot with the linear rule
+    (:func:`hevopt.dp.engine._kernels.line_pass.general_fix`), in numpy otherwise.
+    """
     q, slow, _, best, best_q = out
+    compiled = next_ctg.compiled and line_pass.ENABLED and not rule[-1]
+    general = next_ctg.general_rule() if compiled else None
+    if general is not None:
+        low, high, tol = rule[3], rule[4], rule[5]
+        lines = None if status is None else (raw, status, low - tol, high + tol)
+        done = line_pass.general_fix(fix, (y, cost, slow), general, (q, best, best_q), lines)
+        LANDINGS["general"] += done
+        return
     # row-major order, as np.nonzero(slow) (searched on the flagged rows only)
     sub_r, c_idx = np.nonzero(slow[fix])
     r_idx = fix[sub_r]

@@ -29,6 +29,9 @@ from hevopt.dp.engine._kernels.lines import candidate_dict, candidate_outputs
 from hevopt.dp.jit import KernelRegistry
 
 CALLS: Counter = Counter()
+# False: the flagged rows take numpy's general rule instead of general_fix (the tests
+# compare the two)
+ENABLED = True
 
 # a stage pass with fewer (state, control) pairs stays on one thread: waking a worker
 # costs 50 us to 0.3 ms on a shared 2-core machine, so two threads lost on the
@@ -50,6 +53,10 @@ _keep_crossing = getattr(line_kernels._keep_crossing, "py_func", line_kernels._k
 _extreme_point = getattr(line_kernels._extreme_point, "py_func", line_kernels._extreme_point)
 _cell_target = getattr(line_kernels._cell_target, "py_func", line_kernels._cell_target)
 _start_slot = getattr(line_kernels._start_slot, "py_func", line_kernels._start_slot)
+# and the general landing rule of one slot (the landings next to a line)
+_general_one_slot = getattr(
+    line_kernels._general_one_slot, "py_func", line_kernels._general_one_slot
+)
 _REGISTRY = KernelRegistry(
     globals(),
     [
@@ -59,6 +66,7 @@ _REGISTRY = KernelRegistry(
         "_catmull_rom_sum",
         "_line_interior",
         *line_kernels.CROSSING_RULES,
+        "_general_one_slot",
     ],
     inline={"_locate", "_line_interior", "_catmull_rom_sum", *line_kernels.CROSSING_RULES},
     # the crossing rules call each other by their names in line_kernels' namespace:
@@ -279,3 +287,71 @@ def line_rows(landing, table, rule, first, last, out, threads: int = 1, lines=No
     weight = CUBIC_POINT_WEIGHT if rule[-1] else 1
     threads = threads if weight * n_rows * landing[0].shape[1] >= THREADED_MIN_POINTS else 1
     CALLS["line_rows_chunks"] += reuse.run_chunks(chunk, n_rows, threads)
+
+
+@_REGISTRY.kernel
+def _general_fix(fix, landing, general, out, lines):
+    # line_reuse._general_rows for one slot with the linear rule: the flagged landings by
+    # the general rule (general_one_slot, point by point), their full costs, np.argmin of
+    # each flagged row again and, with lines[0], the codes of those landings
+    y, cost, slow = landing
+    row, grid, rule = general
+    q, best, best_q = out
+    with_status, raw, status, low_tol, high_tol = lines
+    point = np.empty(1)
+    value = np.empty(1)
+    count = 0
+    n_u = y.shape[1]
+    for r in fix:
+        for c in range(n_u):
+            if slow[r, c]:
+                count += 1
+                point[0] = y[r, c]
+                _general_one_slot(point, row, grid, rule, value)
+                v = value[0]
+                q[r, c] = cost[r, c] + v if np.isfinite(v) else np.inf
+                if with_status:
+                    # the order of slot_line_candidates' tests: below, usable, above
+                    vr = raw[r, c]
+                    code = 1 if np.isfinite(q[r, c]) else (0 if vr < low_tol else -1)
+                    status[r, c] = 2 if vr > high_tol else code
+        at, low = 0, q[r, 0]
+        for c in range(1, n_u):
+            v = q[r, c]
+            if low != low:
+                break
+            if v < low or v != v:
+                at, low = c, v
+        best[r] = at
+        best_q[r] = low
+    return count
+
+
+def general_fix(fix, landing, general, out, lines=None) -> int:
+    """The rows :func:`line_rows` flagged, finished by the one-slot general rule; landings done.
+
+    :func:`hevopt.dp.engine.line_reuse._general_rows` for a map of one slot with
+    finite lines on a regular grid and the linear rule, in one pass: the same
+    numbers bit for bit.
+
+    Parameters
+    ----------
+    fix : numpy.ndarray of int
+        The flagged rows.
+    landing : tuple
+        ``(y, cost, slow)``, ``(rows, n_u)`` each: the clamped landings, the stage
+        cost and the landings left to the general rule.
+    general : tuple
+        ``(row, grid, rule)`` of :meth:`LineCostToGo._general_rule`.
+    out : tuple
+        ``(q, best, best_q)`` of :func:`line_rows`, updated on the flagged rows.
+    lines : tuple, optional
+        ``(raw, status, low - tol, high + tol)``: the codes of the flagged landings too.
+    """
+    _REGISTRY.compile()
+    CALLS["general_fix"] += 1
+    if lines is None:
+        lines = (False, np.empty((1, 1)), np.empty((1, 1), dtype=np.int8), 0.0, 0.0)
+    else:
+        lines = (True, lines[0], lines[1], float(lines[2]), float(lines[3]))
+    return int(_general_fix(fix, landing, general, out, lines))

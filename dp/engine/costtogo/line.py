@@ -135,6 +135,15 @@ class LineCostToGo(CostToGo):
             out[slow] = self._landing_general(y[slow], read_only(slot, y.shape)[slow])
         return out
 
+    def general_rule(self):
+        """``(row, grid, rule)`` of the compiled one-slot general rule, or None.
+
+        :func:`hevopt.dp.engine._kernels.lines.general_one_slot`'s arguments after
+        ``y`` for a map of one slot with finite lines on a regular grid (None
+        otherwise; computed once per map).
+        """
+        return self._general_rule()
+
     def _general_rule(self):
         """``(row, grid, rule)`` of the compiled ``general_one_slot``, or None.
 
