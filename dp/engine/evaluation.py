@@ -161,9 +161,12 @@ def bellman_minimum(ev: StageEval, landing: np.ndarray, compiled: bool = False):
     """
     if compiled and kernels.AVAILABLE and check_kernels.ENABLED and len(ev.shape) == 2:
         shape = ev.shape
-        return check_kernels.row_minimum(
-            read_only(ev.cost, shape), read_only(landing, shape), read_only(ev.feasible, shape)
-        )
+        # the checks give full arrays (no view needed) unless the block broadcast them
+        cost, feasible = ev.cost, ev.feasible
+        if cost.shape != shape or feasible.shape != shape or landing.shape != shape:
+            cost, landing = read_only(cost, shape), read_only(landing, shape)
+            feasible = read_only(feasible, shape)
+        return check_kernels.row_minimum(cost, landing, feasible)
     ok = ev.feasible & np.isfinite(landing)
     q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
     best = np.argmin(q, axis=1)

@@ -18,9 +18,10 @@ from hevopt.dp.engine.costtogo.cubic import catmull_rom
 from hevopt.dp.engine.evaluation import read_only
 from hevopt.dp.engine.grids import grid_steps
 
-# smaller blocks stay in numpy, where the kernel's gain is below its call overhead (measured:
-# 5 us against 12 us at 2 x 21 landings, the lines of a stage)
-KERNEL_MIN_LANDINGS = 16
+# smaller blocks stay in numpy, where the kernel's gain would be below its call overhead; the
+# kernel wins from one landing on (measured: 18 us against 84 us for the one landing of a
+# policy step on DPM's fishery, on a loaded machine)
+KERNEL_MIN_LANDINGS = 1
 
 
 class LineCostToGo(CostToGo):
