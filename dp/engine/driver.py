@@ -97,8 +97,16 @@ minimum of a block (interpolation on regular grids, masks, minimum over the
 controls) runs in the numba kernel of :mod:`hevopt.dp.kernels` when numba is
 installed (``DPOptions.compiled``; the numpy path gives the same numbers and
 stays the fallback); on boundary-line stages the interior landings and the
-candidate search of the lines (:mod:`hevopt.dp.engine._kernels.lines`) are compiled, the
-rest runs in numpy.
+candidate search of the lines (:mod:`hevopt.dp.engine._kernels.lines`) are compiled,
+and so are the small per-stage passes around the model calls, which cost more
+in numpy's call overhead than in arithmetic: the Illinois refinement of the
+lines (:mod:`hevopt.dp.engine._kernels.illinois`), the checks of a block's model
+outputs and the Bellman minimum of the line points and rollout steps
+(:mod:`hevopt.dp.engine._kernels.checks`), the policy map at one state
+(:mod:`hevopt.dp.engine._kernels.policy`); each repeats the numpy rule's
+operations, so the numbers are the same bit for bit
+(``tests/test_dp_engine_stages.py``). The model itself stays a Python call per
+stage and step.
 
 Reuse of stage evaluations
 --------------------------
