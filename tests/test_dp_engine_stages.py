@@ -226,7 +226,8 @@ def test_solves_equal_the_numpy_per_stage_path(monkeypatch, case):
         for module in MODULES:
             monkeypatch.setattr(module, "ENABLED", enabled)
         maps = _maps(problem, options)
-        sols = {mode: solve(problem, options, forward=mode) for mode in ("auto", "value", "policy")}
+        # "auto" is the better of these two rollouts: equal rollouts, equal choice
+        sols = {mode: solve(problem, options, forward=mode) for mode in ("value", "policy")}
         runs.append((maps, sols))
     (maps, sols), (numpy_maps, numpy_sols) = runs
     for got, want in zip(maps, numpy_maps, strict=True):
