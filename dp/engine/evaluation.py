@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hevopt.dp import kernels
+from hevopt.dp.engine._kernels import checks as check_kernels
 from hevopt.dp.engine.grids import StateSpace
 from hevopt.dp.engine.options import DPModelError
 from hevopt.problem import StageOutput
@@ -75,6 +77,7 @@ def evaluate_stage(
     *,
     margin_tol: float = 0.0,
     label: str = "problem",
+    compiled: bool = False,
 ) -> StageEval:
     """Evaluate the stage-``k`` model on a block and check what it returns.
 
@@ -92,6 +95,11 @@ def evaluate_stage(
         Margins ``>= -margin_tol`` count as satisfied.
     label : str
         Problem name for messages.
+    compiled : bool
+        Check the stage cost and the continuous landings by the compiled loops of
+        :mod:`hevopt.dp.engine._kernels.checks` (numba needed; blocks of one or two
+        axes): the same outputs bit for bit, a fraction of the numpy calls on a
+        small block. A NaN where it matters still raises from the numpy checks.
 
     Returns
     -------
@@ -119,6 +127,11 @@ def evaluate_stage(
     checks = _Checks(label, k, x, u, shape)
     feasible = _margins_feasible(checks, out, margin_tol)
     cost = checks.full(out.cost, "stage cost")
+    compiled = compiled and kernels.AVAILABLE and check_kernels.ENABLED
+    if compiled and 1 <= len(shape) <= 2 and not space.discrete:
+        checked = _compiled_checks(checks, space, out, feasible, cost)
+        if checked is not None:
+            return checked
     finite = np.isfinite(cost)
     all_finite = finite.all()
     if not all_finite:
@@ -136,6 +149,79 @@ def evaluate_stage(
     if not isinstance(feasible, np.ndarray):  # a 0-d block: comparisons give numpy scalars
         feasible = np.asarray(feasible)
     return StageEval(next_cont, next_raw, slot, cost, feasible, out, shape)
+
+
+def bellman_minimum(ev: StageEval, landing: np.ndarray, compiled: bool = False):
+    """``(best, best_q)``: the first minimising control of each row of a block and its value.
+
+    The Bellman sum is ``cost + landing`` where the pair is feasible and the
+    landing finite, ``+inf`` elsewhere; ``best`` is ``np.argmin`` of each row.
+    With ``compiled`` (numba, a block of two axes) one loop of
+    :func:`hevopt.dp.engine._kernels.checks.row_minimum` gives the same numbers.
+    """
+    if compiled and kernels.AVAILABLE and check_kernels.ENABLED and len(ev.shape) == 2:
+        shape = ev.shape
+        # the checks give full arrays (no view needed) unless the block broadcast them
+        cost, feasible = ev.cost, ev.feasible
+        if cost.shape != shape or feasible.shape != shape or landing.shape != shape:
+            cost, landing = read_only(cost, shape), read_only(landing, shape)
+            feasible = read_only(feasible, shape)
+        return check_kernels.row_minimum(cost, landing, feasible)
+    ok = ev.feasible & np.isfinite(landing)
+    q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
+    best = np.argmin(q, axis=1)
+    return best, q[np.arange(q.shape[0]), best]
+
+
+def _compiled_checks(checks, space: StateSpace, out: StageOutput, allowed, cost):
+    """The checks of the cost and continuous landings compiled, or None for the numpy ones.
+
+    None when a NaN (or ``-inf`` cost) matters: the numpy checks then raise naming it.
+    """
+    shape = checks.shape
+    two = len(shape) == 2
+    bounds = space.__dict__.get("_landing_bounds")
+    if bounds is None:
+        bounds = space.__dict__["_landing_bounds"] = _landing_bounds(space)
+    if len(bounds) == 1:  # one continuous state: one call
+        name = space.continuous[0].name
+        raw = checks.full(out.next_state[name], f"next {name!r}")
+        if allowed is not None and not two:
+            allowed = allowed[None]
+        ok, feasible, clamped = check_kernels.one_state(
+            cost if two else cost[None], allowed, raw if two else raw[None], bounds[0]
+        )
+        if not ok:
+            return None
+        if not two:
+            feasible, clamped = feasible[0], clamped[0]
+        slot = np.zeros(shape, dtype=np.intp)
+        return StageEval([clamped], [raw], slot, cost, feasible, out, shape)
+    flat = shape if two else (1, shape[0])
+    feasible = np.empty(flat, dtype=bool)
+    given = None if allowed is None else allowed.reshape(flat)
+    if not check_kernels.cost_feasible(cost.reshape(flat), given, feasible):
+        return None
+    next_cont, next_raw = [], []
+    for s, limits in zip(space.continuous, bounds, strict=True):
+        raw = checks.full(out.next_state[s.name], f"next {s.name!r}")
+        clamped = np.empty(flat)
+        if not check_kernels.landings(raw.reshape(flat), limits, feasible, clamped):
+            return None
+        next_raw.append(raw)
+        next_cont.append(clamped.reshape(shape))
+    slot = np.zeros(shape, dtype=np.intp)
+    return StageEval(next_cont, next_raw, slot, cost, feasible.reshape(shape), out, shape)
+
+
+def _landing_bounds(space: StateSpace) -> list[tuple[float, float, float, float]]:
+    """``(first - slack, last + slack, first, last)`` of each continuous grid (as checked)."""
+    bounds = []
+    for grid, step in zip(space.grids, space.steps, strict=True):
+        slack = float(1e-9 * step)  # the numpy checks' slack, formed as they form it
+        first, last = float(grid[0]), float(grid[-1])
+        bounds.append((first - slack, last + slack, first, last))
+    return bounds
 
 
 class _Checks:

@@ -8,9 +8,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hevopt.dp import kernels
 from hevopt.dp.engine import costtogo as bnd
+from hevopt.dp.engine._kernels import illinois as illinois_kernels
 from hevopt.dp.engine._kernels import lines as line_kernels
-from hevopt.dp.engine.evaluation import StageInfo, evaluate_stage, read_only
+from hevopt.dp.engine.evaluation import StageInfo, bellman_minimum, evaluate_stage, read_only
 from hevopt.dp.engine.grids import ControlGrid, StateSpace
 from hevopt.dp.engine.options import DPOptions
 from hevopt.problem import StageOutput
@@ -174,6 +176,7 @@ def illinois(
     ftol: float,
     max_iter: int = 60,
     masked: bool = False,
+    compiled: bool = False,
 ) -> tuple[np.ndarray, int]:
     """Vectorised Illinois (modified regula falsi) root finding on brackets.
 
@@ -194,6 +197,10 @@ def illinois(
         Iteration cap (each iteration is one vectorised call of ``residual``).
     masked : bool
         Pass the mask of the entries still iterating to ``residual``.
+    compiled : bool
+        Update the brackets by the compiled loops of
+        :mod:`hevopt.dp.engine._kernels.illinois` (numba needed): the same roots
+        bit for bit, without a dozen numpy calls per iteration.
 
     Returns
     -------
@@ -204,6 +211,8 @@ def illinois(
     """
     a, b = a.astype(float).copy(), b.astype(float).copy()
     fa, fb = fa.astype(float).copy(), fb.astype(float).copy()
+    if compiled:
+        return _illinois_compiled(residual, (a, b, fa, fb), (xtol, ftol), max_iter, masked)
     with np.errstate(invalid="ignore", divide="ignore"):
         root = np.where(fb != fa, (a * fb - b * fa) / (fb - fa), 0.5 * (a + b))
     active = (fa * fb < 0.0) & (np.abs(b - a) > xtol)
@@ -228,6 +237,17 @@ def illinois(
         with np.errstate(invalid="ignore", divide="ignore"):
             step = np.where(fb != fa, (a * fb - b * fa) / (fb - fa), 0.5 * (a + b))
         root = np.where(active, step, root)
+    return root, evaluations
+
+
+def _illinois_compiled(residual, bracket, tols, max_iter: int, masked: bool):
+    # illinois() with its bracket updates compiled (the brackets updated in place)
+    root, active, count = illinois_kernels.start(bracket, tols[0])
+    evaluations = 0
+    while count and evaluations < max_iter:
+        fr = residual(root, active) if masked else residual(root)
+        evaluations += 1
+        count = illinois_kernels.update(bracket, np.asarray(fr, dtype=float), tols, root, active)
     return root, evaluations
 
 
@@ -343,6 +363,7 @@ class _LineContext:
             u,
             margin_tol=self.options.margin_tol,
             label=self.label,
+            compiled=self.options.compiled,
         )
         self.info.evaluations += int(np.prod(ev.shape))
         return ev
@@ -353,12 +374,30 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
 
     Both lines in one Illinois iteration (one model call per step, on the
     crossings still iterating only): every operation is elementwise, so each
-    crossing takes the steps it took alone.
+    crossing takes the steps it took alone. With the compiled kernels
+    (``DPOptions.compiled``), the selection of the crossings, the bracket
+    updates and the lines from the roots are loops of
+    :mod:`hevopt.dp.engine._kernels.illinois`: the same lines bit for bit.
     """
     space = ctx.space
     grid, step = space.grids[0], space.steps[0]
     tol = ctx.options.boundary_tol * step
     reach = 2.0 * space.largest_steps[0]
+    settings = {
+        "xtol": ctx.options.line_root_tol * step,
+        "ftol": 1e-3 * tol,
+        "max_iter": ctx.options.line_max_iter,
+        "masked": True,
+    }
+    if ctx.options.compiled and kernels.AVAILABLE and illinois_kernels.ENABLED:
+        picked, n_low = illinois_kernels.pick(found, reach, np.ascontiguousarray(grid, float))
+        d_idx, j_idx, _, target, xa, xb, fa, fb = picked
+        root = xa
+        if d_idx.size:
+            residual = _line_residual(ctx, d_idx, j_idx, target)
+            root, calls = illinois(residual, xa, xb, fa, fb, compiled=True, **settings)
+            ctx.info.refinement_calls += calls
+        return illinois_kernels.side_lines(found, picked, root, n_low)
     points, picked = {}, []
     with np.errstate(invalid="ignore"):  # inf - inf where a slot has no candidate
         for side in ("low", "high"):
@@ -376,37 +415,8 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
     d_idx, j_idx, c, target, fa, fb = (np.concatenate([p[i] for p in picked]) for i in range(1, 7))
     if d_idx.size:
         xa, xb = grid[c], grid[c + 1]
-        slot_x = space.slot_values(d_idx)
-        u_sel = ctx.controls.at(j_idx)
-        name = space.continuous[0].name
-        expected_slot = None  # the landing slot of the first evaluation, per crossing
-
-        def residual(xv, active):
-            nonlocal expected_slot
-            where = np.flatnonzero(active)
-            state = {n: v[where] for n, v in slot_x.items()}
-            state[name] = xv[where]
-            ev = ctx.evaluate(state, {n: v[where] for n, v in u_sel.items()})
-            slot = read_only(ev.next_slot, where.shape)
-            if expected_slot is None:
-                expected_slot = np.zeros(xv.shape, dtype=slot.dtype)
-                expected_slot[where] = slot
-            r = np.full(xv.shape, np.nan)
-            same = slot == expected_slot[where]
-            r[where] = np.where(same, ev.next_raw[0] - target[where], np.nan)
-            return r
-
-        root, calls = illinois(
-            residual,
-            xa,
-            xb,
-            fa,
-            fb,
-            xtol=ctx.options.line_root_tol * step,
-            ftol=1e-3 * tol,
-            max_iter=ctx.options.line_max_iter,
-            masked=True,
-        )
+        residual = _line_residual(ctx, d_idx, j_idx, target)
+        root, calls = illinois(residual, xa, xb, fa, fb, **settings)
         ctx.info.refinement_calls += calls
         root = np.minimum(np.maximum(root, xa), xb)  # np.clip (NaN stays), without its overhead
         first = 0
@@ -420,6 +430,39 @@ def _refine_lines(ctx: _LineContext, found: Mapping[str, np.ndarray]) -> dict[st
             line = point.min(axis=1) if side == "low" else point.max(axis=1)
             lines[side] = np.where(np.isfinite(line), line, np.nan)
     return lines
+
+
+def _line_residual(ctx: _LineContext, d_idx, j_idx, target):
+    """``residual(x, active)`` of the crossings: landing minus line, on the active ones.
+
+    NaN where the landing leaves the slot of the first evaluation (discrete states).
+    """
+    space = ctx.space
+    slot_x = space.slot_values(d_idx)
+    u_sel = ctx.controls.at(j_idx)
+    name = space.continuous[0].name
+    discrete = bool(space.discrete)
+    expected_slot = None  # the landing slot of the first evaluation, per crossing
+
+    def residual(xv, active):
+        nonlocal expected_slot
+        where = np.flatnonzero(active)
+        state = {n: v[where] for n, v in slot_x.items()}
+        state[name] = xv[where]
+        ev = ctx.evaluate(state, {n: v[where] for n, v in u_sel.items()})
+        r = np.full(xv.shape, np.nan)
+        if not discrete:  # one slot: every landing stays in it
+            r[where] = ev.next_raw[0] - target[where]
+            return r
+        slot = read_only(ev.next_slot, where.shape)
+        if expected_slot is None:
+            expected_slot = np.zeros(xv.shape, dtype=slot.dtype)
+            expected_slot[where] = slot
+        same = slot == expected_slot[where]
+        r[where] = np.where(same, ev.next_raw[0] - target[where], np.nan)
+        return r
+
+    return residual
 
 
 def _lines_values(ctx: _LineContext, next_ctg, lines, values, policy):
@@ -446,10 +489,7 @@ def _lines_values(ctx: _LineContext, next_ctg, lines, values, policy):
             landing = next_ctg.smooth_landing(ev.next_cont, ev.next_slot)
         else:
             landing = next_ctg.landing(ev.next_cont, ev.next_slot)
-        ok = ev.feasible & np.isfinite(landing)
-        q = np.where(ok, ev.cost + np.where(ok, landing, 0.0), np.inf)
-        j = np.argmin(q, axis=1)
-        q_best = q[np.arange(slots.size), j]
+        j, q_best = bellman_minimum(ev, landing, ctx.options.compiled)
         n_low = defined["low"].size
         for side, part in (("low", slice(0, n_low)), ("high", slice(n_low, None))):
             value[side][defined[side]] = q_best[part]

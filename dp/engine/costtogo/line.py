@@ -12,14 +12,16 @@ import numpy as np
 
 from hevopt.dp import interp, kernels
 from hevopt.dp.engine._kernels import lines as line_kernels
+from hevopt.dp.engine._kernels import policy as policy_kernels
 from hevopt.dp.engine.costtogo.base import CostToGo
 from hevopt.dp.engine.costtogo.cubic import catmull_rom
 from hevopt.dp.engine.evaluation import read_only
 from hevopt.dp.engine.grids import grid_steps
 
-# smaller blocks stay in numpy, where the kernel's gain is below its call overhead (measured:
-# 5 us against 12 us at 2 x 21 landings, the lines of a stage)
-KERNEL_MIN_LANDINGS = 16
+# smaller blocks stay in numpy, where the kernel's gain would be below its call overhead; the
+# kernel wins from one landing on (measured: 18 us against 84 us for the one landing of a
+# policy step on DPM's fishery, on a loaded machine)
+KERNEL_MIN_LANDINGS = 1
 
 
 class LineCostToGo(CostToGo):
@@ -134,6 +136,15 @@ class LineCostToGo(CostToGo):
             out[slow] = self._landing_general(y[slow], read_only(slot, y.shape)[slow])
         return out
 
+    def general_rule(self):
+        """``(row, grid, rule)`` of the compiled one-slot general rule, or None.
+
+        :func:`hevopt.dp.engine._kernels.lines.general_one_slot`'s arguments after
+        ``y`` for a map of one slot with finite lines on a regular grid (None
+        otherwise; computed once per map).
+        """
+        return self._general_rule()
+
     def _general_rule(self):
         """``(row, grid, rule)`` of the compiled ``general_one_slot``, or None.
 
@@ -244,6 +255,11 @@ class LineCostToGo(CostToGo):
         return inside.reshape(self.values.shape) & np.isfinite(self.values)
 
     def control(self, points, slot, control_values, nearest=frozenset()):
+        one = np.ndim(points[0]) == 0 and np.ndim(slot) == 0
+        if self.compiled and kernels.AVAILABLE and policy_kernels.ENABLED and one:
+            found = self._control_compiled(float(points[0]), int(slot), control_values, nearest)
+            if found is not None:
+                return found
         tables = self._policy_tables(control_values)
         valid = np.isfinite(self.values) & (self.policy >= 0)
         slot = np.asarray(slot, dtype=np.intp)
@@ -270,6 +286,22 @@ class LineCostToGo(CostToGo):
                 value = wa * va + wb * vb
             result[name] = np.where(wa + wb > 0.0, value, np.nan)
         return result
+
+    def _control_compiled(self, y, slot, control_values, nearest):
+        """:meth:`control` at one state by :func:`.._kernels.policy.line_control`, or None."""
+        lines = (self.lower, self.upper, self.policy_lower, self.policy_upper)
+        if self.policy is None or any(v is None for v in lines[2:]):
+            return None  # the numpy rule says what is missing
+        names = list(control_values)
+        table = np.array([np.asarray(control_values[n], dtype=float) for n in names])
+        near = np.array([n in nearest for n in names], dtype=bool)
+        n_slots = self.values.shape[0]
+        maps = (self.values.reshape(n_slots, -1), self.policy.reshape(n_slots, -1))
+        grid = np.asarray(self.grids[0], dtype=float)
+        out = policy_kernels.line_control(y, slot, maps, lines, grid, (table, near))
+        if out is None:
+            return None
+        return {name: np.asarray(out[k]) for k, name in enumerate(names)}
 
 
 def _policy_value(grid_values: np.ndarray, policy) -> np.ndarray:
