@@ -30,7 +30,7 @@ from hevopt.dp.engine._kernels import policy as policy_kernels
 from hevopt.dp.engine.costtogo import LineCostToGo
 from hevopt.dp.engine.evaluation import evaluate_stage
 from hevopt.dp.engine.grids import StateSpace
-from hevopt.dp.engine.lines import illinois
+from hevopt.dp.engine.illinois import illinois
 from hevopt.dp.engine.options import DPModelError, DPOptions
 from hevopt.dp.engine.recursion import backward
 from hevopt.dp.problems import dpm_examples, dpm_hev

@@ -132,6 +132,11 @@ def evaluate_stage(
         checked = _compiled_checks(checks, space, out, feasible, cost)
         if checked is not None:
             return checked
+    return _numpy_checks(checks, space, out, feasible, cost)
+
+
+def _numpy_checks(checks, space: StateSpace, out: StageOutput, feasible, cost) -> StageEval:
+    """The numpy checks of the stage cost and the landings (raise naming a NaN that matters)."""
     finite = np.isfinite(cost)
     all_finite = finite.all()
     if not all_finite:
@@ -148,7 +153,7 @@ def evaluate_stage(
     slot = _next_slot(checks, space, out, feasible)
     if not isinstance(feasible, np.ndarray):  # a 0-d block: comparisons give numpy scalars
         feasible = np.asarray(feasible)
-    return StageEval(next_cont, next_raw, slot, cost, feasible, out, shape)
+    return StageEval(next_cont, next_raw, slot, cost, feasible, out, checks.shape)
 
 
 def bellman_minimum(ev: StageEval, landing: np.ndarray, compiled: bool = False):

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 """Compiled bookkeeping of the vectorised Illinois iteration (numba).
 
-:func:`hevopt.dp.engine.lines.illinois` refines the crossings of a boundary-line
+:func:`hevopt.dp.engine.illinois.illinois` refines the crossings of a boundary-line
 stage on the model: each iteration is one call of the model on the crossings
 still iterating and some fifteen numpy passes over a few dozen entries to
 update the brackets, each costing more in call overhead than in arithmetic;

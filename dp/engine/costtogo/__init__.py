@@ -24,7 +24,7 @@ the stage before: :meth:`CostToGo.landing` returns the cost of landing at given
     The generic engine finds the lines by
     :func:`hevopt.dp.engine.lines.line_candidates` (where does the landing of each
     control cross the next stage's lines, from the model evaluated on the grid)
-    and :func:`hevopt.dp.engine.lines.illinois` (refine the crossing on the model
+    and :func:`hevopt.dp.engine.illinois.illinois` (refine the crossing on the model
     itself); the line's cost-to-go is the Bellman minimum evaluated at the line
     point (see :func:`hevopt.dp.engine.lines.line_stage`). A tabled problem
     (:mod:`hevopt.dp.tabled`) gives the crossing in closed form instead. Details
