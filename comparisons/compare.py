@@ -46,7 +46,7 @@ from hevopt.comparisons.comparison import Comparison, bracket_note, maps_note
 from hevopt.comparisons.lower_bound import LowerBound, lower_bound
 from hevopt.comparisons.replay import replay
 from hevopt.comparisons.tables import format_table, solution_record, write_timeseries
-from hevopt.comparisons.workers import terminate_pool, worker_pool
+from hevopt.comparisons.workers import Backlog, terminate_pool, worker_pool
 from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import HEVGrid
 from hevopt.model.ems import EMSProblem
@@ -276,26 +276,36 @@ def _solve_all(
     workers = min(len(aux) + int(bound), max(0, (jobs or default_jobs()) - 1))
     pool = None
     futures = []
+    backlog = None
     bound_future = None
     lb: LowerBound | None = None
-    # the bound is the longest solve: it gets a worker to itself, submitted first; the
-    # grid-study DPs take the other workers, and those left over run here after the DP
-    # and the NLP (on 2 cores: the bound beside DP + NLP + coarser DP)
-    remote = aux if not (bound and workers) else aux[: workers - 1]
+    # the bound is the longest solve: it gets a worker to itself, submitted first. The
+    # grid-study DPs take the other workers; those left over wait for the bound's worker
+    # or for this process after the DP and the NLP, whichever is free first (on 2 cores:
+    # the bound then the coarser DP beside DP + NLP; one thread per process, no more
+    # threads than cores)
+    spare = workers - int(bound)
+    remote = aux[:spare] if workers else []
     if workers:
         pool = worker_pool(workers)
         if bound:
-            # one thread: the worker shares the machine with the DP, the NLP and the grid study
             bound_future = pool.submit(solve_bound, problem, 1)
-        futures = [pool.submit(solve_level, problem, pair.formulation, g, h) for h, g in remote]
+        futures = [pool.submit(solve_level, *_level_args(problem, pair, h, g)) for h, g in remote]
+        queued = [(solve_level, _level_args(problem, pair, h, g)) for h, g in aux[spare:]]
+        first = [bound_future, *futures] if bound else futures
+        backlog = Backlog(pool, first, queued) if queued else None
     try:
         # beside a busy worker a second DP thread only takes the bound's core
         dp, nlp_solution = _solve_pair(problem, pair, settings, threads=1 if workers else None)
 
-        levels = [_level(1.0, pair.grid, dp)]
-        levels += [f.result() for f in futures]  # aux order: the remote ones come first
-        local = aux[len(futures) :]
-        levels += [solve_level(problem, pair.formulation, g, h, pair.progress) for h, g in local]
+        claimed = set(backlog.claim()) if backlog is not None else set(range(len(aux)))
+        levels = [_level(1.0, pair.grid, dp)] + [f.result() for f in futures]
+        for k, (h, g) in enumerate(aux[len(remote) :]):
+            if k in claimed:  # a second thread only while no worker is busy
+                threads = 1 if backlog is not None and backlog.busy() else None
+                levels.append(solve_level(problem, pair.formulation, g, h, pair.progress, threads))
+            else:
+                levels.append(backlog.result(k))
         if bound:
             found = bound_future.result() if bound_future is not None else solve_bound(problem)
             lb, settings["bound_skipped"] = found
@@ -396,16 +406,26 @@ def default_jobs() -> int:
 
 
 def solve_level(
-    problem: EMSProblem, formulation: str, grid: HEVGrid, spacing: float, progress: bool = False
+    problem: EMSProblem,
+    formulation: str,
+    grid: HEVGrid,
+    spacing: float,
+    progress: bool = False,
+    threads: int | None = None,
 ) -> ck.GridLevel:
     """DP optimum on one grid of the grid study, replayed (module-level: runs in workers).
 
     Replayed like the compared DP: the study's costs are all the exact model's, and a
     feasible one is an upper bound of the optimum (:func:`~hevopt.comparisons.checks.
-    grid_study`).
+    grid_study`). ``threads`` as :func:`hevopt.dp.hev.solve`'s (the same optimum for any).
     """
-    solution = dp_hev.solve(problem, formulation, grid, progress=progress)
+    solution = dp_hev.solve(problem, formulation, grid, progress=progress, threads=threads)
     return _level(spacing, grid, _replay_or_failed(problem, solution))
+
+
+def _level_args(problem: EMSProblem, pair: _Pair, spacing: float, grid: HEVGrid) -> tuple:
+    """:func:`solve_level`'s arguments in a worker: no progress bar, one thread."""
+    return (problem, pair.formulation, grid, spacing, False, 1)
 
 
 def _replay_or_failed(problem: EMSProblem, solution: Solution) -> Solution:

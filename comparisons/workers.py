@@ -14,7 +14,7 @@ import os
 import signal
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 
 
 def worker_pool(jobs: int) -> ProcessPoolExecutor:
@@ -53,3 +53,66 @@ def terminate_pool(pool: ProcessPoolExecutor) -> None:
         process.join(timeout=1.0)
         if process.is_alive():
             process.kill()
+
+
+class Backlog:
+    """Jobs that a worker takes one at a time once earlier jobs are done, unless claimed.
+
+    ``after`` (futures) occupy the workers first; the jobs wait here,
+    not in the pool's queue, so that this process can still :meth:`claim` those no
+    worker has started when it becomes free itself. Whoever is free first takes the
+    next job; each job runs exactly once, in this process or in the worker.
+
+    Parameters
+    ----------
+    pool : ProcessPoolExecutor
+    after : list of Future
+        The jobs that come first (these jobs are submitted only when they are done).
+    jobs : list of (callable, tuple)
+        Module-level functions and their arguments (they are pickled to the worker).
+    """
+
+    def __init__(self, pool: ProcessPoolExecutor, after: list[Future], jobs: list) -> None:
+        self._pool = pool
+        self._after = list(after)
+        self._jobs = list(jobs)
+        self._futures: dict[int, Future] = {}
+        self._next = 0  # the first job neither submitted nor claimed
+        self._lock = threading.Lock()
+        self._feeder = threading.Thread(target=self._feed, name="hevopt-backlog", daemon=True)
+        self._feeder.start()
+
+    def _feed(self) -> None:
+        wait(self._after)
+        while True:
+            with self._lock:
+                if self._next >= len(self._jobs):
+                    return
+                k = self._next
+                self._next += 1
+                function, args = self._jobs[k]
+                try:
+                    future = self._pool.submit(function, *args)
+                except RuntimeError as error:  # the pool was shut down or broke: say so
+                    future = Future()
+                    future.set_exception(error)
+                self._futures[k] = future
+            wait([future])
+
+    def claim(self) -> list[int]:
+        """The indices of the jobs no worker has started: they are this process's now."""
+        with self._lock:
+            claimed = list(range(self._next, len(self._jobs)))
+            self._next = len(self._jobs)
+        return claimed
+
+    def busy(self) -> bool:
+        """Whether a worker is still on one of ``after`` or of the jobs."""
+        with self._lock:
+            running = [f for f in self._futures.values() if not f.done()]
+        return bool(running) or not all(f.done() for f in self._after)
+
+    def result(self, k: int):
+        """The result of job ``k`` that a worker ran (it raises what the job raised)."""
+        self._feeder.join()
+        return self._futures[k].result()

@@ -1,0 +1,73 @@
+# SPDX-License-Identifier: MIT
+"""Where ``compare``'s solves run: each grid-study DP exactly once, the same numbers anywhere.
+
+:class:`~hevopt.comparisons.workers.Backlog` holds the grid-study DPs that wait for
+the bound's worker; this process claims those no worker has started once it is
+free itself. The tests try to make a job run twice or not at all (claim while the
+worker is busy, claim after it has taken one), and check that ``compare`` gives
+the same figures to the last digit with one process and with two.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict
+
+from hevopt import cycles
+from hevopt.comparisons import compare as cmp
+from hevopt.comparisons.workers import Backlog, terminate_pool, worker_pool
+from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
+
+JOBS = [(os.getpid, ())] * 3  # stdlib functions: a spawned worker unpickles them as they are
+
+
+def test_backlog_claimed_while_the_worker_is_busy_runs_nothing_remote():
+    pool = worker_pool(1)
+    try:
+        first = pool.submit(time.sleep, 2.0)
+        backlog = Backlog(pool, [first], JOBS)
+        assert backlog.busy()
+        assert backlog.claim() == [0, 1, 2]  # the worker has not finished its first job
+        assert backlog.claim() == []  # a job is claimed once
+        first.result()
+        time.sleep(0.2)
+        assert not backlog.busy()  # nothing was submitted after the first job
+    finally:
+        terminate_pool(pool)
+
+
+def test_backlog_job_taken_by_the_worker_is_not_claimed():
+    pool = worker_pool(1)
+    try:
+        first = pool.submit(os.getpid)
+        backlog = Backlog(pool, [first], [(time.sleep, (1.5,)), *JOBS[:2]])
+        first.result()
+        deadline = time.monotonic() + 60.0
+        while not backlog.busy() and time.monotonic() < deadline:  # the worker takes job 0
+            time.sleep(0.01)
+        claimed = backlog.claim()
+        assert claimed == [1, 2], claimed  # job 0 is the worker's: it is not run here too
+        assert backlog.result(0) is None  # time.sleep's
+        assert not backlog.busy()
+    finally:
+        terminate_pool(pool)
+
+
+def test_compare_same_figures_in_one_process_and_in_two():
+    problem = EMSProblem(
+        cycles.load("udds").head(100.0), alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2
+    )
+    grid = cmp.GRIDS["coarse"]
+    alone = cmp.compare(problem, grid=grid, refine=True, nlp=False, jobs=1)
+    shared = cmp.compare(problem, grid=grid, refine=True, nlp=False, jobs=2)
+
+    def figures(result):
+        levels = [asdict(lv) for lv in result.grid_study.levels]
+        for level in levels:
+            level.pop("solve_time_s")
+        checks = [(c.name, c.value, c.passed, c.note) for c in result.checks]
+        return levels, float(result.dp.cost), result.lower_bound_g, checks
+
+    assert [lv["spacing"] for lv in figures(alone)[0]] == [2.0, 1.0, 0.5]
+    assert figures(shared) == figures(alone)
