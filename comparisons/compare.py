@@ -189,7 +189,10 @@ def compare(
     jobs : int, optional
         Processes to use (default :func:`default_jobs`): with 2 or more, the
         bound runs in a worker process of its own while this one solves DP and
-        NLP; the grid-study DPs take further workers, or run here after the NLP.
+        NLP; the grid-study DPs take further workers, or wait for the bound's
+        worker or for this process after the NLP, whichever is free first. Each
+        process runs one thread while another is busy (no more threads than
+        processes); the figures are the same wherever a solve runs.
     progress : bool
         Progress bars on stderr (the worker processes show none).
     bound : bool
