@@ -30,6 +30,7 @@ from hevopt.clitools import (
 )
 from hevopt.comparisons import checks as ck
 from hevopt.comparisons.compare import GRIDS, QUICK_DURATION_S, compare, default_jobs
+from hevopt.comparisons.workers import keep_freed_memory
 from hevopt.dp.cli import add_limit_arguments, with_limit_arguments
 
 
@@ -130,6 +131,7 @@ def _register_compare(subparsers) -> None:
 
 def run_compare(args: argparse.Namespace) -> int:
     """Handler of ``hevopt compare``."""
+    keep_freed_memory()  # this process's DP allocates the same arrays at every stage
     if args.quick and args.duration is None:
         args.duration = QUICK_DURATION_S
     grid_name = args.grid or ("coarse" if args.quick else "default")

@@ -9,12 +9,47 @@ computing; :func:`terminate_pool` stops a pool now, on an interrupt or an error.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import signal
 import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor, wait
+
+# glibc's mallopt parameters (malloc.h) and its largest mmap threshold on 64 bits
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD_BYTES = 32 * 1024 * 1024
+TRIM_THRESHOLD_BYTES = 2**31 - 1
+
+
+def keep_freed_memory() -> bool:
+    """Let this process reuse the memory it frees instead of handing it back (glibc).
+
+    A DP stage allocates and frees the same large arrays stage after stage; glibc
+    returns each to the system and the next one is paged in again (UDDS on the
+    default grid: 335 000 page faults, about 1 s of system time, where 157 000
+    pages are the peak's own). Blocks up to 32 MB then come from the heap and
+    freed memory stays for the next allocation: the peak is the same, only
+    released at exit. Meant for hevopt's own processes (the command line, its
+    workers); where ``mallopt`` is missing (not glibc) nothing changes.
+
+    Returns
+    -------
+    bool
+        Whether both settings were taken.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    # the trim threshold first: a fixed mmap threshold alone disables glibc's own
+    # adaptation and keeps trimming the heap (worse than the default)
+    if mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) != 1:
+        return False
+    return mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
 
 
 def worker_pool(jobs: int) -> ProcessPoolExecutor:
@@ -33,6 +68,7 @@ def worker_init(parent_pid: int) -> None:
     re-parented and exits, so no orphan keeps computing.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    keep_freed_memory()
 
     def watch() -> None:
         while os.getppid() == parent_pid:

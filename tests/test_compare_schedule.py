@@ -5,14 +5,22 @@
 the bound's worker; this process claims those no worker has started once it is
 free itself. The tests try to make a job run twice or not at all (claim while the
 worker is busy, claim after it has taken one), and check that ``compare`` gives
-the same figures to the last digit with one process and with two.
+the same figures to the last digit with one process and with two. Last, that
+:func:`~hevopt.comparisons.workers.keep_freed_memory` spares the page faults of
+an array freed and allocated again (counted by the kernel, in a fresh process).
 """
 
 from __future__ import annotations
 
 import os
+import platform
+import resource
+import subprocess
+import sys
 import time
 from dataclasses import asdict
+
+import pytest
 
 from hevopt import cycles
 from hevopt.comparisons import compare as cmp
@@ -71,3 +79,35 @@ def test_compare_same_figures_in_one_process_and_in_two():
 
     assert [lv["spacing"] for lv in figures(alone)[0]] == [2.0, 1.0, 0.5]
     assert figures(shared) == figures(alone)
+
+
+FAULTS_SCRIPT = """
+import resource, sys
+import numpy as np
+from hevopt.comparisons.workers import keep_freed_memory
+kept = keep_freed_memory() if sys.argv[1] == "keep" else None
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(40):  # a DP stage's pattern: the same arrays (6, 10, 14 MB) made and freed
+    arrays = [np.ones(n * 1024 * 1024 // 8) for n in (6, 10, 14)]
+    del arrays
+print(kept, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+STAGE_PAGES = 30 * 1024 * 1024 // resource.getpagesize()  # one pass's arrays
+
+
+def _faults(mode: str) -> tuple[str, int]:
+    out = subprocess.run(
+        [sys.executable, "-c", FAULTS_SCRIPT, mode], capture_output=True, text=True, check=True
+    )
+    kept, faults = out.stdout.split()
+    return kept, int(faults)
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
+def test_keep_freed_memory_pages_reused_arrays_in_once():
+    kept, faults = _faults("keep")
+    _, default_faults = _faults("default")
+    assert kept == "True"
+    # glibc's default hands the freed top of the heap back and pages it in again
+    assert default_faults > 5 * STAGE_PAGES, default_faults
+    assert faults < STAGE_PAGES, faults  # paged in once (at most), then reused
