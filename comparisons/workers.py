@@ -9,12 +9,47 @@ computing; :func:`terminate_pool` stops a pool now, on an interrupt or an error.
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import signal
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
+
+# glibc's mallopt parameters (malloc.h) and its largest mmap threshold on 64 bits
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD_BYTES = 32 * 1024 * 1024
+TRIM_THRESHOLD_BYTES = 2**31 - 1
+
+
+def keep_freed_memory() -> bool:
+    """Let this process reuse the memory it frees instead of handing it back (glibc).
+
+    A DP stage allocates and frees the same large arrays stage after stage; glibc
+    returns each to the system and the next one is paged in again (UDDS on the
+    default grid: 335 000 page faults, about 1 s of system time, where 157 000
+    pages are the peak's own). Blocks up to 32 MB then come from the heap and
+    freed memory stays for the next allocation: the peak is the same, only
+    released at exit. Meant for hevopt's own processes (the command line, its
+    workers); where ``mallopt`` is missing (not glibc) nothing changes.
+
+    Returns
+    -------
+    bool
+        Whether both settings were taken.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    # the trim threshold first: a fixed mmap threshold alone disables glibc's own
+    # adaptation and keeps trimming the heap (worse than the default)
+    if mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) != 1:
+        return False
+    return mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
 
 
 def worker_pool(jobs: int) -> ProcessPoolExecutor:
@@ -33,6 +68,7 @@ def worker_init(parent_pid: int) -> None:
     re-parented and exits, so no orphan keeps computing.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    keep_freed_memory()
 
     def watch() -> None:
         while os.getppid() == parent_pid:
@@ -53,3 +89,66 @@ def terminate_pool(pool: ProcessPoolExecutor) -> None:
         process.join(timeout=1.0)
         if process.is_alive():
             process.kill()
+
+
+class Backlog:
+    """Jobs that a worker takes one at a time once earlier jobs are done, unless claimed.
+
+    ``after`` (futures) occupy the workers first; the jobs wait here,
+    not in the pool's queue, so that this process can still :meth:`claim` those no
+    worker has started when it becomes free itself. Whoever is free first takes the
+    next job; each job runs exactly once, in this process or in the worker.
+
+    Parameters
+    ----------
+    pool : ProcessPoolExecutor
+    after : list of Future
+        The jobs that come first (these jobs are submitted only when they are done).
+    jobs : list of (callable, tuple)
+        Module-level functions and their arguments (they are pickled to the worker).
+    """
+
+    def __init__(self, pool: ProcessPoolExecutor, after: list[Future], jobs: list) -> None:
+        self._pool = pool
+        self._after = list(after)
+        self._jobs = list(jobs)
+        self._futures: dict[int, Future] = {}
+        self._next = 0  # the first job neither submitted nor claimed
+        self._lock = threading.Lock()
+        self._feeder = threading.Thread(target=self._feed, name="hevopt-backlog", daemon=True)
+        self._feeder.start()
+
+    def _feed(self) -> None:
+        wait(self._after)
+        while True:
+            with self._lock:
+                if self._next >= len(self._jobs):
+                    return
+                k = self._next
+                self._next += 1
+                function, args = self._jobs[k]
+                try:
+                    future = self._pool.submit(function, *args)
+                except RuntimeError as error:  # the pool was shut down or broke: say so
+                    future = Future()
+                    future.set_exception(error)
+                self._futures[k] = future
+            wait([future])
+
+    def claim(self) -> list[int]:
+        """The indices of the jobs no worker has started: they are this process's now."""
+        with self._lock:
+            claimed = list(range(self._next, len(self._jobs)))
+            self._next = len(self._jobs)
+        return claimed
+
+    def busy(self) -> bool:
+        """Whether a worker is still on one of ``after`` or of the jobs."""
+        with self._lock:
+            running = [f for f in self._futures.values() if not f.done()]
+        return bool(running) or not all(f.done() for f in self._after)
+
+    def result(self, k: int):
+        """The result of job ``k`` that a worker ran (it raises what the job raised)."""
+        self._feeder.join()
+        return self._futures[k].result()
