@@ -302,6 +302,7 @@ class InertiaRecursion(LimitedRecursion):
         self.n_ratio = stages.n_ratio
         self.skipped_groups = 0  # (previous ratio, node) blocks of controls the bound skipped
         self.evaluated = 0  # (previous ratio, node, control) landings the compiled pass evaluated
+        self.spared = 0  # (previous ratio, node, control) landings the per-member bound skipped
 
     def _line_ctg(self, values, lower, upper, value_lower, value_upper, policy=None):
         lines = np.full(self.n_slots, lower), np.full(self.n_slots, upper)
@@ -438,6 +439,7 @@ class InertiaRecursion(LimitedRecursion):
         out = list(self.pool.map(run, parts)) if len(parts) > 1 else [run(rows)]
         self.skipped_groups += sum(o[3] for o in out)
         self.evaluated += sum(o[4] for o in out)
+        self.spared += sum(o[5] for o in out)
         value, policy, slow = out[0][:3]
         for part, (v, p, s, *_) in zip(parts[1:], out[1:], strict=True):
             slots = np.concatenate([part, part + self.n_ratio])

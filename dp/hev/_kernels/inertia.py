@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from hevopt.dp import kernels
+from hevopt.dp.hev._kernels.inertia_floor import HULL_HELPERS, lower_hulls, member_floor
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
 from hevopt.model.battery import battery_current_ok_scalar, battery_step_scalar
@@ -37,7 +38,9 @@ from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_sca
 
 _line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
 
-_REGISTRY = KernelRegistry(globals(), BATTERY_HELPERS, inline=BATTERY_INLINE)
+_REGISTRY = KernelRegistry(
+    globals(), BATTERY_HELPERS + HULL_HELPERS, inline=BATTERY_INLINE + ("member_floor",)
+)
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
 
@@ -48,6 +51,8 @@ __all__ = [
     "battery_ocv_scalar_V",
     "battery_resistance_scalar_ohm",
     "battery_step_scalar",
+    "lower_hulls",
+    "member_floor",
     "previous_ratio_minimum",
 ]
 
@@ -141,6 +146,23 @@ def _general_floor(values, base, cells, y, value_low, value_high):
 
 
 @_kernel(inline="always")
+def _landing_window(battery, p_low, p_high):
+    """``(y_low, y_high)``: every accepted landing of a power in ``[p_low, p_high]`` lies there.
+
+    ``battery = (s, v, res, cap, limits)`` (:func:`_block_floor`); ``y_low > y_high``
+    where no power of the range draws a current within the limits.
+    """
+    s, v, res, cap, limits = battery
+    i_max, i_min = limits
+    i_low = max(p_low / v, i_min)
+    drop = v - res * (i_max if p_high >= 0 else i_min)
+    i_high = min(p_high / drop, i_max) if drop > 0 else i_max
+    if i_low > i_high:
+        return np.inf, -np.inf
+    return s - i_high * cap - 1e-9, s - i_low * cap + 1e-9
+
+
+@_kernel(inline="always")
 def _block_floor(window, battery, block):
     """A lower bound of ``fuel + landing`` over controls with fuel ``>= f_low`` and power in
     ``[p_low, p_high]`` at SOC ``s`` (``v``, ``res`` the battery's there), or ``-inf``.
@@ -155,16 +177,55 @@ def _block_floor(window, battery, block):
     the landing, so the window is cut to them.
     """
     minima, base, cells = window
-    s, v, res, cap, limits = battery
     f_low, p_low, p_high = block
-    i_max, i_min = limits
-    i_low = max(p_low / v, i_min)
-    drop = v - res * (i_max if p_high >= 0 else i_min)
-    i_high = min(p_high / drop, i_max) if drop > 0 else i_max
-    if i_low > i_high:
+    y_low, y_high = _landing_window(battery, p_low, p_high)
+    if y_low > y_high:
         return np.inf  # no control of the block draws a current within the limits
-    floor = _window_floor(minima, base, cells, s - i_high * cap - 1e-9, s - i_low * cap + 1e-9)
-    return f_low + floor
+    return f_low + _window_floor(minima, base, cells, y_low, y_high)
+
+
+@_kernel
+def _member_floors(params, x, tables, numbers, line, minima):
+    """``(kappa, offset)[row, node]``: :func:`member_floor` of every next row at every node.
+
+    One tangent per (row, node), shared by every previous ratio: the current's at
+    the middle of the stage's feasible powers, the hull's at that power's landing.
+    NaN (no bound) where a landing of the stage's power range from that node may
+    leave the interior cells or the grid (the bound covers interior landings only).
+    """
+    power, fuel, engine, feasible, ratio_index = tables
+    dt, capacity, limits = numbers[0], numbers[1], (numbers[2], numbers[3])
+    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
+    cells = (n, origin, inv_step, first_in, last_in)
+    p_low, p_high = np.inf, -np.inf
+    for r in range(power.shape[0]):
+        for c in range(power.shape[1]):
+            if feasible[r, c]:
+                p_low, p_high = min(p_low, power[r, c]), max(p_high, power[r, c])
+    rows = values.size // n
+    kappa = np.full((rows, x.size), np.nan)
+    offset = np.zeros((rows, x.size))
+    if not p_low <= p_high:
+        return kappa, offset
+    reference = 0.5 * (p_low + p_high)
+    hull = lower_hulls(values, n, first_in, last_in)
+    at = np.zeros(rows, dtype=np.intp)
+    cap = dt / (3600.0 * capacity)
+    grid_high = origin + (n - 1) / inv_step
+    for node in range(x.size):
+        s = x[node]
+        v = battery_ocv_scalar_V(params, s)
+        res = battery_resistance_scalar_ohm(params, s)
+        y_lo, y_hi = _landing_window((s, v, res, cap, limits), p_low, p_high)
+        if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
+            continue
+        for row in range(rows):
+            if _window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
+                continue
+            kappa[row, node], offset[row, node], at[row] = member_floor(
+                hull, row, at[row], (s - origin) * inv_step, (v, res, cap * inv_step), reference
+            )
+    return kappa, offset
 
 
 @_kernel
@@ -222,7 +283,9 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
     group_blocks = np.zeros(n_groups + 1, dtype=np.intp)
     group_f = np.empty(n_groups)
     group_p = np.empty((n_groups, 2))
+    kappa_of, offset_of = _member_floors(params, x, tables, numbers, line, minima)
     skipped = 0
+    spared = 0  # members the per-member bound skipped
     evaluated = 0
     for rr in range(rows.size):
         r = rows[rr]
@@ -297,6 +360,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                     m_power[m], m_fuel[m] = power[r, c], fuel[r, c]
                     m_slot[m, 0], m_slot[m, 1] = engine[r, c], ratio_index[c]
             for g in range(-1, n_groups):
+                kappa, offset = np.nan, 0.0
                 if g < 0:
                     if last < 0:
                         continue
@@ -320,6 +384,8 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                         if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                             skipped += b_last - b_first
                             continue
+                    row = g if multi else 0
+                    kappa, offset = kappa_of[row, node], offset_of[row, node]
                 for b in range(b_first, b_last):
                     if b < 0:
                         lo, hi = n_cand, n_cand + 2
@@ -337,8 +403,19 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 skipped += 1
                                 continue
+                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
+                            # kappa >= 0: the block's least fuel and least power
+                            w = (f_min[b] + kappa * p_min[b] + offset) + w_r
+                            if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                                skipped += 1
+                                continue
                     for m in range(lo, hi):
                         c = members[m]
+                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
+                            w = (m_fuel[m] + kappa * m_power[m] + offset) + w_r
+                            if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                                spared += 1
+                                continue
                         evaluated += 1
                         d, current, y = battery_step_scalar(s, v, res, m_power[m], dt, capacity)
                         ok = (
@@ -394,7 +471,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                     policy[e * n_ratio + r, node] = int(best[e, 5])
             if best[0, 5] >= 0 and best[1, 5] >= 0:
                 last, last_other = int(best[0, 5]), int(best[1, 5])
-    return value, policy, slow, skipped, evaluated
+    return value, policy, slow, skipped, evaluated, spared
 
 
 def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, line_values):

@@ -1,0 +1,120 @@
+# SPDX-License-Identifier: MIT
+"""A per-control lower bound of ``fuel + landing`` for the inertia's compiled pass.
+
+:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum` skips a group or
+a block of controls where a bound of their least total exceeds both incumbents;
+the survivors (about 240 of 1763 controls per previous ratio and node on UDDS
+at the reference grid) each cost a battery step and a landing. This module's
+bound is linear in a control's fuel and battery power, so it costs two
+operations per control and is tight per control (a block's bound pairs its
+least fuel with its least power, which belong to different members):
+
+* the interior rule interpolates linearly between two finite nodes of the next
+  map, so its value is at least any line under the lower convex hull of the
+  nodes (:func:`lower_hulls`, a tangent at the expected landing:
+  :func:`member_floor`);
+* the current ``I(P) = (v - sqrt(v^2 - 4 res P)) / (2 res)`` of a power ``P`` is
+  convex in ``P``, so it is at least its tangent at any power ``P0``; where the
+  hull's slope is ``<= 0`` (more charge costs no more) the landing
+  ``s - I cap`` is then at most the tangent's, and the line's value at it is a
+  lower bound of the landing value.
+
+The bound holds only for landings the interior rule takes; the caller applies
+it where every landing the controls' currents allow lies in interior cells
+within the grid. These are plain functions the kernel module compiles with its
+own (:mod:`hevopt.dp.hev._kernels.inertia` registers them): they call no other
+kernel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+HULL_HELPERS = ("lower_hulls", "member_floor")
+
+
+def lower_hulls(values, n, first_in, last_in):
+    """The lower convex hull of the finite nodes ``first_in .. last_in`` of every row.
+
+    ``values`` holds rows of ``n`` nodes back to back (one row per slot, or one
+    row). Returns ``(node, value, size, least)``: per row the hull's vertices in
+    node units (``node[row, :size[row]]``, increasing) and their values, and the
+    vertex of the least value (``-1`` for a row without finite node).
+    """
+    rows = values.size // n
+    node = np.empty((rows, n))
+    value = np.empty((rows, n))
+    size = np.zeros(rows, dtype=np.intp)
+    least = np.full(rows, -1, dtype=np.intp)
+    for row in range(rows):
+        k = 0
+        for j in range(first_in, last_in + 1):
+            v = values[row * n + j]
+            if not np.isfinite(v):
+                continue
+            # drop the last vertex while it is on or above the chord to the new node
+            while k >= 2:
+                j0, v0 = node[row, k - 2], value[row, k - 2]
+                j1, v1 = node[row, k - 1], value[row, k - 1]
+                if (v1 - v0) * (j - j0) >= (v - v0) * (j1 - j0):
+                    k -= 1
+                else:
+                    break
+            node[row, k], value[row, k] = j, v
+            k += 1
+        size[row] = k
+        best = np.inf
+        for i in range(k):
+            if value[row, i] < best:
+                best, least[row] = value[row, i], i
+    return node, value, size, least
+
+
+def member_floor(hull, row, at, position, battery, reference_W):
+    """``(kappa, offset, vertex)``: ``fuel + kappa P + offset`` bounds ``fuel + landing`` below.
+
+    ``hull = (node, value, size, least)`` of :func:`lower_hulls`; ``row`` the
+    next slot's row; ``at`` a vertex to start the search from (the last call's
+    ``vertex`` of the row: the tangent points move little from node to node);
+    ``position`` the node ``s`` in node units of the next map (``(s - origin) /
+    step``); ``battery = (v, res, cap_nodes)``, ``cap_nodes`` the SOC per ampere
+    in node units; ``reference_W`` the power ``P0`` whose current's tangent is
+    taken (where the members' powers are). For every control of power ``P``
+    whose step is accepted and whose landing the interior rule takes, with fuel
+    ``f``: ``f + kappa P + offset <= f + landing``. ``kappa`` is NaN where no
+    bound is given (no hull, or ``P0`` beyond the discriminant's root).
+    """
+    node, value, size, least = hull
+    v, res, cap_nodes = battery
+    k = size[row]
+    if k == 0:
+        return np.nan, 0.0, at
+    discriminant = v * v - 4.0 * res * reference_W
+    if not discriminant > 0.0:
+        return np.nan, 0.0, at
+    root = np.sqrt(discriminant)
+    current = (v - root) / (2.0 * res)
+    slope_I = 1.0 / root  # dI/dP at P0
+    # the expected landing of P0 and the hull's segment there
+    y0 = position - current * cap_nodes
+    i = min(max(at, 0), max(k - 2, 0))
+    while i > 0 and node[row, i] > y0:
+        i -= 1
+    while i < k - 2 and node[row, i + 1] < y0:
+        i += 1
+    if k >= 2:
+        slope = (value[row, i + 1] - value[row, i]) / (node[row, i + 1] - node[row, i])
+        anchor_j, anchor_v = node[row, i], value[row, i]
+    else:
+        slope, anchor_j, anchor_v = 0.0, node[row, 0], value[row, 0]
+    if slope > 0.0:
+        # the landing is bounded from above only: a rising line gives no bound there,
+        # the hull's least value does (a horizontal line under every node)
+        slope, anchor_j, anchor_v = 0.0, node[row, least[row]], value[row, least[row]]
+    # landing (node units) <= position - cap_nodes (I0 + (P - P0) slope_I - 1e-3): a
+    # milliampere covers the round-off of the step and of the node position many times
+    kappa = -slope * cap_nodes * slope_I
+    base = position - anchor_j - cap_nodes * (current - reference_W * slope_I) + 1e-3 * cap_nodes
+    offset = anchor_v + slope * base
+    margin = 1e-8 * (abs(anchor_v) + abs(slope) * (abs(base) + abs(cap_nodes) + 1.0) + 1.0)
+    return kappa, offset - margin, i

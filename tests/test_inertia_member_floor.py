@@ -1,0 +1,112 @@
+# SPDX-License-Identifier: MIT
+"""The per-control bound of the inertia's compiled pass (``dp/hev/_kernels/inertia_floor.py``).
+
+The compiled pass skips a block of controls where ``fuel + kappa P + offset``
+(:func:`member_floor`, tabled per next row and node by ``_member_floors``) of
+its least fuel and power exceeds both incumbents, and a single control where
+its own bound does; an optimistic bound would drop a winner and change the
+optimum. These tests evaluate the landings the bound claims to be under, at
+maps and powers chosen to break it: non-convex rows, a row that rises with the
+SOC (no tangent of negative slope), a steep row, a hole, powers across the
+whole stage range including the current limits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hevopt.dp.hev._kernels import inertia as kernel
+from hevopt.dp.hev._kernels.inertia_floor import lower_hulls
+from hevopt.model import default_vehicle
+
+BATTERY = default_vehicle().battery
+GRID = np.linspace(0.4, 0.8, 81)
+FIRST_IN, LAST_IN = 2, GRID.size - 3
+
+
+def _rows(rng):
+    """Next-map rows that try to break a tangent bound."""
+    wavy = rng.uniform(10.0, 20.0, GRID.size)  # non-convex everywhere
+    steep = 400.0 - 600.0 * GRID + rng.uniform(0.0, 3.0, GRID.size)
+    rising = 10.0 + 50.0 * GRID  # the tangent's slope > 0: the least-vertex branch
+    dip = 30.0 - 20.0 * GRID
+    dip[40] -= 8.0  # a sharp dip, a vertex the hull must keep
+    dip[55] = np.inf  # a hole inside the lines
+    return np.stack([wavy, steep, rising, dip])
+
+
+def test_lower_hulls_lie_under_every_finite_node():
+    rng = np.random.default_rng(5)
+    rows = _rows(rng)
+    node, value, size, least = lower_hulls(rows.reshape(-1), GRID.size, FIRST_IN, LAST_IN)
+    for row in range(rows.shape[0]):
+        k = size[row]
+        assert k >= 2
+        j = np.arange(FIRST_IN, LAST_IN + 1)
+        finite = np.isfinite(rows[row, j])
+        for i in range(k - 1):
+            slope = (value[row, i + 1] - value[row, i]) / (node[row, i + 1] - node[row, i])
+            line = value[row, i] + slope * (j - node[row, i])
+            assert np.all(line[finite] <= rows[row, j][finite] + 1e-12 * np.abs(line[finite]))
+        # the vertices are nodes, by increasing node, and the least is the row's least
+        assert np.all(np.diff(node[row, :k]) > 0)
+        assert value[row, least[row]] == np.min(rows[row, j][finite])
+
+
+def test_member_floor_never_exceeds_an_accepted_interior_landing():
+    """``kappa P + offset <= landing`` wherever the table gives a bound (fuel cancels).
+
+    Every (node, row) of the table, at the stage's own powers and at powers
+    spread over their range and its ends (the current limits cut the range): the
+    bound must not exceed the interior rule's value at any accepted landing; it
+    must also be close somewhere (a bound of -inf everywhere would pass vacuously).
+    """
+    rng = np.random.default_rng(7)
+    rows = _rows(rng)
+    flat = np.ascontiguousarray(rows.reshape(-1))
+    n, origin, inv_step = GRID.size, GRID[0], 1.0 / (GRID[1] - GRID[0])
+    tol = 1e-12
+    line = (flat, n, origin, inv_step, GRID[FIRST_IN], GRID[LAST_IN], tol, FIRST_IN, LAST_IN)
+    dt = 4.0  # landings several cells apart: the tangents are tested away from their point
+    numbers = np.array([dt, BATTERY.capacity_Ah, BATTERY.current_max_A, BATTERY.current_min_A])
+    params = BATTERY.scalar_parameters()
+    power = rng.uniform(-45e3, 60e3, (3, 50))
+    power[0, :3] = (-80e3, 0.0, 90e3)  # past the current limits at every SOC
+    feasible = rng.uniform(size=power.shape) < 0.9
+    zero = np.zeros(power.shape, np.intp)
+    tables = (power, np.zeros_like(power), zero, feasible, np.zeros(50, np.intp))
+    x = np.concatenate([GRID, rng.uniform(0.4, 0.8, 40)])
+    kappa, offset = kernel._member_floors(
+        params, x, tables, numbers, line, kernel._range_minima(flat)
+    )
+    assert np.all(kappa[np.isfinite(kappa)] >= 0)
+    p_low, p_high = power[feasible].min(), power[feasible].max()
+    trial = np.concatenate(
+        [power[feasible], rng.uniform(p_low, p_high, 300), np.linspace(p_low, p_high, 41)]
+    )
+    checked, gaps, bounded = 0, [], 0
+    for node, s in enumerate(x):
+        v = kernel.battery_ocv_scalar_V(params, s)
+        res = kernel.battery_resistance_scalar_ohm(params, s)
+        for row in range(rows.shape[0]):
+            if not np.isfinite(kappa[row, node]):
+                continue
+            bounded += 1
+            for p in trial:
+                d, current, y = kernel.battery_step_scalar(s, v, res, p, dt, BATTERY.capacity_Ah)
+                if not kernel.battery_current_ok_scalar(d, v, current, *numbers[2:]):
+                    continue
+                if not (GRID[FIRST_IN] - tol <= y <= GRID[LAST_IN] + tol):
+                    continue
+                with np.errstate(invalid="ignore"):  # inf - inf next to the hole
+                    land, interior = kernel._line_interior(
+                        y, row * n, flat, n, origin, inv_step, FIRST_IN, LAST_IN
+                    )
+                if not interior:
+                    continue
+                bound = kappa[row, node] * p + offset[row, node]
+                assert bound <= land, (row, s, p, bound, land)
+                gaps.append(land - bound)
+                checked += 1
+    assert bounded > 100 and checked > 20000
+    assert min(gaps) < 0.05  # tight somewhere: the test exercises a real bound
