@@ -391,6 +391,12 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                         lo, hi = n_cand, n_cand + 2
                     else:
                         lo, hi = block_lo[b], block_hi[b]
+                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
+                            # kappa >= 0: the block's least fuel and least power
+                            w = (f_min[b] + kappa * p_min[b] + offset) + w_r
+                            if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                                skipped += 1
+                                continue
                         if best[0, 5] >= 0 and best[1, 5] >= 0 and b_last - b_first > 1:
                             w = (
                                 _block_floor(
@@ -400,12 +406,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                                 )
                                 + w_r
                             )
-                            if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
-                                skipped += 1
-                                continue
-                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
-                            # kappa >= 0: the block's least fuel and least power
-                            w = (f_min[b] + kappa * p_min[b] + offset) + w_r
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 skipped += 1
                                 continue
