@@ -348,18 +348,19 @@ def test_compiled_pass_reproduces_the_reference_path_bit_for_bit(
 
     Same J, cost-to-go at the initial state and controls at every stage, exactly:
     the kernel forms each total in the association of the three passes and breaks
-    ties as they do. The fine SOC step makes the cost-to-go bound skip blocks of
-    controls, and the lines make the kernel hand rows to the general rule: the
-    test fails unless both happened, so neither shortcut goes untested.
+    ties as they do. The fine SOC step makes the cost-to-go bounds skip blocks
+    and single controls, and the lines make the kernel take the general rule:
+    the test fails unless all happened, so no shortcut goes untested.
     """
     problem = _problem(duration_s=duration_s, **limits)
-    seen = {"skipped": 0, "slow": 0}
+    seen = {"skipped": 0, "spared": 0, "general": 0}
     kernel = hev_inertia.previous_ratio_minimum
 
     def counting(*args):
         out = kernel(*args)
-        seen["slow"] += int(out[2].sum())
-        seen["skipped"] += int(out[3])
+        seen["skipped"] += int(out[2])
+        seen["spared"] += int(out[4])
+        seen["general"] += int(out[5])
         return out
 
     monkeypatch.setattr(hev_inertia, "previous_ratio_minimum", counting)
@@ -374,8 +375,8 @@ def test_compiled_pass_reproduces_the_reference_path_bit_for_bit(
         if name in reference.stages:
             np.testing.assert_array_equal(fast.stages[name], reference.stages[name])
     if grid.soc_step <= 0.001:
-        assert seen["skipped"] > 0
-    assert seen["slow"] > 0
+        assert seen["skipped"] > 0 and seen["spared"] > 0
+    assert seen["general"] > 0
 
 
 def _line_map(rng, n_slots=6):
@@ -394,14 +395,17 @@ def _line_map(rng, n_slots=6):
     return grid, values, lower, upper, value_lower, value_upper
 
 
-def test_general_floor_never_exceeds_the_general_rule():
-    """The kernel's floor under the boundary-line rule, at landings chosen to break it.
+def test_kernel_general_landing_is_the_general_rule_bit_for_bit():
+    """The kernel's general rule per slot against ``boundary_line_1d``, at landings chosen to
+    break it.
 
-    Landings on and within the tolerance of each slot's lines, on nodes, next to
-    the hole and uniformly spread: the floor must not exceed the rule's value
-    anywhere (an optimistic floor would let the compiled pass keep a row whose
-    winner lands next to a line), and is +inf only where the rule is.
+    Landings on and within the tolerance of each slot's lines, on nodes and
+    within the snap of them, next to the hole, uniformly spread, and in an empty
+    slot: the compiled pass finishes the landings next to a line or an infinite
+    node with this rule, so it must give the numpy rule's value to the last bit
+    (and +inf where that one does).
     """
+    from hevopt.dp.engine._kernels import lines as line_kernels
     from hevopt.dp.engine.costtogo import LineCostToGo
     from hevopt.dp.hev._kernels import inertia as kernel
 
@@ -409,26 +413,21 @@ def test_general_floor_never_exceeds_the_general_rule():
     grid, values, lower, upper, value_lower, value_upper = _line_map(rng)
     tol = 1e-12
     rule = LineCostToGo(values, grid, lower, upper, value_lower, value_upper, tol)
-    cells = (grid.size, grid[0], 1.0 / (grid[1] - grid[0]), 0, grid.size - 1)
-    flat = values.reshape(-1)
+    # the kernel's per-slot lines, as the compiled pass forms them
+    rules = kernel._slot_rules(grid, lower, upper, value_lower, value_upper)
+    inv_step = 1.0 / ((grid[-1] - grid[0]) / (grid.size - 1))
     checked = 0
     for q in range(values.shape[0]):
-        special = [grid, grid + 0.3e-12, grid - 0.3e-12, rng.uniform(0.39, 0.81, 400)]
+        special = [grid, grid + 0.3e-9, grid - 0.3e-9, rng.uniform(0.39, 0.81, 400)]
         if np.isfinite(lower[q]):
             ends = np.array([lower[q], upper[q]])
             special += [ends, ends + tol, ends - tol, ends + 2 * tol, ends - 2 * tol]
         y = np.concatenate(special)
         exact = rule._landing_general(y, np.full(y.size, q))
-        floor = np.array(
-            [
-                kernel._general_floor(
-                    flat, q * grid.size, cells, yy, value_lower[q], value_upper[q]
-                )
-                for yy in y
-            ]
-        )
-        assert np.all(floor <= exact), q
-        assert np.all(exact[floor == np.inf] == np.inf), q
+        lo, hi, vlo, vhi, below, above = (a[q] for a in rules[1:])
+        slot_rule = (grid[0], inv_step, lo, hi, vlo, vhi, tol, below, above)
+        got = line_kernels.general_one_slot(y, values[q], grid, slot_rule)
+        assert np.array_equal(got, exact), q
         checked += np.isfinite(exact).sum()
     assert checked > 1000
 

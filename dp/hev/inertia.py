@@ -401,18 +401,14 @@ class InertiaRecursion(LimitedRecursion):
 
         One compiled pass over every previous ratio where it applies
         (:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`, the same
-        numbers as the three passes of :meth:`_minimise_rows`); the ``(r, node)``
-        rows it flags (a landing next to a line or an infinite node) and every
-        row without numba or with battery tables take :meth:`_minimise_rows`.
+        numbers as the three passes of :meth:`_minimise_rows`, the landings next to a
+        line or an infinite node by the slots' general rule inside it); without
+        numba or with battery tables, :meth:`_minimise_rows`.
         """
         fast = self._compiled_minimum(k, x) if self.fast else None
         if fast is None:
-            return self._minimise_rows(k, x, np.arange(self.n_ratio), None)
-        value, policy, slow = fast
-        redo = np.flatnonzero(slow.any(axis=1))
-        if redo.size:
-            self._minimise_rows(k, x, redo, (value, policy, slow))
-        return value, policy
+            return self._minimise_rows(k, x, np.arange(self.n_ratio))
+        return fast
 
     def _compiled_minimum(self, k: int, x: np.ndarray):
         stages = self.stages
@@ -422,7 +418,14 @@ class InertiaRecursion(LimitedRecursion):
         line = nxt.kernel_arguments()
         if line is None:
             return None
-        line_values = nxt.value_lower, nxt.value_upper
+        n_slots = self.n_slots
+        slot_lines = (
+            nxt.grids[0],
+            np.broadcast_to(nxt.lower, n_slots),
+            np.broadcast_to(nxt.upper, n_slots),
+            np.broadcast_to(nxt.value_lower, n_slots),
+            np.broadcast_to(nxt.value_upper, n_slots),
+        )
         fuel, power, engine, feasible = stages.arrays
         tables = power, fuel, engine, feasible, stages.ratio_index
         rows = np.arange(self.n_ratio)
@@ -433,34 +436,27 @@ class InertiaRecursion(LimitedRecursion):
 
         def run(part):
             return previous_ratio_minimum(
-                stages.battery, x, part, tables, factors, stages.dt, line, line_values
+                stages.battery, x, part, tables, factors, stages.dt, line, slot_lines
             )
 
         out = list(self.pool.map(run, parts)) if len(parts) > 1 else [run(rows)]
-        self.skipped_groups += sum(o[3] for o in out)
-        self.evaluated += sum(o[4] for o in out)
-        self.spared += sum(o[5] for o in out)
-        value, policy, slow = out[0][:3]
-        for part, (v, p, s, *_) in zip(parts[1:], out[1:], strict=True):
+        self.skipped_groups += sum(o[2] for o in out)
+        self.evaluated += sum(o[3] for o in out)
+        self.spared += sum(o[4] for o in out)
+        value, policy = out[0][:2]
+        for part, (v, p, *_) in zip(parts[1:], out[1:], strict=True):
             slots = np.concatenate([part, part + self.n_ratio])
-            value[slots], policy[slots], slow[part] = v[slots], p[slots], s[part]
-        return value, policy, slow
+            value[slots], policy[slots] = v[slots], p[slots]
+        return value, policy
 
-    def _minimise_rows(self, k: int, x: np.ndarray, rows: np.ndarray, into):
-        """The three passes per previous ratio ``r`` in ``rows`` (the reference path).
-
-        ``into = (value, policy, slow)``: overwrite the flagged nodes of the rows
-        in place; None: a fresh ``(value, policy)`` for every node.
-        """
-        if into is None:
-            value = np.full((self.n_slots, x.size), np.inf)
-            policy = np.full((self.n_slots, x.size), -1, dtype=np.int32)
-        else:
-            value, policy, slow = into
+    def _minimise_rows(self, k: int, x: np.ndarray, rows: np.ndarray):
+        """The three passes per previous ratio ``r`` in ``rows`` (the reference path)."""
+        value = np.full((self.n_slots, x.size), np.inf)
+        policy = np.full((self.n_slots, x.size), -1, dtype=np.int32)
         event, ratio = self.penalty.factors
+        nodes = np.arange(x.size)
         for r, cand_r, slots in self._each_previous(k, rows):
-            nodes = np.arange(x.size) if into is None else np.flatnonzero(slow[r])
-            cost, _ = self.stage_costs(k, cand_r, x[nodes])
+            cost, _ = self.stage_costs(k, cand_r, x)
             best, column = self.penalty.group_minimum(cost, self.stages.control_slot(k, cand_r))
             # the separable pass for the rows of r: ratio factor first, then the event
             # (the association of SeparablePenalty.minimise, so its values are reproduced)

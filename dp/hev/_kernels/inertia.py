@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from hevopt.dp import kernels
+from hevopt.dp.engine._kernels import lines as line_kernels
 from hevopt.dp.hev._kernels.inertia_floor import HULL_HELPERS, lower_hulls, member_floor
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
@@ -37,9 +38,16 @@ from hevopt.model.battery import battery_current_ok_scalar, battery_step_scalar
 from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
 
 _line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
+# interp.boundary_line_1d point by point, compiled after its home module's kernels
+_general_one_slot = getattr(
+    line_kernels._general_one_slot, "py_func", line_kernels._general_one_slot
+)
 
 _REGISTRY = KernelRegistry(
-    globals(), BATTERY_HELPERS + HULL_HELPERS, inline=BATTERY_INLINE + ("member_floor",)
+    globals(),
+    BATTERY_HELPERS + HULL_HELPERS + ("_general_one_slot",),
+    inline=BATTERY_INLINE + ("member_floor",),
+    before=(line_kernels._REGISTRY.compile,),
 )
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
@@ -113,35 +121,6 @@ def _window_floor(minima, base, cells, y_low, y_high):
     low = min(minima[lev, a], minima[lev, b - (1 << lev) + 1])
     if not np.isfinite(low):
         return -np.inf
-    return low - 1e-8 * (abs(low) + 1.0)
-
-
-@_kernel(inline="always")
-def _general_floor(values, base, cells, y, value_low, value_high):
-    """A lower bound of the general (boundary-line) rule's value at a landing ``y``.
-
-    That rule (:func:`hevopt.dp.interp.boundary_line_1d` with the slot's own
-    lines) interpolates, with a weight in ``[0, 1]``, between two of: the nodes
-    of the cell of ``y`` clamped to the slot's lines (within the landing
-    tolerance of ``y``, so at most one cell away) and the slot's two line values
-    (``value_low``, ``value_high``), an infinite partner only counting as
-    ``+inf``; or it is ``+inf``. So its value is at least the least of the nodes
-    ``j - 1 .. j + 2`` around ``y``'s cell ``j`` and the line values, less
-    round-off. ``-inf`` (no bound) where one of them is NaN.
-    """
-    n, origin, inv_step = cells[0], cells[1], cells[2]
-    j = int(np.floor((y - origin) * inv_step))
-    j = min(max(j, 0), n - 2)
-    if np.isnan(value_low) or np.isnan(value_high):
-        return -np.inf
-    low = min(value_low, value_high)
-    for i in range(max(j - 1, 0), min(j + 3, n)):
-        v = values[base + i]
-        if np.isnan(v):
-            return -np.inf
-        low = min(low, v)
-    if not np.isfinite(low):
-        return low
     return low - 1e-8 * (abs(low) + 1.0)
 
 
@@ -228,10 +207,41 @@ def _member_floors(params, x, tables, numbers, line, minima):
     return kappa, offset
 
 
+@_kernel(inline="always")
+def _offer(best, event, candidate):
+    """Replace the incumbents ``best[e]`` of both slots by a candidate that beats them.
+
+    ``candidate = (fuel + landing, ratio factor, engine state, ratio node,
+    control)``; ``best[e] = (total, engine state, fuel + landing + ratio factor,
+    ratio node, fuel + landing, control)``, compared in that lexicographic order:
+    the choice of the group minimum and the separable pass (module docstring),
+    whatever the order of evaluation.
+    """
+    xc, w_ratio, ec_c, ic, c = candidate
+    wc = xc + w_ratio
+    for e in range(2):
+        t = wc + event[e, ec_c]
+        if t != best[e, 0]:
+            better = t < best[e, 0]
+        elif ec_c != best[e, 1]:
+            better = ec_c < best[e, 1]
+        elif wc != best[e, 2]:
+            better = wc < best[e, 2]
+        elif ic != best[e, 3]:
+            better = ic < best[e, 3]
+        elif xc != best[e, 4]:
+            better = xc < best[e, 4]
+        else:
+            better = c < best[e, 5]
+        if better:
+            best[e, 0], best[e, 1], best[e, 2] = t, ec_c, wc
+            best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
+
+
 @_kernel
-def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, line_values):
-    """``value[e * R + r, node]``, ``policy[...]``, ``slow[r, node]``, blocks skipped and
-    candidates evaluated.
+def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slot_lines):
+    """``value[e * R + r, node]``, ``policy[...]``, blocks skipped, candidates evaluated,
+    candidates the member bound skipped and landings the general rule took.
 
     ``tables = (power, fuel, engine, feasible, ratio_index)``: ``(R, C)`` stage
     rows per previous ratio and each control's ratio; ``factors = (ratio, event)``:
@@ -244,11 +254,12 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
     candidates could be chosen. The group's bound is tested first (one test for
     all its blocks), then each block's (tighter: a narrower power range).
 
-    ``line_values = (value_lower, value_upper)`` per slot: a landing the interior
-    rule does not take (next to a line or an infinite node) flags its ``(r,
-    node)`` row for the general rule only if a lower bound of its total
-    (:func:`_general_floor`) does not exceed the row's final incumbent of some
-    slot: otherwise it could neither win nor tie.
+    ``slot_lines = (grid, lower, upper, value_lower, value_upper, last_at_or_below,
+    first_at_or_above)`` per slot: a landing the interior rule does not take (next
+    to a line or an infinite node) takes the slot's general rule
+    (``boundary_line_1d`` compiled: :func:`hevopt.dp.engine._kernels.lines.general_one_slot`),
+    which is also what the bounds cover (a window
+    that meets such a cell gives no bound).
     """
     power, fuel, engine, feasible, ratio_index = tables
     ratio, event = factors
@@ -257,16 +268,19 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
     minima = _range_minima(values)
-    value_lower, value_upper = line_values
-    slow_floor = np.empty(2)
+    grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
+    # the landings of a node the general rule takes, finished together after its groups
+    # (one call per run of one slot; the choice does not depend on the order)
+    general_y = np.empty(n_cand + 2)
+    general_m = np.empty(n_cand + 2, dtype=np.intp)
+    general_out = np.empty(n_cand + 2)
     n_groups = 2 * n_ratio
     n_nodes = x.size
     multi = values.size > n
     cap = dt / (3600.0 * capacity)
     value = np.full((2 * n_ratio, n_nodes), np.inf)
     policy = np.full((2 * n_ratio, n_nodes), -1, dtype=np.int32)
-    slow = np.zeros((n_ratio, n_nodes), dtype=np.bool_)
     best = np.empty((2, 6))
     start = np.zeros(n_groups + 1, dtype=np.intp)
     members = np.empty(n_cand + 2, dtype=np.intp)
@@ -286,6 +300,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
     kappa_of, offset_of = _member_floors(params, x, tables, numbers, line, minima)
     skipped = 0
     spared = 0  # members the per-member bound skipped
+    general = 0  # landings the general rule took
     evaluated = 0
     for rr in range(rows.size):
         r = rows[rr]
@@ -350,7 +365,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
             for e in range(2):
                 best[e, 0] = np.inf
                 best[e, 5] = -1.0
-                slow_floor[e] = np.inf
             # the last node's choice first (a tight incumbent early), from the spare
             # slot at the end of members: block -1 of group -1
             members[n_cand], members[n_cand + 1] = last, last_other
@@ -359,6 +373,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                     c = members[m]
                     m_power[m], m_fuel[m] = power[r, c], fuel[r, c]
                     m_slot[m, 0], m_slot[m, 1] = engine[r, c], ratio_index[c]
+            n_general = 0
             for g in range(-1, n_groups):
                 kappa, offset = np.nan, 0.0
                 if g < 0:
@@ -432,54 +447,54 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, lin
                             y, base_c, values, n, origin, inv_step, first_in, last_in
                         )
                         if not interior:
-                            q = ec_c * n_ratio + ic
-                            land = _general_floor(
-                                values, base_c, cells, y, value_lower[q], value_upper[q]
-                            )
-                            wc = (m_fuel[m] + land) + ratio[r, ic]
-                            for e in range(2):
-                                slow_floor[e] = min(slow_floor[e], wc + event[e, ec_c])
+                            general_y[n_general], general_m[n_general] = y, m
+                            n_general += 1
                             continue
-                        xc = m_fuel[m] + land
-                        wc = xc + ratio[r, ic]
-                        for e in range(2):
-                            t = wc + event[e, ec_c]
-                            # the choice of the group minimum and the separable pass
-                            # (module docstring), whatever the order of evaluation
-                            if t != best[e, 0]:
-                                better = t < best[e, 0]
-                            elif ec_c != best[e, 1]:
-                                better = ec_c < best[e, 1]
-                            elif wc != best[e, 2]:
-                                better = wc < best[e, 2]
-                            elif ic != best[e, 3]:
-                                better = ic < best[e, 3]
-                            elif xc != best[e, 4]:
-                                better = xc < best[e, 4]
-                            else:
-                                better = c < best[e, 5]
-                            if better:
-                                best[e, 0], best[e, 1], best[e, 2] = t, ec_c, wc
-                                best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
+                        _offer(best, event, (m_fuel[m] + land, ratio[r, ic], ec_c, ic, c))
+            general += n_general
+            a = 0
+            while a < n_general:
+                q = m_slot[general_m[a], 0] * n_ratio + m_slot[general_m[a], 1]
+                b = a + 1
+                while b < n_general and (
+                    m_slot[general_m[b], 0] * n_ratio + m_slot[general_m[b], 1] == q
+                ):
+                    b += 1
+                rule = (
+                    origin, inv_step, slot_lower[q], slot_upper[q],
+                    value_lower[q], value_upper[q], tol, below[q], above[q],
+                )  # fmt: skip
+                base_q = q * n if multi else 0
+                row_q = values[base_q : base_q + n]
+                _general_one_slot(general_y[a:b], row_q, grid, rule, general_out[a:b])
+                for i in range(a, b):
+                    land = general_out[i]
+                    if land == np.inf:
+                        continue  # infeasible: +inf, never chosen
+                    m = general_m[i]
+                    key = (m_fuel[m] + land, ratio[r, m_slot[m, 1]], m_slot[m, 0], m_slot[m, 1])
+                    _offer(best, event, (*key, members[m]))
+                a = b
             last = last_other = -1
             for e in range(2):
-                # an infinite floor: those landings are infeasible (+inf either way)
-                if slow_floor[e] < np.inf and not slow_floor[e] > best[e, 0]:
-                    slow[r, node] = True
                 if best[e, 5] >= 0:
                     value[e * n_ratio + r, node] = best[e, 0]
                     policy[e * n_ratio + r, node] = int(best[e, 5])
             if best[0, 5] >= 0 and best[1, 5] >= 0:
                 last, last_other = int(best[0, 5]), int(best[1, 5])
-    return value, policy, slow, skipped, evaluated, spared
+    return value, policy, skipped, evaluated, spared, general
 
 
-def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, line_values):
-    """Compiled :func:`_previous_ratio_minimum`: ``(value, policy, slow, skipped, evaluated)``.
+def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines):
+    """Compiled :func:`_previous_ratio_minimum`: ``(value, policy, counts...)``.
+
+    The counts: blocks skipped, landings evaluated, controls the member bound
+    skipped, landings the general rule took.
 
     ``tables = (power_W, fuel_g, engine_on, feasible)`` of shape ``(R, C)``,
     ``factors = (event, ratio)``, ``line`` the next map's ``kernel_arguments()``
-    and ``line_values`` its ``(value_lower, value_upper)`` per slot.
+    and ``slot_lines`` its ``(grid, lower, upper, value_lower, value_upper)`` per
+    slot (lines NaN for an empty slot).
     """
     _compiled()
     power, fuel, engine, feasible, ratio_index = tables
@@ -501,5 +516,27 @@ def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, line_v
         (np.ascontiguousarray(ratio, dtype=float), np.ascontiguousarray(event, dtype=float)),
         numbers,
         line,
-        tuple(np.ascontiguousarray(v, dtype=float) for v in line_values),
+        _slot_rules(*slot_lines),
+    )
+
+
+def _slot_rules(grid, lower, upper, value_lower, value_upper):
+    """The per-slot lines of the general rule (as ``boundary_line_1d`` forms them)."""
+    grid = np.ascontiguousarray(grid, dtype=float)
+    lower, upper, value_lower, value_upper = (
+        np.ascontiguousarray(a, dtype=float) for a in (lower, upper, value_lower, value_upper)
+    )
+    with np.errstate(invalid="ignore"):
+        below = np.where(np.isfinite(lower), lower, -np.inf)
+        above = np.where(np.isfinite(upper), upper, np.inf)
+    last_at_or_below = np.searchsorted(grid, below, side="right") - 1
+    first_at_or_above = np.searchsorted(grid, above, side="left")
+    return (
+        grid,
+        lower,
+        upper,
+        value_lower,
+        value_upper,
+        last_at_or_below.astype(np.intp),
+        first_at_or_above.astype(np.intp),
     )
