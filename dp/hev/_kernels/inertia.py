@@ -15,14 +15,21 @@ three passes (ties included), because adding a constant is monotone in floating
 point; so the order in which candidates are evaluated does not change the
 choice, and a candidate may be skipped wherever a lower bound of its total
 exceeds both incumbents (strictly: a tie must be evaluated). Two bounds do
-that: :func:`_block_floor` for a group of candidates (one next slot) or a block
-of it, by ascending battery power, before any is evaluated; and
-:func:`_general_floor` for a landing next to a line or an infinite node (the
-interior rule does not take it): its ``(r, node)`` row is flagged for the
-caller's general rule only if that bound can reach the row's final incumbent.
-``tests/test_dp_inertia.py`` checks each bound against the rule it bounds at
-landings chosen to break it, and the solves against the three passes bit for
-bit.
+that, both only where every landing they cover is one the interior rule takes:
+:func:`_block_floor` (a block's least fuel plus the least node its landings can
+meet) for a group of candidates (one next slot) or a block of it, by ascending
+battery power; and the member bound ``fuel + kappa P + offset`` of
+:mod:`hevopt.dp.hev._kernels.inertia_floor` (tangents of the next map's lower
+hull and of the convex current, one per next row and node, shared by every
+previous ratio), for a block (its least fuel and least power) and for each
+control, two operations each. A landing next to a line or an infinite node
+takes the slot's general rule inside the pass
+(:func:`hevopt.dp.engine._kernels.lines.general_one_slot`, ``boundary_line_1d``
+compiled), after the node's other candidates. ``tests/test_dp_inertia.py`` and
+``tests/test_inertia_member_floor.py`` check each bound against the rule it
+bounds at landings chosen to break it, the general rule against
+``boundary_line_1d`` bit for bit, and the solves against the three passes bit
+for bit.
 """
 
 from __future__ import annotations
@@ -52,7 +59,7 @@ _REGISTRY = KernelRegistry(
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
 
-BLOCK = 4  # members of a group bounded together (a tighter bound against fewer checks)
+BLOCK = 6  # members of a group bounded together (a tighter bound against fewer checks)
 
 __all__ = [
     "battery_current_ok_scalar",
