@@ -30,19 +30,21 @@ The cost is ``R`` times the landings of the exact DP without the inertia
 (:func:`inertia_cost`, in the solution's ``settings["inertia"]``). The Bellman
 minimum of all previous ratios runs in one compiled pass
 (:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`: no
-``nodes x controls`` block, groups and blocks of controls skipped where a
+``nodes x controls`` block, groups, blocks and single controls skipped where a
 cost-to-go bound shows they cannot win, repeated controls of a standstill
-dropped, rows handed to the general rule only where a landing next to a line
-could win) and the lines of all previous ratios in one array pass
+dropped, the landings next to a line by the slots' general rule inside the
+pass) and the lines of all previous ratios in one array pass
 (:meth:`InertiaRecursion._slot_lines_all`); both reproduce the three passes and
 the line loop per previous ratio (``InertiaRecursion.fast = False``, the
 reference) bit for bit. Measured on UDDS at the reference grid (41 ratios;
-shared 2-core machine at load 7-14, ``benchmarks/bench_inertia.py``): 198 to
-231 s CPU (1000 to 1200 s wall at that load; the previous compiled pass, run
-alongside, 220 s CPU), the reference path 384 s CPU, the
-same J. What keeps it from seconds: the bounds leave about 240 of the 1763
-controls per (previous ratio, node) to evaluate (476 M landings on UDDS[:120]).
-At the coarse grid of ``hevopt compare``: 21 s CPU (the reference path 28 s).
+shared 2-core machine at load 4-9, ``benchmarks/bench_inertia.py
+--fast-only``, run alongside the previous compiled pass): 87 s CPU against its
+197 s, the same J to the last digit. What keeps it from seconds: about 130 of
+the 1763 controls per (previous ratio, node) are still evaluated (253 M
+landings on UDDS[:120]), and the group and block tests before them cost about
+as much; the pass still works one previous ratio at a time. UDDS[:400]: 21 s
+CPU (the previous pass 38 s); the coarse grid of ``hevopt compare``: 10 s CPU
+(18 s).
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
