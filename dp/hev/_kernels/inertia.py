@@ -38,7 +38,13 @@ import numpy as np
 
 from hevopt.dp import kernels
 from hevopt.dp.engine._kernels import lines as line_kernels
-from hevopt.dp.hev._kernels.inertia_floor import HULL_HELPERS, lower_hulls, member_floor
+from hevopt.dp.hev._kernels.inertia_floor import (
+    FLOOR_HELPERS,
+    _offer,
+    _range_minima,
+    lower_hulls,
+    member_floor,
+)
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
 from hevopt.model.battery import battery_current_ok_scalar, battery_step_scalar
@@ -52,8 +58,8 @@ _general_one_slot = getattr(
 
 _REGISTRY = KernelRegistry(
     globals(),
-    BATTERY_HELPERS + HULL_HELPERS + ("_general_one_slot",),
-    inline=BATTERY_INLINE + ("member_floor",),
+    BATTERY_HELPERS + FLOOR_HELPERS + ("_general_one_slot",),
+    inline=BATTERY_INLINE + ("member_floor", "_offer"),
     before=(line_kernels._REGISTRY.compile,),
 )
 _kernel = _REGISTRY.kernel
@@ -70,32 +76,6 @@ __all__ = [
     "member_floor",
     "previous_ratio_minimum",
 ]
-
-
-@_kernel
-def _range_minima(values):
-    """``table[l, i] = min(values[i : i + 2**l])`` (a sparse table), non-finite values as ``-inf``.
-
-    The window bound reads the least node of a run of cells in two look-ups
-    instead of a loop over them; a non-finite node anywhere in the run makes
-    the minimum ``-inf`` (the bound gives up there, as the interior rule does).
-    """
-    size = values.size
-    levels = 1
-    while (1 << levels) <= size:
-        levels += 1
-    table = np.empty((levels, size))
-    for i in range(size):
-        v = values[i]
-        table[0, i] = v if np.isfinite(v) else -np.inf
-    for lev in range(1, levels):
-        half = 1 << (lev - 1)
-        for i in range(size):
-            a = table[lev - 1, i]
-            if i + half < size:
-                a = min(a, table[lev - 1, i + half])
-            table[lev, i] = a
-    return table
 
 
 @_kernel(inline="always")
@@ -212,37 +192,6 @@ def _member_floors(params, x, tables, numbers, line, minima):
                 hull, row, at[row], (s - origin) * inv_step, (v, res, cap * inv_step), reference
             )
     return kappa, offset
-
-
-@_kernel(inline="always")
-def _offer(best, event, candidate):
-    """Replace the incumbents ``best[e]`` of both slots by a candidate that beats them.
-
-    ``candidate = (fuel + landing, ratio factor, engine state, ratio node,
-    control)``; ``best[e] = (total, engine state, fuel + landing + ratio factor,
-    ratio node, fuel + landing, control)``, compared in that lexicographic order:
-    the choice of the group minimum and the separable pass (module docstring),
-    whatever the order of evaluation.
-    """
-    xc, w_ratio, ec_c, ic, c = candidate
-    wc = xc + w_ratio
-    for e in range(2):
-        t = wc + event[e, ec_c]
-        if t != best[e, 0]:
-            better = t < best[e, 0]
-        elif ec_c != best[e, 1]:
-            better = ec_c < best[e, 1]
-        elif wc != best[e, 2]:
-            better = wc < best[e, 2]
-        elif ic != best[e, 3]:
-            better = ic < best[e, 3]
-        elif xc != best[e, 4]:
-            better = xc < best[e, 4]
-        else:
-            better = c < best[e, 5]
-        if better:
-            best[e, 0], best[e, 1], best[e, 2] = t, ec_c, wc
-            best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
 
 
 @_kernel

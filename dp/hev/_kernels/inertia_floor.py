@@ -21,8 +21,9 @@ least fuel with its least power, which belong to different members):
 
 The bound holds only for landings the interior rule takes; the caller applies
 it where every landing the controls' currents allow lies in interior cells
-within the grid. These are plain functions the kernel module compiles with its
-own (:mod:`hevopt.dp.hev._kernels.inertia` registers them): they call no other
+within the grid. These, the window bound's range minima and the incumbents'
+rule of choice are plain functions the kernel module compiles with its own
+(:mod:`hevopt.dp.hev._kernels.inertia` registers them): they call no other
 kernel.
 """
 
@@ -30,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-HULL_HELPERS = ("lower_hulls", "member_floor")
+FLOOR_HELPERS = ("_range_minima", "lower_hulls", "member_floor", "_offer")
 
 
 def lower_hulls(values, n, first_in, last_in):
@@ -118,3 +119,58 @@ def member_floor(hull, row, at, position, battery, reference_W):
     offset = anchor_v + slope * base
     margin = 1e-8 * (abs(anchor_v) + abs(slope) * (abs(base) + abs(cap_nodes) + 1.0) + 1.0)
     return kappa, offset - margin, i
+
+
+def _range_minima(values):
+    """``table[l, i] = min(values[i : i + 2**l])`` (a sparse table), non-finite values as ``-inf``.
+
+    The window bound reads the least node of a run of cells in two look-ups
+    instead of a loop over them; a non-finite node anywhere in the run makes
+    the minimum ``-inf`` (the bound gives up there, as the interior rule does).
+    """
+    size = values.size
+    levels = 1
+    while (1 << levels) <= size:
+        levels += 1
+    table = np.empty((levels, size))
+    for i in range(size):
+        v = values[i]
+        table[0, i] = v if np.isfinite(v) else -np.inf
+    for lev in range(1, levels):
+        half = 1 << (lev - 1)
+        for i in range(size):
+            a = table[lev - 1, i]
+            if i + half < size:
+                a = min(a, table[lev - 1, i + half])
+            table[lev, i] = a
+    return table
+
+
+def _offer(best, event, candidate):
+    """Replace the incumbents ``best[e]`` of both slots by a candidate that beats them.
+
+    ``candidate = (fuel + landing, ratio factor, engine state, ratio node,
+    control)``; ``best[e] = (total, engine state, fuel + landing + ratio factor,
+    ratio node, fuel + landing, control)``, compared in that lexicographic order:
+    the choice of the group minimum and the separable pass (module docstring),
+    whatever the order of evaluation.
+    """
+    xc, w_ratio, ec_c, ic, c = candidate
+    wc = xc + w_ratio
+    for e in range(2):
+        t = wc + event[e, ec_c]
+        if t != best[e, 0]:
+            better = t < best[e, 0]
+        elif ec_c != best[e, 1]:
+            better = ec_c < best[e, 1]
+        elif wc != best[e, 2]:
+            better = wc < best[e, 2]
+        elif ic != best[e, 3]:
+            better = ic < best[e, 3]
+        elif xc != best[e, 4]:
+            better = xc < best[e, 4]
+        else:
+            better = c < best[e, 5]
+        if better:
+            best[e, 0], best[e, 1], best[e, 2] = t, ec_c, wc
+            best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
