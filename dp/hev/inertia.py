@@ -30,19 +30,21 @@ The cost is ``R`` times the landings of the exact DP without the inertia
 (:func:`inertia_cost`, in the solution's ``settings["inertia"]``). The Bellman
 minimum of all previous ratios runs in one compiled pass
 (:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`: no
-``nodes x controls`` block, groups and blocks of controls skipped where a
+``nodes x controls`` block, groups, blocks and single controls skipped where a
 cost-to-go bound shows they cannot win, repeated controls of a standstill
-dropped, rows handed to the general rule only where a landing next to a line
-could win) and the lines of all previous ratios in one array pass
+dropped, the landings next to a line by the slots' general rule inside the
+pass) and the lines of all previous ratios in one array pass
 (:meth:`InertiaRecursion._slot_lines_all`); both reproduce the three passes and
 the line loop per previous ratio (``InertiaRecursion.fast = False``, the
 reference) bit for bit. Measured on UDDS at the reference grid (41 ratios;
-shared 2-core machine at load 7-14, ``benchmarks/bench_inertia.py``): 198 to
-231 s CPU (1000 to 1200 s wall at that load; the previous compiled pass, run
-alongside, 220 s CPU), the reference path 384 s CPU, the
-same J. What keeps it from seconds: the bounds leave about 240 of the 1763
-controls per (previous ratio, node) to evaluate (476 M landings on UDDS[:120]).
-At the coarse grid of ``hevopt compare``: 21 s CPU (the reference path 28 s).
+shared 2-core machine at load 4-9, ``benchmarks/bench_inertia.py
+--fast-only``, run alongside the previous compiled pass): 87 s CPU against its
+197 s, the same J to the last digit. What keeps it from seconds: about 130 of
+the 1763 controls per (previous ratio, node) are still evaluated (253 M
+landings on UDDS[:120]), and the group and block tests before them cost about
+as much; the pass still works one previous ratio at a time. UDDS[:400]: 21 s
+CPU (the previous pass 38 s); the coarse grid of ``hevopt compare``: 10 s CPU
+(18 s).
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
@@ -302,6 +304,7 @@ class InertiaRecursion(LimitedRecursion):
         self.n_ratio = stages.n_ratio
         self.skipped_groups = 0  # (previous ratio, node) blocks of controls the bound skipped
         self.evaluated = 0  # (previous ratio, node, control) landings the compiled pass evaluated
+        self.spared = 0  # (previous ratio, node, control) landings the per-member bound skipped
 
     def _line_ctg(self, values, lower, upper, value_lower, value_upper, policy=None):
         lines = np.full(self.n_slots, lower), np.full(self.n_slots, upper)
@@ -400,18 +403,14 @@ class InertiaRecursion(LimitedRecursion):
 
         One compiled pass over every previous ratio where it applies
         (:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`, the same
-        numbers as the three passes of :meth:`_minimise_rows`); the ``(r, node)``
-        rows it flags (a landing next to a line or an infinite node) and every
-        row without numba or with battery tables take :meth:`_minimise_rows`.
+        numbers as the three passes of :meth:`_minimise_rows`, the landings next to a
+        line or an infinite node by the slots' general rule inside it); without
+        numba or with battery tables, :meth:`_minimise_rows`.
         """
         fast = self._compiled_minimum(k, x) if self.fast else None
         if fast is None:
-            return self._minimise_rows(k, x, np.arange(self.n_ratio), None)
-        value, policy, slow = fast
-        redo = np.flatnonzero(slow.any(axis=1))
-        if redo.size:
-            self._minimise_rows(k, x, redo, (value, policy, slow))
-        return value, policy
+            return self._minimise_rows(k, x, np.arange(self.n_ratio))
+        return fast
 
     def _compiled_minimum(self, k: int, x: np.ndarray):
         stages = self.stages
@@ -421,7 +420,14 @@ class InertiaRecursion(LimitedRecursion):
         line = nxt.kernel_arguments()
         if line is None:
             return None
-        line_values = nxt.value_lower, nxt.value_upper
+        n_slots = self.n_slots
+        slot_lines = (
+            nxt.grids[0],
+            np.broadcast_to(nxt.lower, n_slots),
+            np.broadcast_to(nxt.upper, n_slots),
+            np.broadcast_to(nxt.value_lower, n_slots),
+            np.broadcast_to(nxt.value_upper, n_slots),
+        )
         fuel, power, engine, feasible = stages.arrays
         tables = power, fuel, engine, feasible, stages.ratio_index
         rows = np.arange(self.n_ratio)
@@ -432,33 +438,27 @@ class InertiaRecursion(LimitedRecursion):
 
         def run(part):
             return previous_ratio_minimum(
-                stages.battery, x, part, tables, factors, stages.dt, line, line_values
+                stages.battery, x, part, tables, factors, stages.dt, line, slot_lines
             )
 
         out = list(self.pool.map(run, parts)) if len(parts) > 1 else [run(rows)]
-        self.skipped_groups += sum(o[3] for o in out)
-        self.evaluated += sum(o[4] for o in out)
-        value, policy, slow = out[0][:3]
-        for part, (v, p, s, *_) in zip(parts[1:], out[1:], strict=True):
+        self.skipped_groups += sum(o[2] for o in out)
+        self.evaluated += sum(o[3] for o in out)
+        self.spared += sum(o[4] for o in out)
+        value, policy = out[0][:2]
+        for part, (v, p, *_) in zip(parts[1:], out[1:], strict=True):
             slots = np.concatenate([part, part + self.n_ratio])
-            value[slots], policy[slots], slow[part] = v[slots], p[slots], s[part]
-        return value, policy, slow
+            value[slots], policy[slots] = v[slots], p[slots]
+        return value, policy
 
-    def _minimise_rows(self, k: int, x: np.ndarray, rows: np.ndarray, into):
-        """The three passes per previous ratio ``r`` in ``rows`` (the reference path).
-
-        ``into = (value, policy, slow)``: overwrite the flagged nodes of the rows
-        in place; None: a fresh ``(value, policy)`` for every node.
-        """
-        if into is None:
-            value = np.full((self.n_slots, x.size), np.inf)
-            policy = np.full((self.n_slots, x.size), -1, dtype=np.int32)
-        else:
-            value, policy, slow = into
+    def _minimise_rows(self, k: int, x: np.ndarray, rows: np.ndarray):
+        """The three passes per previous ratio ``r`` in ``rows`` (the reference path)."""
+        value = np.full((self.n_slots, x.size), np.inf)
+        policy = np.full((self.n_slots, x.size), -1, dtype=np.int32)
         event, ratio = self.penalty.factors
+        nodes = np.arange(x.size)
         for r, cand_r, slots in self._each_previous(k, rows):
-            nodes = np.arange(x.size) if into is None else np.flatnonzero(slow[r])
-            cost, _ = self.stage_costs(k, cand_r, x[nodes])
+            cost, _ = self.stage_costs(k, cand_r, x)
             best, column = self.penalty.group_minimum(cost, self.stages.control_slot(k, cand_r))
             # the separable pass for the rows of r: ratio factor first, then the event
             # (the association of SeparablePenalty.minimise, so its values are reproduced)
