@@ -54,8 +54,8 @@ _extreme_point = getattr(line_kernels._extreme_point, "py_func", line_kernels._e
 _cell_target = getattr(line_kernels._cell_target, "py_func", line_kernels._cell_target)
 _start_slot = getattr(line_kernels._start_slot, "py_func", line_kernels._start_slot)
 # and the general landing rule of one slot (the landings next to a line)
-_general_one_slot = getattr(
-    line_kernels._general_one_slot, "py_func", line_kernels._general_one_slot
+general_one_slot_into = getattr(
+    line_kernels.general_one_slot_into, "py_func", line_kernels.general_one_slot_into
 )
 _REGISTRY = KernelRegistry(
     globals(),
@@ -66,7 +66,7 @@ _REGISTRY = KernelRegistry(
         "_catmull_rom_sum",
         "_line_interior",
         *line_kernels.CROSSING_RULES,
-        "_general_one_slot",
+        "general_one_slot_into",
     ],
     inline={"_locate", "_line_interior", "_catmull_rom_sum", *line_kernels.CROSSING_RULES},
     # the crossing rules call each other by their names in line_kernels' namespace:
@@ -292,7 +292,7 @@ def line_rows(landing, table, rule, first, last, out, threads: int = 1, lines=No
 @_REGISTRY.kernel
 def _general_fix(fix, landing, general, out, lines):
     # line_reuse._general_rows for one slot with the linear rule: the flagged landings by
-    # the general rule (general_one_slot, point by point), their full costs, np.argmin of
+    # the general rule (general_one_slot_into, point by point), their full costs, np.argmin of
     # each flagged row again and, with lines[0], the codes of those landings
     y, cost, slow = landing
     row, grid, rule = general
@@ -307,7 +307,7 @@ def _general_fix(fix, landing, general, out, lines):
             if slow[r, c]:
                 count += 1
                 point[0] = y[r, c]
-                _general_one_slot(point, row, grid, rule, value)
+                general_one_slot_into(point, row, grid, rule, value)
                 v = value[0]
                 q[r, c] = cost[r, c] + v if np.isfinite(v) else np.inf
                 if with_status:

@@ -256,7 +256,7 @@ def slot_line_candidates(grid, y, q, feasible, slot, lower, upper, tol) -> dict[
 
 
 @_REGISTRY.kernel
-def _general_one_slot(y, row, grid, rule, out):
+def general_one_slot_into(y, row, grid, rule, out):
     # interp.boundary_line_1d's one-slot path point by point (its locate is kernels._locate)
     origin, inv_step, lo, hi, vlo, vhi, tol, last_at_or_below, first_at_or_above = rule
     n = grid.size
@@ -314,7 +314,7 @@ def general_one_slot(y, row, grid, rule) -> np.ndarray:
     _REGISTRY.compile()
     CALLS["general_one_slot"] += 1
     out = np.empty(y.shape)
-    _general_one_slot(y, row, grid, rule, out)
+    general_one_slot_into(y, row, grid, rule, out)
     return out
 
 

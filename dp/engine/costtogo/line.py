@@ -23,6 +23,12 @@ from hevopt.dp.engine.grids import grid_steps
 # policy step on DPM's fishery, on a loaded machine)
 KERNEL_MIN_LANDINGS = 1
 
+#: The one-slot general rule of a boundary-line landing, compiled (numba) where
+#: available, and the compile of its registry: for the compiled passes of other
+#: packages that take the same rule (the HEV's inertia pass) instead of a copy.
+general_one_slot_rule = line_kernels.general_one_slot_into
+compile_line_rules = line_kernels.compile_kernels
+
 
 class LineCostToGo(CostToGo):
     """Cost-to-go between DPM's boundary lines (``boundary="line"``, one continuous state).

@@ -24,7 +24,7 @@ hull and of the convex current, one per next row and node, shared by every
 previous ratio), for a block (its least fuel and least power) and for each
 control, two operations each. A landing next to a line or an infinite node
 takes the slot's general rule inside the pass
-(:func:`hevopt.dp.engine._kernels.lines.general_one_slot`, ``boundary_line_1d``
+(:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`, ``boundary_line_1d``
 compiled), after the node's other candidates. ``tests/test_dp_inertia.py`` and
 ``tests/test_inertia_member_floor.py`` check each bound against the rule it
 bounds at landings chosen to break it, the general rule against
@@ -37,13 +37,13 @@ from __future__ import annotations
 import numpy as np
 
 from hevopt.dp import kernels
-from hevopt.dp.engine._kernels import lines as line_kernels
+from hevopt.dp.engine.costtogo import line as line_cost_to_go
 from hevopt.dp.hev._kernels.inertia_floor import (
     FLOOR_HELPERS,
-    _offer,
-    _range_minima,
     lower_hulls,
     member_floor,
+    offer,
+    range_minima,
 )
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
@@ -52,15 +52,15 @@ from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_sca
 
 _line_interior = getattr(kernels._line_interior, "py_func", kernels._line_interior)
 # interp.boundary_line_1d point by point, compiled after its home module's kernels
-_general_one_slot = getattr(
-    line_kernels._general_one_slot, "py_func", line_kernels._general_one_slot
+general_one_slot_into = getattr(
+    line_cost_to_go.general_one_slot_rule, "py_func", line_cost_to_go.general_one_slot_rule
 )
 
 _REGISTRY = KernelRegistry(
     globals(),
-    BATTERY_HELPERS + FLOOR_HELPERS + ("_general_one_slot",),
-    inline=BATTERY_INLINE + ("member_floor", "_offer"),
-    before=(line_kernels._REGISTRY.compile,),
+    BATTERY_HELPERS + FLOOR_HELPERS + ("general_one_slot_into",),
+    inline=BATTERY_INLINE + ("member_floor", "offer"),
+    before=(line_cost_to_go.compile_line_rules,),
 )
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
@@ -82,7 +82,7 @@ __all__ = [
 def _window_floor(minima, base, cells, y_low, y_high):
     """A lower bound of every interior landing in ``[y_low, y_high]``, or ``-inf``.
 
-    ``minima`` the next map's :func:`_range_minima`; ``cells = (n, origin,
+    ``minima`` the next map's :func:`range_minima`; ``cells = (n, origin,
     inv_step, first_in, last_in)``: its grid and the range of cells its interior
     rule takes.
 
@@ -213,7 +213,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
     ``slot_lines = (grid, lower, upper, value_lower, value_upper, last_at_or_below,
     first_at_or_above)`` per slot: a landing the interior rule does not take (next
     to a line or an infinite node) takes the slot's general rule
-    (``boundary_line_1d`` compiled: :func:`hevopt.dp.engine._kernels.lines.general_one_slot`),
+    (``boundary_line_1d`` compiled: :func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`),
     which is also what the bounds cover (a window
     that meets such a cell gives no bound).
     """
@@ -223,7 +223,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
     dt = numbers[0]
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
-    minima = _range_minima(values)
+    minima = range_minima(values)
     grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
     # the landings of a node the general rule takes, finished together after its groups
@@ -406,7 +406,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
                             general_y[n_general], general_m[n_general] = y, m
                             n_general += 1
                             continue
-                        _offer(best, event, (m_fuel[m] + land, ratio[r, ic], ec_c, ic, c))
+                        offer(best, event, (m_fuel[m] + land, ratio[r, ic], ec_c, ic, c))
             general += n_general
             a = 0
             while a < n_general:
@@ -422,14 +422,14 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
                 )  # fmt: skip
                 base_q = q * n if multi else 0
                 row_q = values[base_q : base_q + n]
-                _general_one_slot(general_y[a:b], row_q, grid, rule, general_out[a:b])
+                general_one_slot_into(general_y[a:b], row_q, grid, rule, general_out[a:b])
                 for i in range(a, b):
                     land = general_out[i]
                     if land == np.inf:
                         continue  # infeasible: +inf, never chosen
                     m = general_m[i]
                     key = (m_fuel[m] + land, ratio[r, m_slot[m, 1]], m_slot[m, 0], m_slot[m, 1])
-                    _offer(best, event, (*key, members[m]))
+                    offer(best, event, (*key, members[m]))
                 a = b
             last = last_other = -1
             for e in range(2):

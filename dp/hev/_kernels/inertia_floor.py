@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-FLOOR_HELPERS = ("_range_minima", "lower_hulls", "member_floor", "_offer")
+FLOOR_HELPERS = ("range_minima", "lower_hulls", "member_floor", "offer")
 
 
 def lower_hulls(values, n, first_in, last_in):
@@ -121,7 +121,7 @@ def member_floor(hull, row, at, position, battery, reference_W):
     return kappa, offset - margin, i
 
 
-def _range_minima(values):
+def range_minima(values):
     """``table[l, i] = min(values[i : i + 2**l])`` (a sparse table), non-finite values as ``-inf``.
 
     The window bound reads the least node of a run of cells in two look-ups
@@ -146,7 +146,7 @@ def _range_minima(values):
     return table
 
 
-def _offer(best, event, candidate):
+def offer(best, event, candidate):
     """Replace the incumbents ``best[e]`` of both slots by a candidate that beats them.
 
     ``candidate = (fuel + landing, ratio factor, engine state, ratio node,
