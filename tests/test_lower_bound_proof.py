@@ -335,13 +335,19 @@ def test_compare_prints_why_there_is_no_bound():
     assert "bracket: no certified lower bound: vehicle inertia = 'on' is not supported" in table
 
 
-def test_nodes_are_the_full_grid_model_values_where_the_bound_reads_them():
+@pytest.mark.parametrize("chunk", [None, 97])
+def test_nodes_are_the_full_grid_model_values_where_the_bound_reads_them(chunk, monkeypatch):
     """The gathered node evaluation gives, bit for bit, the model's numbers on the full
     grid at every node of a kept cell, including the rows whose torque interval is one
     point (evaluated once there): both modes, traction and braking stages, a random
-    half of the cells kept."""
+    half of the cells kept; in the default chunks and in chunks of 97 nodes, whose
+    ends fall inside stages and ratio rows."""
+    from hevopt.comparisons.lower_bound import nodes
     from hevopt.comparisons.lower_bound.controls import mode_ratio_range, stage_traction
     from hevopt.comparisons.lower_bound.nodes import node_costs, stage_costs
+
+    if chunk is not None:
+        monkeypatch.setattr(nodes, "NODE_CHUNK", chunk)
 
     problem = EMSProblem(cycles.load("udds").head(120), alpha_g=0.5, beta_g_s2=0.2)
     window = battery_window(problem.vehicle.battery)
