@@ -34,7 +34,7 @@ replay, which always passes the true previous ratio. With ``"off"`` (default)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -296,20 +296,15 @@ def powertrain_stage(
         when ``demand`` carries the CVT ratio, ``ratio_min``/``ratio_max``.
         :meth:`StageResult.margin_set` describes each one.
     """
-    engine, em, battery = vehicle.engine, vehicle.em, vehicle.battery
-    omega = demand.input_speed_radps
+    engine, battery = vehicle.engine, vehicle.battery
     if engine_on is None:
         if bk.is_symbolic(engine_torque_Nm):
             raise ValueError("powertrain_stage: pass engine_on explicitly for CasADi symbols")
         engine_on = rules.engine_on(engine_torque_Nm)
 
-    fuel_rate = engine_on * engine.fuel_rate_gps(omega, engine_torque_Nm)
-    em_loss = em.loss_W(omega, em_torque_Nm)
-    em_power = em_torque_Nm * omega + em_loss
-    eop_power = vehicle.cvt.oil_pump_power_W * demand.moving
-    aux_power = vehicle.aux_power_W + 0.0 * demand.moving
-    battery_power = em_power + eop_power + aux_power
-
+    fuel_rate, em_loss, em_power, eop_power, aux_power, battery_power = power_flows(
+        vehicle, demand, engine_torque_Nm, em_torque_Nm, engine_on
+    )
     cell = battery_step(battery, soc, battery_power, dt_s)
     # T_e + T_m - T_in, written so that split_torques' traction balance gives exactly 0
     friction_brake = engine_torque_Nm - (demand.input_torque_Nm - em_torque_Nm)
@@ -335,6 +330,34 @@ def powertrain_stage(
         margins=margins,
         margin_kinds=margin_kinds(vehicle, margins),
     )
+
+
+class PowerFlows(NamedTuple):
+    """The fuel rate and the electric power flows of a stage (:func:`power_flows`)."""
+
+    fuel_rate_gps: Any
+    em_loss_W: Any
+    em_power_W: Any
+    eop_power_W: Any
+    aux_power_W: Any
+    battery_power_W: Any
+
+
+def power_flows(vehicle: Vehicle, demand: ShaftDemand, engine_torque_Nm, em_torque_Nm, engine_on):
+    """Fuel rate and battery terminal power of a stage, without its battery step and margins.
+
+    The part of :func:`powertrain_stage` that does not depend on the SOC, for a
+    caller that needs only these numbers (the certified lower bound's enclosures);
+    ``engine_on`` multiplies the fuel rate (as in :func:`powertrain_stage`).
+    """
+    omega = demand.input_speed_radps
+    fuel_rate = engine_on * vehicle.engine.fuel_rate_gps(omega, engine_torque_Nm)
+    em_loss = vehicle.em.loss_W(omega, em_torque_Nm)
+    em_power = em_torque_Nm * omega + em_loss
+    eop_power = vehicle.cvt.oil_pump_power_W * demand.moving
+    aux_power = vehicle.aux_power_W + 0.0 * demand.moving
+    battery_power = em_power + eop_power + aux_power
+    return PowerFlows(fuel_rate, em_loss, em_power, eop_power, aux_power, battery_power)
 
 
 def _stage_margins(vehicle: Vehicle, demand, engine_torque_Nm, em_torque_Nm, cell, friction_brake):

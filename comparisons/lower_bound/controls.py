@@ -224,7 +224,8 @@ def kinks(vehicle, v, a, ends, engine_on: bool, traction, iterations: int = 31):
     hi = np.broadcast_to(right, f_left.shape).copy()
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        own = np.stack([functions(mid[j])[j] for j in range(len(mid))])
+        # every function at every function's midpoints in one evaluation, each one's own kept
+        own = np.stack([f[j] for j, f in enumerate(functions(mid))])
         same = np.sign(own) == np.sign(f_left)
         lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
     roots = np.where(change, 0.5 * (lo + hi), np.nan)

@@ -29,7 +29,7 @@ from hevopt.comparisons.lower_bound.controls import torque_interval
 from hevopt.comparisons.lower_bound.interval import Taylor
 from hevopt.model import admissible
 from hevopt.model.admissible import engine_may_run
-from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
+from hevopt.model.powertrain import input_shaft_demand, power_flows, powertrain_stage
 from hevopt.model.rules import is_traction
 
 MARGIN_CHECK_TOL = 1e-6
@@ -47,8 +47,15 @@ def between(x, a, b):
     return x.within(np.minimum(a.lo, b.lo), np.maximum(a.hi, b.hi))
 
 
-def stage_costs(problem, window, demand, low, high, theta, engine_on):
-    """Fuel (g) and ``D_lo`` (J) of the parametrised controls (arrays or enclosures)."""
+def stage_costs(problem, window, demand, low, high, theta, engine_on, margins=True):
+    """Fuel (g) and ``D_lo`` (J) of the parametrised controls (arrays or enclosures).
+
+    Returns ``(result, fuel_g, energy_J, discriminant)``: ``result`` the model's
+    :class:`~hevopt.model.powertrain.StageResult` with every margin, or with
+    ``margins=False`` its :class:`~hevopt.model.powertrain.PowerFlows` only (the
+    same fuel and battery power, without the battery step and margins that an
+    enclosure does not read).
+    """
     vehicle, dt = problem.vehicle, problem.cycle.dt_s
     t_in = demand.input_torque_Nm
     if engine_on:
@@ -58,9 +65,12 @@ def stage_costs(problem, window, demand, low, high, theta, engine_on):
         em_torque = between(low + theta * (high - low), low, high)
         engine_torque = 0.0 * em_torque
     flag = 1.0 if engine_on else 0.0
-    result = powertrain_stage(
-        vehicle, demand, engine_torque, em_torque, problem.soc_initial, dt, flag
-    )
+    if margins:
+        result = powertrain_stage(
+            vehicle, demand, engine_torque, em_torque, problem.soc_initial, dt, flag
+        )
+    else:
+        result = power_flows(vehicle, demand, engine_torque, em_torque, flag)
     energy, discriminant = energy_drawn_lower_J(vehicle.battery, window, result.battery_power_W, dt)
     return result, result.fuel_rate_gps * dt, energy, discriminant
 

@@ -127,6 +127,9 @@ piece end within ``2^-31`` cell widths of its switch, well inside ``delta``."""
 MODEL_ROUNDING_REL = 2.0 * 64 * 4 * 2.0**-53
 """Relative allowance for the float64 evaluation of a stage (module docstring)."""
 
+PIECE_CHUNK = 8192
+"""Pieces whose enclosures are computed at once (:func:`_tabulate`)."""
+
 THETA_GROUPS = 6
 """Groups of theta steps that share one enclosure (a sup over a larger box is a
 valid bound for each step; fewer enclosures, a little looser)."""
@@ -192,7 +195,7 @@ def _enclose(problem, window, stages: _Stages, box, along, signs=None):
         problem.vehicle, demand, engine_on, stages.still, branches, stages.traction
     )
     _, fuel, energy, discriminant = stage_costs(
-        problem, window, demand, low, high, theta, engine_on
+        problem, window, demand, low, high, theta, engine_on, margins=False
     )
     return {
         "fuel": fuel,
@@ -311,21 +314,31 @@ def _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta, group_steps=No
     # enclosures and error terms: on the pieces of kept ratio cells only (the others
     # are +inf whatever they hold), gathered into a flat axis of pieces
     stage_of, piece = np.nonzero(np.repeat(intersects, SEGMENTS, axis=1))
-    stages = _Stages(*(x[stage_of][:, :, None] for x in (v, a, still, traction)), engine_on)
     group = group_steps or max(1, -(-n_theta // THETA_GROUPS))
-    rows = 2 * piece[:, None] + np.arange(3)  # each piece's three ratio nodes
     widths = np.diff(ends, axis=1)[stage_of, piece // SEGMENTS]
-    at = (ratio[stage_of[:, None], rows], widths[:, None, None])
-    enclosures = _enclosures(problem, window, stages, at, n_theta, group)
-    node_values = (fuel[stage_of[:, None], rows], energy[stage_of[:, None], rows])
-    errors, lows, proved_mask = _errors(enclosures, node_values, n_theta, group)
-    proved = float(np.mean(proved_mask)) if np.size(proved_mask) else 1.0
+    parts, proved_count = [], 0
+    for start in range(0, max(stage_of.size, 1), PIECE_CHUNK):
+        # in chunks of pieces: the enclosures' temporaries stay few (elementwise per
+        # piece: the same numbers as one pass)
+        k, j = stage_of[start : start + PIECE_CHUNK], piece[start : start + PIECE_CHUNK]
+        stages = _Stages(*(x[k][:, :, None] for x in (v, a, still, traction)), engine_on)
+        rows = 2 * j[:, None] + np.arange(3)  # each piece's three ratio nodes
+        at = (ratio[k[:, None], rows], widths[start : start + PIECE_CHUNK, None, None])
+        enclosures = _enclosures(problem, window, stages, at, n_theta, group)
+        node_values = (fuel[k[:, None], rows], energy[k[:, None], rows])
+        errors, lows, proved_mask = _errors(enclosures, node_values, n_theta, group)
+        proved_count += int(np.count_nonzero(proved_mask))
+        parts.append([_round_up(e) for e in errors] + [_round_down(low) for low in lows])
+    # the share of proved sub-cells: an exact count, whatever the chunks
+    size = stage_of.size * 2 * n_theta
+    proved = proved_count / size if size else 1.0
     sub = (v.shape[0], 2 * SEGMENTS * n_ratio, n_theta)
+    stored = [np.concatenate(chunks) for chunks in zip(*parts, strict=True)]
     return ModeTable(
         _round_down(fuel),
         _round_down(energy),
-        *(_scatter(_round_up(e), sub, stage_of, piece, np.inf) for e in errors),
-        *(_scatter(_round_down(low), sub, stage_of, piece, -np.inf) for low in lows),
+        *(_scatter(e, sub, stage_of, piece, np.inf) for e in stored[:2]),
+        *(_scatter(low, sub, stage_of, piece, -np.inf) for low in stored[2:]),
         intersects,
         proved,
     )
@@ -425,20 +438,34 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
     return errors, lows, proved_mask
 
 
+ROUND_CHUNK = 2**16
+"""Entries rounded at once by :func:`_round_down` and :func:`_round_up` (in the cache)."""
+
+
 def _round_down(x) -> np.ndarray:
     """float32 not above ``x`` (directed rounding of the storage)."""
-    x = np.asarray(x, dtype=float)
-    with np.errstate(over="ignore"):
-        y = x.astype(np.float32)
-    return np.where(y.astype(float) > x, np.nextafter(y, np.float32(-np.inf)), y).astype(np.float32)
+    return _round_toward(x, np.float32(-np.inf), np.greater)
 
 
 def _round_up(x) -> np.ndarray:
     """float32 not below ``x``."""
-    x = np.asarray(x, dtype=float)
+    return _round_toward(x, np.float32(np.inf), np.less)
+
+
+def _round_toward(x, toward, overshoots) -> np.ndarray:
+    """The nearest float32 of each entry, moved one step ``toward`` where it ``overshoots``
+    the float64 value (elementwise, in chunks of :data:`ROUND_CHUNK`)."""
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty(x.shape, np.float32)
+    flat, stored = x.reshape(-1), out.reshape(-1)
     with np.errstate(over="ignore"):
-        y = x.astype(np.float32)
-    return np.where(y.astype(float) < x, np.nextafter(y, np.float32(np.inf)), y).astype(np.float32)
+        for start in range(0, flat.size, ROUND_CHUNK):
+            part = flat[start : start + ROUND_CHUNK]
+            y = part.astype(np.float32)
+            moved = overshoots(y.astype(float), part)
+            y[moved] = np.nextafter(y[moved], toward)
+            stored[start : start + ROUND_CHUNK] = y
+    return out
 
 
 def cell_bounds(table: ModeTable, mu: float, *, rigorous: bool = True) -> np.ndarray:
