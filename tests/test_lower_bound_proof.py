@@ -385,3 +385,28 @@ def test_nodes_are_the_full_grid_model_values_where_the_bound_reads_them(chunk, 
         for got, want in ((fuel, full_fuel), (energy, full_energy)):
             want = np.broadcast_to(np.asarray(want, float), got.shape)
             np.testing.assert_array_equal(got[read], want[read])
+
+
+@pytest.mark.parametrize("vehicle", ["default", "prius"])
+def test_power_flows_are_the_stage_functions_numbers(vehicle):
+    """The enclosures read fuel and battery power from ``power_flows``, the SOC-free part
+    of ``powertrain_stage``: on random stages, ratios and torques (inside and outside
+    every limit, both engine states, the Prius' tabulated maps), its numbers are the
+    stage function's bit for bit."""
+    from hevopt.model.powertrain import power_flows
+
+    chosen = default_vehicle() if vehicle == "default" else load_vehicle(PRIUS)
+    rng = np.random.default_rng(5)
+    shape = (400,)
+    speed = rng.uniform(0.0, 35.0, shape)
+    accel = rng.uniform(-3.0, 2.5, shape)
+    ratio = rng.uniform(chosen.cvt.ratio_min, chosen.cvt.ratio_max, shape)
+    demand = input_shaft_demand(chosen, speed, accel, ratio)
+    engine_torque = rng.uniform(-20.0, 160.0, shape)
+    em_torque = demand.input_torque_Nm - engine_torque + rng.uniform(-30.0, 30.0, shape)
+    flag = (rng.random(shape) < 0.5).astype(float)
+    with np.errstate(all="ignore"):
+        full = powertrain_stage(chosen, demand, engine_torque, em_torque, 0.55, 1.0, flag)
+        flows = power_flows(chosen, demand, engine_torque, em_torque, flag)
+    for name in flows._fields:
+        np.testing.assert_array_equal(getattr(flows, name), getattr(full, name), err_msg=name)
