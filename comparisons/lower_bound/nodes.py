@@ -17,7 +17,8 @@ would hold. Nodes not read are 0.
 
 Every evaluated node is checked against the model's margins that do not depend
 on the SOC and the rules of :data:`hevopt.model.admissible.RULES`: the
-parametrisation must stay inside the model's admissible set.
+parametrisation must stay inside the model's admissible set. The directed float32
+rounding of the stored tables is here too (:func:`round_down`, :func:`round_up`).
 """
 
 from __future__ import annotations
@@ -160,3 +161,33 @@ def check_model_margins(result, where: np.ndarray, exempt=None) -> None:
                 f"margin (by {float(-value[bad].min()):.3g}); the bound's control set "
                 "no longer matches the model"
             )
+
+
+ROUND_CHUNK = 2**16
+"""Entries rounded at once by :func:`round_down` and :func:`round_up` (in the cache)."""
+
+
+def round_down(x) -> np.ndarray:
+    """float32 not above ``x`` (directed rounding of the storage)."""
+    return _round_toward(x, np.float32(-np.inf), np.greater)
+
+
+def round_up(x) -> np.ndarray:
+    """float32 not below ``x``."""
+    return _round_toward(x, np.float32(np.inf), np.less)
+
+
+def _round_toward(x, toward, overshoots) -> np.ndarray:
+    """The nearest float32 of each entry, moved one step ``toward`` where it ``overshoots``
+    the float64 value (elementwise, in chunks of :data:`ROUND_CHUNK`)."""
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty(x.shape, np.float32)
+    flat, stored = x.reshape(-1), out.reshape(-1)
+    with np.errstate(over="ignore"):
+        for start in range(0, flat.size, ROUND_CHUNK):
+            part = flat[start : start + ROUND_CHUNK]
+            y = part.astype(np.float32)
+            moved = overshoots(y.astype(float), part)
+            y[moved] = np.nextafter(y[moved], toward)
+            stored[start : start + ROUND_CHUNK] = y
+    return out

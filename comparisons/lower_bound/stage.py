@@ -114,7 +114,7 @@ from hevopt.comparisons.lower_bound.controls import (
     torque_interval,
 )
 from hevopt.comparisons.lower_bound.interval import Taylor
-from hevopt.comparisons.lower_bound.nodes import node_costs, stage_costs
+from hevopt.comparisons.lower_bound.nodes import node_costs, round_down, round_up, stage_costs
 from hevopt.model.admissible import engine_may_run
 from hevopt.model.ems import EMSProblem
 from hevopt.model.powertrain import input_shaft_demand
@@ -328,15 +328,15 @@ def _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta, group_steps=No
         node_values = (fuel[k[:, None], rows], energy[k[:, None], rows])
         errors, lows, proved_mask = _errors(enclosures, node_values, n_theta, group)
         proved_count += int(np.count_nonzero(proved_mask))
-        parts.append([_round_up(e) for e in errors] + [_round_down(low) for low in lows])
+        parts.append([round_up(e) for e in errors] + [round_down(low) for low in lows])
     # the share of proved sub-cells: an exact count, whatever the chunks
     size = stage_of.size * 2 * n_theta
     proved = proved_count / size if size else 1.0
     sub = (v.shape[0], 2 * SEGMENTS * n_ratio, n_theta)
     stored = [np.concatenate(chunks) for chunks in zip(*parts, strict=True)]
     return ModeTable(
-        _round_down(fuel),
-        _round_down(energy),
+        round_down(fuel),
+        round_down(energy),
         *(_scatter(e, sub, stage_of, piece, np.inf) for e in stored[:2]),
         *(_scatter(low, sub, stage_of, piece, -np.inf) for low in stored[2:]),
         intersects,
@@ -436,36 +436,6 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
         empty = empty | ~engine_may_run(is_traction(hull_i["t_in"].hi))
     lows[0] = np.where(spread(empty), np.inf, lows[0])
     return errors, lows, proved_mask
-
-
-ROUND_CHUNK = 2**16
-"""Entries rounded at once by :func:`_round_down` and :func:`_round_up` (in the cache)."""
-
-
-def _round_down(x) -> np.ndarray:
-    """float32 not above ``x`` (directed rounding of the storage)."""
-    return _round_toward(x, np.float32(-np.inf), np.greater)
-
-
-def _round_up(x) -> np.ndarray:
-    """float32 not below ``x``."""
-    return _round_toward(x, np.float32(np.inf), np.less)
-
-
-def _round_toward(x, toward, overshoots) -> np.ndarray:
-    """The nearest float32 of each entry, moved one step ``toward`` where it ``overshoots``
-    the float64 value (elementwise, in chunks of :data:`ROUND_CHUNK`)."""
-    x = np.ascontiguousarray(x, dtype=float)
-    out = np.empty(x.shape, np.float32)
-    flat, stored = x.reshape(-1), out.reshape(-1)
-    with np.errstate(over="ignore"):
-        for start in range(0, flat.size, ROUND_CHUNK):
-            part = flat[start : start + ROUND_CHUNK]
-            y = part.astype(np.float32)
-            moved = overshoots(y.astype(float), part)
-            y[moved] = np.nextafter(y[moved], toward)
-            stored[start : start + ROUND_CHUNK] = y
-    return out
 
 
 def cell_bounds(table: ModeTable, mu: float, *, rigorous: bool = True) -> np.ndarray:
