@@ -410,3 +410,29 @@ def test_power_flows_are_the_stage_functions_numbers(vehicle):
         flows = power_flows(chosen, demand, engine_torque, em_torque, flag)
     for name in flows._fields:
         np.testing.assert_array_equal(getattr(flows, name), getattr(full, name), err_msg=name)
+
+
+def test_tables_do_not_depend_on_the_chunks(monkeypatch):
+    """The node evaluation, the enclosures and the float32 rounding run in chunks (for
+    the cache); with chunks of 97 nodes, 37 pieces and 101 entries, whose ends fall
+    inside stages, cells and rows, every table of both modes is the same bit for bit
+    and the proved share the same number, on a stretch with traction, braking and
+    standstill."""
+    from hevopt.comparisons.lower_bound import nodes, stage
+
+    problem = EMSProblem(cycles.load("udds").head(90), alpha_g=0.5, beta_g_s2=0.2)
+    window = battery_window(problem.vehicle.battery)
+    stages = np.arange(problem.cycle.n_stages)
+    names = ("fuel_g", "energy_J", "fuel_error_g", "energy_error_J", "fuel_low_g", "energy_low_J")
+
+    def tables():
+        return [mode_tables(problem, window, stages, on, 6, 8, 2) for on in (True, False)]
+
+    default = tables()
+    monkeypatch.setattr(nodes, "NODE_CHUNK", 97)
+    monkeypatch.setattr(nodes, "ROUND_CHUNK", 101)
+    monkeypatch.setattr(stage, "PIECE_CHUNK", 37)
+    for want, got in zip(default, tables(), strict=True):
+        for name in names + ("kept",):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+        assert got.proved_share == want.proved_share
