@@ -392,10 +392,14 @@ def _enclosures(problem, window, stages, at, n_theta, group) -> _Enclosures:
 
 def _errors(enclosures: _Enclosures, node_values, n_theta, group):
     """``(errors, lows, proved)`` of the sub-cells: the cell-bound lemma's error terms
-    and enclosure lower ends of fuel and energy, and where the second order is proved."""
+    and enclosure lower ends of fuel and energy, and where the second order is proved.
+
+    Every term but the rounding allowance of the corners is the same on the sub-cells
+    of one piece and theta group: it is computed there and spread (the same numbers).
+    """
     hull_i, along_t, along_i, offset, r_lo, r_hi, th_lo, engine_on = enclosures
     valid = ~along_i["failed"] & (hull_i["discriminant"].lo > 0) & (along_t["discriminant"].lo > 0)
-    h_i = np.repeat(0.5 * (r_hi - r_lo), 2, axis=1)  # sub-cell widths
+    h_i = 0.5 * (r_hi - r_lo)  # the sub-cells' width (both halves of a piece)
     h_t = 1.0 / n_theta
     fuel = node_values[0]
     sub_shape = (fuel.shape[0], fuel.shape[1] - 1, n_theta)
@@ -405,37 +409,40 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
         x = np.broadcast_to(x, np.broadcast(x, r_lo, th_lo).shape)
         return np.repeat(np.repeat(x, 2, axis=1), group, axis=2)[:, :, :n_theta]
 
+    # sub-cells proved empty: no torque in the interval, or the engine on in braking
+    empty = hull_i["width"].hi < 0
+    if engine_on:  # no ratio of the piece in a class where the engine may run
+        empty = empty | ~engine_may_run(is_traction(hull_i["t_in"].hi))
     errors, lows = [], []
-    proved_mask = True
+    proved = True
     with np.errstate(all="ignore"):  # inf * 0 where unbounded: NaN, then inf below
         for key, nodes in zip(("fuel", "energy"), node_values, strict=True):
             gi, gt, hi_ = along_i[key], along_t[key], hull_i[key]
-            ok = spread(valid & gi.second_bounded() & gt.second_bounded() & hi_.second_bounded())
-            proved_mask = ok & proved_mask
-            curvature = h_i**2 * spread(np.maximum(gi.dd[1], 0.0)) / 8.0
-            curvature = curvature + h_t**2 * spread(np.maximum(gt.dd[1], 0.0)) / 8.0
+            ok = valid & gi.second_bounded() & gt.second_bounded() & hi_.second_bounded()
+            proved = ok & proved
+            curvature = h_i**2 * np.maximum(gi.dd[1], 0.0) / 8.0
+            curvature = curvature + h_t**2 * np.maximum(gt.dd[1], 0.0) / 8.0
             # the two slivers of width delta at the piece ends, whatever switches they
             # hold: 2 delta max|g'| each (Peano kernel, integrated by parts)
-            kink = spread(4.0 * offset * np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1])))
+            kink = 4.0 * offset * np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1]))
             corner = np.maximum(np.abs(nodes[:, :-1]), np.abs(nodes[:, 1:]))
             corner = np.maximum(corner[:, :, :-1], corner[:, :, 1:])
             # where the second-order proof fails: first order from the nearest corner
             # (every point is within half a width of one), Lipschitz constants from the
             # slope enclosures, which hold across kinks (the function is continuous)
-            slope_i = spread(np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1])))
-            slope_t = spread(np.maximum(np.abs(gt.d[0]), np.abs(gt.d[1])))
+            slope_i = np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1]))
+            slope_t = np.maximum(np.abs(gt.d[0]), np.abs(gt.d[1]))
             first_order = 0.5 * (h_i * slope_i + h_t * slope_t)
-            error = np.where(ok, curvature + kink, first_order) + MODEL_ROUNDING_REL * corner
-            low_end = spread(np.maximum(hi_.lo, gt.lo))
+            error = spread(np.where(ok, curvature + kink, first_order))
+            error = error + MODEL_ROUNDING_REL * corner
+            low_end = np.maximum(hi_.lo, gt.lo)
             low_end = low_end - MODEL_ROUNDING_REL * np.abs(low_end)
+            low_end = np.where(np.isnan(low_end), -np.inf, low_end)
+            if key == "fuel":
+                low_end = np.where(empty, np.inf, low_end)
             errors.append(np.broadcast_to(np.where(np.isnan(error), np.inf, error), sub_shape))
-            lows.append(np.broadcast_to(np.where(np.isnan(low_end), -np.inf, low_end), sub_shape))
-    # sub-cells proved empty: no torque in the interval, or the engine on in braking
-    empty = hull_i["width"].hi < 0
-    if engine_on:  # no ratio of the piece in a class where the engine may run
-        empty = empty | ~engine_may_run(is_traction(hull_i["t_in"].hi))
-    lows[0] = np.where(spread(empty), np.inf, lows[0])
-    return errors, lows, proved_mask
+            lows.append(np.broadcast_to(spread(low_end), sub_shape))
+    return errors, lows, spread(proved)
 
 
 def cell_bounds(table: ModeTable, mu: float, *, rigorous: bool = True) -> np.ndarray:
