@@ -335,13 +335,19 @@ def test_compare_prints_why_there_is_no_bound():
     assert "bracket: no certified lower bound: vehicle inertia = 'on' is not supported" in table
 
 
-def test_nodes_are_the_full_grid_model_values_where_the_bound_reads_them():
+@pytest.mark.parametrize("chunk", [None, 97])
+def test_nodes_are_the_full_grid_model_values_where_the_bound_reads_them(chunk, monkeypatch):
     """The gathered node evaluation gives, bit for bit, the model's numbers on the full
     grid at every node of a kept cell, including the rows whose torque interval is one
     point (evaluated once there): both modes, traction and braking stages, a random
-    half of the cells kept."""
+    half of the cells kept; in the default chunks and in chunks of 97 nodes, whose
+    ends fall inside stages and ratio rows."""
+    from hevopt.comparisons.lower_bound import nodes
     from hevopt.comparisons.lower_bound.controls import mode_ratio_range, stage_traction
     from hevopt.comparisons.lower_bound.nodes import node_costs, stage_costs
+
+    if chunk is not None:
+        monkeypatch.setattr(nodes, "NODE_CHUNK", chunk)
 
     problem = EMSProblem(cycles.load("udds").head(120), alpha_g=0.5, beta_g_s2=0.2)
     window = battery_window(problem.vehicle.battery)
@@ -379,3 +385,54 @@ def test_nodes_are_the_full_grid_model_values_where_the_bound_reads_them():
         for got, want in ((fuel, full_fuel), (energy, full_energy)):
             want = np.broadcast_to(np.asarray(want, float), got.shape)
             np.testing.assert_array_equal(got[read], want[read])
+
+
+@pytest.mark.parametrize("vehicle", ["default", "prius"])
+def test_power_flows_are_the_stage_functions_numbers(vehicle):
+    """The enclosures read fuel and battery power from ``power_flows``, the SOC-free part
+    of ``powertrain_stage``: on random stages, ratios and torques (inside and outside
+    every limit, both engine states, the Prius' tabulated maps), its numbers are the
+    stage function's bit for bit."""
+    from hevopt.model.powertrain import power_flows
+
+    chosen = default_vehicle() if vehicle == "default" else load_vehicle(PRIUS)
+    rng = np.random.default_rng(5)
+    shape = (400,)
+    speed = rng.uniform(0.0, 35.0, shape)
+    accel = rng.uniform(-3.0, 2.5, shape)
+    ratio = rng.uniform(chosen.cvt.ratio_min, chosen.cvt.ratio_max, shape)
+    demand = input_shaft_demand(chosen, speed, accel, ratio)
+    engine_torque = rng.uniform(-20.0, 160.0, shape)
+    em_torque = demand.input_torque_Nm - engine_torque + rng.uniform(-30.0, 30.0, shape)
+    flag = (rng.random(shape) < 0.5).astype(float)
+    with np.errstate(all="ignore"):
+        full = powertrain_stage(chosen, demand, engine_torque, em_torque, 0.55, 1.0, flag)
+        flows = power_flows(chosen, demand, engine_torque, em_torque, flag)
+    for name in flows._fields:
+        np.testing.assert_array_equal(getattr(flows, name), getattr(full, name), err_msg=name)
+
+
+def test_tables_do_not_depend_on_the_chunks(monkeypatch):
+    """The node evaluation, the enclosures and the float32 rounding run in chunks (for
+    the cache); with chunks of 97 nodes, 37 pieces and 101 entries, whose ends fall
+    inside stages, cells and rows, every table of both modes is the same bit for bit
+    and the proved share the same number, on a stretch with traction, braking and
+    standstill."""
+    from hevopt.comparisons.lower_bound import nodes, stage
+
+    problem = EMSProblem(cycles.load("udds").head(90), alpha_g=0.5, beta_g_s2=0.2)
+    window = battery_window(problem.vehicle.battery)
+    stages = np.arange(problem.cycle.n_stages)
+    names = ("fuel_g", "energy_J", "fuel_error_g", "energy_error_J", "fuel_low_g", "energy_low_J")
+
+    def tables():
+        return [mode_tables(problem, window, stages, on, 6, 8, 2) for on in (True, False)]
+
+    default = tables()
+    monkeypatch.setattr(nodes, "NODE_CHUNK", 97)
+    monkeypatch.setattr(nodes, "ROUND_CHUNK", 101)
+    monkeypatch.setattr(stage, "PIECE_CHUNK", 37)
+    for want, got in zip(default, tables(), strict=True):
+        for name in names + ("kept",):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+        assert got.proved_share == want.proved_share

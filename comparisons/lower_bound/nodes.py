@@ -10,12 +10,15 @@ torque interval is a single point (``hi - lo == 0``, as the engine-off set
 ``T_m = T_in`` of a traction stage is) once, at ``theta = 0``: every ``theta``
 is then the same control (``lo + theta 0 = lo`` exactly), so the model gives
 the same numbers. The nodes are gathered into one flat array and the model's
-elementwise expressions evaluated there, so each node value is the number the
-full grid would hold. Nodes not read are 0.
+elementwise expressions evaluated there, in chunks of :data:`NODE_CHUNK` nodes
+(their temporaries stay in the cache: about four times faster than one pass
+over a block's million nodes), so each node value is the number the full grid
+would hold. Nodes not read are 0.
 
 Every evaluated node is checked against the model's margins that do not depend
 on the SOC and the rules of :data:`hevopt.model.admissible.RULES`: the
-parametrisation must stay inside the model's admissible set.
+parametrisation must stay inside the model's admissible set. The directed float32
+rounding of the stored tables is here too (:func:`round_down`, :func:`round_up`).
 """
 
 from __future__ import annotations
@@ -27,11 +30,14 @@ from hevopt.comparisons.lower_bound.controls import torque_interval
 from hevopt.comparisons.lower_bound.interval import Taylor
 from hevopt.model import admissible
 from hevopt.model.admissible import engine_may_run
-from hevopt.model.powertrain import input_shaft_demand, powertrain_stage
+from hevopt.model.powertrain import input_shaft_demand, power_flows, powertrain_stage
 from hevopt.model.rules import is_traction
 
 MARGIN_CHECK_TOL = 1e-6
 """Model margins (N m, W, rad/s) at the tabulated nodes must be above -this."""
+
+NODE_CHUNK = 2**15
+"""Nodes the model evaluates at once (their temporaries stay in the cache)."""
 
 
 def between(x, a, b):
@@ -42,8 +48,15 @@ def between(x, a, b):
     return x.within(np.minimum(a.lo, b.lo), np.maximum(a.hi, b.hi))
 
 
-def stage_costs(problem, window, demand, low, high, theta, engine_on):
-    """Fuel (g) and ``D_lo`` (J) of the parametrised controls (arrays or enclosures)."""
+def stage_costs(problem, window, demand, low, high, theta, engine_on, margins=True):
+    """Fuel (g) and ``D_lo`` (J) of the parametrised controls (arrays or enclosures).
+
+    Returns ``(result, fuel_g, energy_J, discriminant)``: ``result`` the model's
+    :class:`~hevopt.model.powertrain.StageResult` with every margin, or with
+    ``margins=False`` its :class:`~hevopt.model.powertrain.PowerFlows` only (the
+    same fuel and battery power, without the battery step and margins that an
+    enclosure does not read).
+    """
     vehicle, dt = problem.vehicle, problem.cycle.dt_s
     t_in = demand.input_torque_Nm
     if engine_on:
@@ -53,9 +66,12 @@ def stage_costs(problem, window, demand, low, high, theta, engine_on):
         em_torque = between(low + theta * (high - low), low, high)
         engine_torque = 0.0 * em_torque
     flag = 1.0 if engine_on else 0.0
-    result = powertrain_stage(
-        vehicle, demand, engine_torque, em_torque, problem.soc_initial, dt, flag
-    )
+    if margins:
+        result = powertrain_stage(
+            vehicle, demand, engine_torque, em_torque, problem.soc_initial, dt, flag
+        )
+    else:
+        result = power_flows(vehicle, demand, engine_torque, em_torque, flag)
     energy, discriminant = energy_drawn_lower_J(vehicle.battery, window, result.battery_power_W, dt)
     return result, result.fuel_rate_gps * dt, energy, discriminant
 
@@ -88,7 +104,29 @@ def node_costs(problem, window, stages, ratio, engine_on: bool, n_theta: int, ke
     theta = np.concatenate(
         [np.tile(np.linspace(0.0, 1.0, steps), k_full.size), np.zeros(k_one.size)]
     )
-    demand = input_shaft_demand(vehicle, v[k, 0], a[k, 0], ratio[k, r])
+    fuel, energy = np.empty(k.size), np.empty(k.size)
+    for start in range(0, k.size, NODE_CHUNK):
+        # in chunks: the model's expressions make a dozen temporaries per node, which
+        # stay in the cache at this size (elementwise: the same numbers as one pass)
+        part = slice(start, start + NODE_CHUNK)
+        fuel[part], energy[part] = _chunk_costs(
+            problem, window, stages, engine_on, k[part], ratio[k[part], r[part]], theta[part]
+        )
+    tables = []
+    for values in (fuel, energy):
+        full = np.zeros((n, n_rows, steps))
+        split = k_full.size * steps
+        full[k_full, r_full] = values[:split].reshape(k_full.size, steps)
+        full[k_one, r_one] = values[split:, None]
+        tables.append(full)
+    return tables[0], tables[1]
+
+
+def _chunk_costs(problem, window, stages, engine_on, k, ratio, theta):
+    """``(fuel_g, energy_J)`` at the nodes of stages ``k``, ratios and ``theta`` (flat), checked."""
+    v, a, still, traction, mode_ok = stages
+    vehicle = problem.vehicle
+    demand = input_shaft_demand(vehicle, v[k, 0], a[k, 0], ratio)
     low, high, _ = torque_interval(vehicle, demand, engine_on, still[k, 0], traction=traction[k, 0])
     result, fuel, energy, _ = stage_costs(problem, window, demand, low, high, theta, engine_on)
     t_in = np.broadcast_to(np.asarray(demand.input_torque_Nm, float), k.shape)
@@ -97,15 +135,7 @@ def node_costs(problem, window, stages, ratio, engine_on: bool, n_theta: int, ke
         node_ok &= engine_may_run(is_traction(t_in))
     # the stages whose class is not proved constant admit friction in traction
     check_model_margins(result, node_ok, {"friction_in_traction": ~traction[k, 0]})
-    tables = []
-    for values in (fuel, energy):
-        values = np.broadcast_to(np.asarray(values, float), k.shape)
-        full = np.zeros((n, n_rows, steps))
-        split = k_full.size * steps
-        full[k_full, r_full] = values[:split].reshape(k_full.size, steps)
-        full[k_one, r_one] = values[split:, None]
-        tables.append(full)
-    return tables[0], tables[1]
+    return (np.broadcast_to(np.asarray(x, float), k.shape) for x in (fuel, energy))
 
 
 def check_model_margins(result, where: np.ndarray, exempt=None) -> None:
@@ -131,3 +161,33 @@ def check_model_margins(result, where: np.ndarray, exempt=None) -> None:
                 f"margin (by {float(-value[bad].min()):.3g}); the bound's control set "
                 "no longer matches the model"
             )
+
+
+ROUND_CHUNK = 2**16
+"""Entries rounded at once by :func:`round_down` and :func:`round_up` (in the cache)."""
+
+
+def round_down(x) -> np.ndarray:
+    """float32 not above ``x`` (directed rounding of the storage)."""
+    return _round_toward(x, np.float32(-np.inf), np.greater)
+
+
+def round_up(x) -> np.ndarray:
+    """float32 not below ``x``."""
+    return _round_toward(x, np.float32(np.inf), np.less)
+
+
+def _round_toward(x, toward, overshoots) -> np.ndarray:
+    """The nearest float32 of each entry, moved one step ``toward`` where it ``overshoots``
+    the float64 value (elementwise, in chunks of :data:`ROUND_CHUNK`)."""
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty(x.shape, np.float32)
+    flat, stored = x.reshape(-1), out.reshape(-1)
+    with np.errstate(over="ignore"):
+        for start in range(0, flat.size, ROUND_CHUNK):
+            part = flat[start : start + ROUND_CHUNK]
+            y = part.astype(np.float32)
+            moved = overshoots(y.astype(float), part)
+            y[moved] = np.nextafter(y[moved], toward)
+            stored[start : start + ROUND_CHUNK] = y
+    return out

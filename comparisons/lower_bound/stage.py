@@ -114,7 +114,7 @@ from hevopt.comparisons.lower_bound.controls import (
     torque_interval,
 )
 from hevopt.comparisons.lower_bound.interval import Taylor
-from hevopt.comparisons.lower_bound.nodes import node_costs, stage_costs
+from hevopt.comparisons.lower_bound.nodes import node_costs, round_down, round_up, stage_costs
 from hevopt.model.admissible import engine_may_run
 from hevopt.model.ems import EMSProblem
 from hevopt.model.powertrain import input_shaft_demand
@@ -126,6 +126,9 @@ piece end within ``2^-31`` cell widths of its switch, well inside ``delta``."""
 
 MODEL_ROUNDING_REL = 2.0 * 64 * 4 * 2.0**-53
 """Relative allowance for the float64 evaluation of a stage (module docstring)."""
+
+PIECE_CHUNK = 8192
+"""Pieces whose enclosures are computed at once (:func:`_tabulate`)."""
 
 THETA_GROUPS = 6
 """Groups of theta steps that share one enclosure (a sup over a larger box is a
@@ -192,7 +195,7 @@ def _enclose(problem, window, stages: _Stages, box, along, signs=None):
         problem.vehicle, demand, engine_on, stages.still, branches, stages.traction
     )
     _, fuel, energy, discriminant = stage_costs(
-        problem, window, demand, low, high, theta, engine_on
+        problem, window, demand, low, high, theta, engine_on, margins=False
     )
     return {
         "fuel": fuel,
@@ -311,21 +314,31 @@ def _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta, group_steps=No
     # enclosures and error terms: on the pieces of kept ratio cells only (the others
     # are +inf whatever they hold), gathered into a flat axis of pieces
     stage_of, piece = np.nonzero(np.repeat(intersects, SEGMENTS, axis=1))
-    stages = _Stages(*(x[stage_of][:, :, None] for x in (v, a, still, traction)), engine_on)
     group = group_steps or max(1, -(-n_theta // THETA_GROUPS))
-    rows = 2 * piece[:, None] + np.arange(3)  # each piece's three ratio nodes
     widths = np.diff(ends, axis=1)[stage_of, piece // SEGMENTS]
-    at = (ratio[stage_of[:, None], rows], widths[:, None, None])
-    enclosures = _enclosures(problem, window, stages, at, n_theta, group)
-    node_values = (fuel[stage_of[:, None], rows], energy[stage_of[:, None], rows])
-    errors, lows, proved_mask = _errors(enclosures, node_values, n_theta, group)
-    proved = float(np.mean(proved_mask)) if np.size(proved_mask) else 1.0
+    parts, proved_count = [], 0
+    for start in range(0, max(stage_of.size, 1), PIECE_CHUNK):
+        # in chunks of pieces: the enclosures' temporaries stay few (elementwise per
+        # piece: the same numbers as one pass)
+        k, j = stage_of[start : start + PIECE_CHUNK], piece[start : start + PIECE_CHUNK]
+        stages = _Stages(*(x[k][:, :, None] for x in (v, a, still, traction)), engine_on)
+        rows = 2 * j[:, None] + np.arange(3)  # each piece's three ratio nodes
+        at = (ratio[k[:, None], rows], widths[start : start + PIECE_CHUNK, None, None])
+        enclosures = _enclosures(problem, window, stages, at, n_theta, group)
+        node_values = (fuel[k[:, None], rows], energy[k[:, None], rows])
+        errors, lows, proved_mask = _errors(enclosures, node_values, n_theta, group)
+        proved_count += int(np.count_nonzero(proved_mask))
+        parts.append([round_up(e) for e in errors] + [round_down(low) for low in lows])
+    # the share of proved sub-cells: an exact count, whatever the chunks
+    size = stage_of.size * 2 * n_theta
+    proved = proved_count / size if size else 1.0
     sub = (v.shape[0], 2 * SEGMENTS * n_ratio, n_theta)
+    stored = [np.concatenate(chunks) for chunks in zip(*parts, strict=True)]
     return ModeTable(
-        _round_down(fuel),
-        _round_down(energy),
-        *(_scatter(_round_up(e), sub, stage_of, piece, np.inf) for e in errors),
-        *(_scatter(_round_down(low), sub, stage_of, piece, -np.inf) for low in lows),
+        round_down(fuel),
+        round_down(energy),
+        *(_scatter(e, sub, stage_of, piece, np.inf) for e in stored[:2]),
+        *(_scatter(low, sub, stage_of, piece, -np.inf) for low in stored[2:]),
         intersects,
         proved,
     )
@@ -379,10 +392,14 @@ def _enclosures(problem, window, stages, at, n_theta, group) -> _Enclosures:
 
 def _errors(enclosures: _Enclosures, node_values, n_theta, group):
     """``(errors, lows, proved)`` of the sub-cells: the cell-bound lemma's error terms
-    and enclosure lower ends of fuel and energy, and where the second order is proved."""
+    and enclosure lower ends of fuel and energy, and where the second order is proved.
+
+    Every term but the rounding allowance of the corners is the same on the sub-cells
+    of one piece and theta group: it is computed there and spread (the same numbers).
+    """
     hull_i, along_t, along_i, offset, r_lo, r_hi, th_lo, engine_on = enclosures
     valid = ~along_i["failed"] & (hull_i["discriminant"].lo > 0) & (along_t["discriminant"].lo > 0)
-    h_i = np.repeat(0.5 * (r_hi - r_lo), 2, axis=1)  # sub-cell widths
+    h_i = 0.5 * (r_hi - r_lo)  # the sub-cells' width (both halves of a piece)
     h_t = 1.0 / n_theta
     fuel = node_values[0]
     sub_shape = (fuel.shape[0], fuel.shape[1] - 1, n_theta)
@@ -392,53 +409,40 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
         x = np.broadcast_to(x, np.broadcast(x, r_lo, th_lo).shape)
         return np.repeat(np.repeat(x, 2, axis=1), group, axis=2)[:, :, :n_theta]
 
+    # sub-cells proved empty: no torque in the interval, or the engine on in braking
+    empty = hull_i["width"].hi < 0
+    if engine_on:  # no ratio of the piece in a class where the engine may run
+        empty = empty | ~engine_may_run(is_traction(hull_i["t_in"].hi))
     errors, lows = [], []
-    proved_mask = True
+    proved = True
     with np.errstate(all="ignore"):  # inf * 0 where unbounded: NaN, then inf below
         for key, nodes in zip(("fuel", "energy"), node_values, strict=True):
             gi, gt, hi_ = along_i[key], along_t[key], hull_i[key]
-            ok = spread(valid & gi.second_bounded() & gt.second_bounded() & hi_.second_bounded())
-            proved_mask = ok & proved_mask
-            curvature = h_i**2 * spread(np.maximum(gi.dd[1], 0.0)) / 8.0
-            curvature = curvature + h_t**2 * spread(np.maximum(gt.dd[1], 0.0)) / 8.0
+            ok = valid & gi.second_bounded() & gt.second_bounded() & hi_.second_bounded()
+            proved = ok & proved
+            curvature = h_i**2 * np.maximum(gi.dd[1], 0.0) / 8.0
+            curvature = curvature + h_t**2 * np.maximum(gt.dd[1], 0.0) / 8.0
             # the two slivers of width delta at the piece ends, whatever switches they
             # hold: 2 delta max|g'| each (Peano kernel, integrated by parts)
-            kink = spread(4.0 * offset * np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1])))
+            kink = 4.0 * offset * np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1]))
             corner = np.maximum(np.abs(nodes[:, :-1]), np.abs(nodes[:, 1:]))
             corner = np.maximum(corner[:, :, :-1], corner[:, :, 1:])
             # where the second-order proof fails: first order from the nearest corner
             # (every point is within half a width of one), Lipschitz constants from the
             # slope enclosures, which hold across kinks (the function is continuous)
-            slope_i = spread(np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1])))
-            slope_t = spread(np.maximum(np.abs(gt.d[0]), np.abs(gt.d[1])))
+            slope_i = np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1]))
+            slope_t = np.maximum(np.abs(gt.d[0]), np.abs(gt.d[1]))
             first_order = 0.5 * (h_i * slope_i + h_t * slope_t)
-            error = np.where(ok, curvature + kink, first_order) + MODEL_ROUNDING_REL * corner
-            low_end = spread(np.maximum(hi_.lo, gt.lo))
+            error = spread(np.where(ok, curvature + kink, first_order))
+            error = error + MODEL_ROUNDING_REL * corner
+            low_end = np.maximum(hi_.lo, gt.lo)
             low_end = low_end - MODEL_ROUNDING_REL * np.abs(low_end)
+            low_end = np.where(np.isnan(low_end), -np.inf, low_end)
+            if key == "fuel":
+                low_end = np.where(empty, np.inf, low_end)
             errors.append(np.broadcast_to(np.where(np.isnan(error), np.inf, error), sub_shape))
-            lows.append(np.broadcast_to(np.where(np.isnan(low_end), -np.inf, low_end), sub_shape))
-    # sub-cells proved empty: no torque in the interval, or the engine on in braking
-    empty = hull_i["width"].hi < 0
-    if engine_on:  # no ratio of the piece in a class where the engine may run
-        empty = empty | ~engine_may_run(is_traction(hull_i["t_in"].hi))
-    lows[0] = np.where(spread(empty), np.inf, lows[0])
-    return errors, lows, proved_mask
-
-
-def _round_down(x) -> np.ndarray:
-    """float32 not above ``x`` (directed rounding of the storage)."""
-    x = np.asarray(x, dtype=float)
-    with np.errstate(over="ignore"):
-        y = x.astype(np.float32)
-    return np.where(y.astype(float) > x, np.nextafter(y, np.float32(-np.inf)), y).astype(np.float32)
-
-
-def _round_up(x) -> np.ndarray:
-    """float32 not below ``x``."""
-    x = np.asarray(x, dtype=float)
-    with np.errstate(over="ignore"):
-        y = x.astype(np.float32)
-    return np.where(y.astype(float) < x, np.nextafter(y, np.float32(np.inf)), y).astype(np.float32)
+            lows.append(np.broadcast_to(spread(low_end), sub_shape))
+    return errors, lows, spread(proved)
 
 
 def cell_bounds(table: ModeTable, mu: float, *, rigorous: bool = True) -> np.ndarray:
