@@ -22,6 +22,7 @@ from hevopt import cycles
 from hevopt.cli import main
 from hevopt.model.ems import EMSProblem
 from hevopt.ocp import hev
+from hevopt.ocp.hev.convexified import transcribe_convexified
 from hevopt.ocp.relaxations import mi_methods
 from hevopt.ocp.relaxations.mi_relax import transcribe_relaxed
 from hevopt.problems import lotka_fishing
@@ -156,3 +157,23 @@ def test_the_command_line_refuses_a_bad_eps_in_one_line(capsys, eps):
     err = capsys.readouterr().err.strip()
     assert code == 2 and err.startswith("hevopt nlp: error:") and "--eps" in err
     assert "\n" not in err and "Traceback" not in err
+
+
+BAD_START_RATIOS = {
+    "too short": (np.full(N - 1, 1.0), f"must be {N} ratios, one per stage, got shape"),
+    "a matrix": (np.full((N, 2), 1.0), "got shape (20, 2)"),
+    "a string": ("1.0", "got a string"),
+    "not numbers": (["a"] * N, "not a number"),
+    "nan": (np.r_[np.full(N - 1, 1.0), np.nan], f"nan at stage {N - 1}"),
+    "zero": (np.r_[0.0, np.full(N - 1, 1.0)], "0 at stage 0"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_START_RATIOS))
+def test_a_bad_start_ratio_is_refused_in_one_line(problem, case, no_solve):
+    # before, a wrong length met numpy's broadcasting and a NaN went into the stage classes
+    start_ratio, expected = BAD_START_RATIOS[case]
+    for build in (hev.transcribe, transcribe_convexified):
+        with pytest.raises(ValueError) as error:
+            build(problem, "smooth" if build is hev.transcribe else "poc", start_ratio=start_ratio)
+        assert "start ratio" in _one_line(error) and expected in str(error.value)

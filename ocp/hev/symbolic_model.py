@@ -202,6 +202,37 @@ def exogenous(problem: EMSProblem) -> np.ndarray:
 # ---------------------------------------------------------------- stage classes
 
 
+def start_ratio_values(problem: EMSProblem, start_ratio, where: str) -> np.ndarray:
+    """A starting point's CVT ratio per stage as ``(N,)`` floats, refused at the door.
+
+    Raises
+    ------
+    ValueError
+        In one line: not numbers, not one value per stage (expected and given
+        length), or a value that is not finite or not positive (its stage).
+    """
+    n = problem.cycle.n_stages
+    expected = f"{n} ratios, one per stage"
+    if isinstance(start_ratio, str | bytes):
+        raise ValueError(f"{where}: the start ratio must be {expected}, got a string")
+    try:
+        values = np.asarray(start_ratio, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"{where}: the start ratio must be {expected}; it holds a value that is not a number"
+        ) from None
+    if values.ndim != 1 or values.size != n:
+        raise ValueError(f"{where}: the start ratio must be {expected}, got shape {values.shape}")
+    bad = np.flatnonzero(~(np.isfinite(values) & (values > 0.0)))
+    if bad.size:
+        k = int(bad[0])
+        raise ValueError(
+            f"{where}: the start ratio is {values[k]:g} at stage {k} "
+            f"(t = {problem.cycle.time_s[k]:g} s); a ratio is a finite positive number"
+        )
+    return values
+
+
 def engine_schedule_values(problem: EMSProblem, schedule, where: str) -> np.ndarray:
     """An engine schedule (on/off per stage) as ``(N,)`` floats 0/1, refused at the door.
 
@@ -294,7 +325,8 @@ class StageClasses:
         Raises
         ------
         ValueError
-            For a malformed schedule (:func:`engine_schedule_values`).
+            For a malformed schedule (:func:`engine_schedule_values`) or start
+            ratio (:func:`start_ratio_values`).
         """
         vehicle, cycle = problem.vehicle, problem.cycle
         grid = ratio_grid(problem)
@@ -302,12 +334,12 @@ class StageClasses:
         decided = rule.all(axis=1) | ~rule.any(axis=1)
         at_rest = ~grid.moving & grid.no_input_torque
         n = cycle.n_stages
-        ratio = np.full(n, vehicle.cvt.ratio_max) if start_ratio is None else start_ratio
+        if start_ratio is None:
+            ratio = np.full(n, vehicle.cvt.ratio_max)
+        else:
+            ratio = start_ratio_values(problem, start_ratio, "stage classes")
         at_start = input_shaft_demand(
-            vehicle,
-            cycle.stage_mean_speed_mps,
-            cycle.stage_acceleration_mps2,
-            np.asarray(ratio, dtype=float),
+            vehicle, cycle.stage_mean_speed_mps, cycle.stage_acceleration_mps2, ratio
         )
         traction = np.where(
             decided, rule[:, 0], np.asarray(rules.is_traction(at_start.input_torque_Nm), bool)
