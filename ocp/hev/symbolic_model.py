@@ -202,6 +202,16 @@ def exogenous(problem: EMSProblem) -> np.ndarray:
 # ---------------------------------------------------------------- stage classes
 
 
+def _numbers(given, must: str) -> np.ndarray:
+    """``given`` as floats, or a ValueError ``must`` + what it is instead (one line)."""
+    if isinstance(given, str | bytes):
+        raise ValueError(f"{must}, got a string")
+    try:
+        return np.asarray(given, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{must}; it holds a value that is not a number") from None
+
+
 def start_ratio_values(problem: EMSProblem, start_ratio, where: str) -> np.ndarray:
     """A starting point's CVT ratio per stage as ``(N,)`` floats, refused at the door.
 
@@ -213,14 +223,7 @@ def start_ratio_values(problem: EMSProblem, start_ratio, where: str) -> np.ndarr
     """
     n = problem.cycle.n_stages
     expected = f"{n} ratios, one per stage"
-    if isinstance(start_ratio, str | bytes):
-        raise ValueError(f"{where}: the start ratio must be {expected}, got a string")
-    try:
-        values = np.asarray(start_ratio, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{where}: the start ratio must be {expected}; it holds a value that is not a number"
-        ) from None
+    values = _numbers(start_ratio, f"{where}: the start ratio must be {expected}")
     if values.ndim != 1 or values.size != n:
         raise ValueError(f"{where}: the start ratio must be {expected}, got shape {values.shape}")
     bad = np.flatnonzero(~(np.isfinite(values) & (values > 0.0)))
@@ -255,15 +258,7 @@ def engine_schedule_values(problem: EMSProblem, schedule, where: str) -> np.ndar
     expected = f"{n} values 0 (engine off) or 1 (on), one per stage"
     if schedule is None:
         raise ValueError(f"{where}: the engine schedule is missing; expected {expected}")
-    if isinstance(schedule, str | bytes):
-        raise ValueError(f"{where}: the engine schedule must be {expected}, got a string")
-    try:
-        values = np.asarray(schedule, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"{where}: the engine schedule must be {expected}; it holds a value that is "
-            "not a number"
-        ) from None
+    values = _numbers(schedule, f"{where}: the engine schedule must be {expected}")
     if values.size != n or (values.ndim > 1 and max(values.shape) != n):
         shape = "one value" if values.ndim == 0 else f"{values.size} values"
         raise ValueError(f"{where}: the engine schedule must be {expected}, got {shape}")

@@ -22,7 +22,7 @@ from hevopt.dp.jit import KernelRegistry
 
 # False: the callers take their numpy rule (the tests compare the two)
 ENABLED = True
-_REGISTRY = KernelRegistry(globals(), inline={"_secant"})
+_REGISTRY = KernelRegistry(globals(), inline={"_secant", "_row_extreme"})
 # the fields of one side of the line candidates (hevopt.dp.engine._kernels.lines)
 FIELDS = ("", "_cell", "_target", "_ya", "_yb")
 
@@ -99,6 +99,19 @@ def update(bracket, fr, tols, root, active) -> int:
 
 
 @_REGISTRY.kernel(error_model="numpy")
+def _row_extreme(side, values, si, n_u):
+    # np.min (side 0) or np.max (side 1) of row si: NaN first, as numpy propagates it
+    extreme = values[si, 0]
+    for j in range(1, n_u):
+        v = values[si, j]
+        if extreme != extreme:
+            break
+        if v != v or (v < extreme if side == 0 else v > extreme):
+            extreme = v
+    return extreme
+
+
+@_REGISTRY.kernel(error_model="numpy")
 def _pick_side(side, candidates, reach, grid, out, n):
     # the crossings of one side within reach of its slot's extreme (np.min / np.max over
     # the controls, NaN first), in np.nonzero's row-major order, appended from entry n on
@@ -106,13 +119,7 @@ def _pick_side(side, candidates, reach, grid, out, n):
     d_out, j_out, c_out, t_out, a_out, b_out, fa_out, fb_out = out
     s, n_u = point.shape
     for si in range(s):
-        extreme = point[si, 0]
-        for j in range(1, n_u):
-            v = point[si, j]
-            if extreme != extreme:
-                break
-            if v != v or (v < extreme if side == 0 else v > extreme):
-                extreme = v
+        extreme = _row_extreme(side, point, si, n_u)
         for j in range(n_u):
             c = cell[si, j]
             if c >= 0 and abs(point[si, j] - extreme) <= reach:
@@ -140,13 +147,7 @@ def _side_line(side, point, picked, first, last, lines):
         values[d[i], j[i]] = r
     s, n_u = values.shape
     for si in range(s):
-        extreme = values[si, 0]
-        for jj in range(1, n_u):
-            v = values[si, jj]
-            if extreme != extreme:
-                break
-            if v != v or (v < extreme if side == 0 else v > extreme):
-                extreme = v
+        extreme = _row_extreme(side, values, si, n_u)
         lines[side, si] = extreme if np.isfinite(extreme) else np.nan
 
 
