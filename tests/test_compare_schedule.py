@@ -5,13 +5,16 @@
 the bound's worker; this process claims those no worker has started once it is
 free itself. The tests try to make a job run twice or not at all (claim while the
 worker is busy, claim after it has taken one), and check that ``compare`` gives
-the same figures to the last digit with one process and with two. Last, that
+the same figures to the last digit with one process and with two, the NLP
+included (every file but the PNGs compared: CSVs byte for byte, JSONs but for
+their wall times). Last, that
 :func:`~hevopt.comparisons.workers.keep_freed_memory` spares the page faults of
 an array freed and allocated again (counted by the kernel, in a fresh process).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import resource
@@ -79,6 +82,41 @@ def test_compare_same_figures_in_one_process_and_in_two():
 
     assert [lv["spacing"] for lv in figures(alone)[0]] == [2.0, 1.0, 0.5]
     assert figures(shared) == figures(alone)
+
+
+# the wall times of the solves and phases: all that may differ between two runs
+TIME_KEYS = {"timings_s", "solve_time_s", "build_time_s", "time_s"}
+
+
+def _without_times(value):
+    """A JSON value with every timing entry removed (the rest must match to the digit)."""
+    if isinstance(value, dict):
+        return {k: _without_times(v) for k, v in value.items() if k not in TIME_KEYS}
+    if isinstance(value, list):
+        return [_without_times(v) for v in value]
+    return value
+
+
+def test_compare_with_nlp_same_files_in_one_process_and_in_two(tmp_path):
+    # the default schedule (bound and coarser DP in a worker beside DP + NLP here)
+    # against everything in one process: every number written must be the same
+    problem = EMSProblem(
+        cycles.load("udds").head(100.0), alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2
+    )
+    written = {}
+    for jobs in (1, 2):
+        result = cmp.compare(problem, grid=cmp.GRIDS["coarse"], jobs=jobs)
+        assert result.nlp is not None and result.bound is not None
+        written[jobs] = result.write(tmp_path / f"jobs{jobs}", figures=False)
+    assert written[1].keys() == written[2].keys()
+    for role, path in written[1].items():
+        other = written[2][role]
+        if path.suffix == ".csv":
+            assert path.read_bytes() == other.read_bytes(), role
+        else:
+            one, two = (json.loads(p.read_text()) for p in (path, other))
+            assert _without_times(one) == _without_times(two), role
+    assert {"summary", "dp", "nlp", "timeseries"} <= written[1].keys()
 
 
 FAULTS_SCRIPT = """
