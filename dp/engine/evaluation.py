@@ -185,9 +185,7 @@ def _compiled_checks(checks, space: StateSpace, out: StageOutput, allowed, cost)
     """
     shape = checks.shape
     two = len(shape) == 2
-    bounds = space.__dict__.get("_landing_bounds")
-    if bounds is None:
-        bounds = space.__dict__["_landing_bounds"] = _landing_bounds(space)
+    bounds = space.landing_bounds
     if len(bounds) == 1:  # one continuous state: one call
         name = space.continuous[0].name
         raw = checks.full(out.next_state[name], f"next {name!r}")
@@ -217,16 +215,6 @@ def _compiled_checks(checks, space: StateSpace, out: StageOutput, allowed, cost)
         next_cont.append(clamped.reshape(shape))
     slot = np.zeros(shape, dtype=np.intp)
     return StageEval(next_cont, next_raw, slot, cost, feasible.reshape(shape), out, shape)
-
-
-def _landing_bounds(space: StateSpace) -> list[tuple[float, float, float, float]]:
-    """``(first - slack, last + slack, first, last)`` of each continuous grid (as checked)."""
-    bounds = []
-    for grid, step in zip(space.grids, space.steps, strict=True):
-        slack = float(1e-9 * step)  # the numpy checks' slack, formed as they form it
-        first, last = float(grid[0]), float(grid[-1])
-        bounds.append((first - slack, last + slack, first, last))
-    return bounds
 
 
 class _Checks:
@@ -277,17 +265,14 @@ def _margins_feasible(checks: _Checks, out: StageOutput, margin_tol: float):
 def _next_continuous(checks: _Checks, space: StateSpace, out: StageOutput, feasible):
     """``(next_cont, next_raw, feasible)``: landings clipped to the grids, and inside them."""
     next_cont, next_raw = [], []
-    for s, grid, step in zip(space.continuous, space.grids, space.steps, strict=True):
+    for s, (low, high, first, last) in zip(space.continuous, space.landing_bounds, strict=True):
         raw = checks.full(out.next_state[s.name], f"next {s.name!r}")
         nan = np.isnan(raw)
         if nan.any():
             bad = feasible & nan
             if bad.any():
                 checks.fail(f"NaN as next {s.name!r}", bad)
-        slack = 1e-9 * step  # round-off at the grid ends
-        # Python floats: a grid end near the float max overflows to inf without a warning
-        first, last = float(grid[0]), float(grid[-1])
-        feasible &= (raw >= first - float(slack)) & (raw <= last + float(slack))
+        feasible &= (raw >= low) & (raw <= high)
         next_raw.append(raw)
         # clip as np.clip does (no NaN is left: infeasible landings are the first node)
         next_cont.append(np.minimum(np.maximum(np.where(feasible, raw, first), first), last))

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import cached_property
 
 import numpy as np
 
@@ -58,6 +59,21 @@ class StateSpace:
         for s in self.discrete:
             order = np.argsort(s.values, kind="stable")
             self._sorted.append((order, s.values[order]))
+
+    @cached_property
+    def landing_bounds(self) -> tuple[tuple[float, float, float, float], ...]:
+        """``(first - slack, last + slack, first, last)`` of each continuous grid.
+
+        A landing within ``slack`` (1e-9 of the grid's least step: round-off) beyond
+        a grid end lands on it; Python floats, so that a grid end near the float
+        maximum overflows to inf without a warning.
+        """
+        bounds = []
+        for grid, step in zip(self.grids, self.steps, strict=True):
+            slack = float(1e-9 * step)
+            first, last = float(grid[0]), float(grid[-1])
+            bounds.append((first - slack, last + slack, first, last))
+        return tuple(bounds)
 
     def slot_values(self, slot) -> dict[str, np.ndarray]:
         """Discrete state values of the given slots."""
