@@ -22,8 +22,9 @@ from scipy.integrate import quad
 from hevopt import cycles
 from hevopt.comparisons.lower_bound import lower_bound
 from hevopt.comparisons.lower_bound.battery import battery_window, energy_drawn_lower_J
+from hevopt.comparisons.lower_bound.cells import cell_bounds
 from hevopt.comparisons.lower_bound.controls import torque_interval
-from hevopt.comparisons.lower_bound.stage import cell_bounds, mode_tables
+from hevopt.comparisons.lower_bound.stage import mode_tables
 from hevopt.cycles.cycle import from_arrays
 from hevopt.dp.hev import HEVGrid
 from hevopt.dp.hev import solve as dp_solve
@@ -342,29 +343,37 @@ def test_compiled_cell_bounds_skip_nothing_that_counts(monkeypatch):
     sub = (n, rows, steps)
     fuel_error = rng.uniform(0.0, 0.05, sub).astype(f32)
     energy_error = rng.uniform(0.0, 50.0, sub).astype(f32)
-    corners = np.minimum(fuel[:, :-1, :-1], fuel[:, 1:, 1:])
-    # enclosure ends around the corners: B2 decides about half of the sub-cells
-    fuel_low = (corners + rng.uniform(-0.3, 0.3, sub)).astype(f32)
-    energy_low = rng.uniform(-3e4, 3e4, sub).astype(f32)
-    ties = rng.random(sub) < 0.1  # B2 exactly a neighbour's (the skip's ">=")
-    fuel_low[ties] = np.roll(fuel_low, 1, axis=2)[ties]
-    energy_low[ties] = np.roll(energy_low, 1, axis=2)[ties]
+    corners = np.minimum(fuel[:, :-1:2, :-1], fuel[:, 1::2, 1:])  # one per piece
     fuel_error[rng.random(sub) < 0.05] = np.inf  # not proved
-    energy_low[rng.random(sub) < 0.05] = -np.inf
-    fuel_low[rng.random(sub) < 0.05] = -np.inf
-    fuel_low[rng.random(sub) < 0.1] = np.inf  # proved empty
-    fuel_low[:3] = np.inf  # whole stages empty
     kept = rng.random((n, cells)) < 0.8
-    table = ModeTable(fuel, energy, fuel_error, energy_error, fuel_low, energy_low, kept)
+    tables = {}
+    for group_steps in (1, 2, 4):  # 4: the last of 6 theta steps is a group of 2
+        pieces = (n, rows // 2, -(-steps // group_steps))
+        first = corners[:, :, ::group_steps]
+        # enclosure ends around the corners: B2 decides about half of the sub-cells
+        fuel_low = (first + rng.uniform(-0.3, 0.3, pieces)).astype(f32)
+        energy_low = rng.uniform(-3e4, 3e4, pieces).astype(f32)
+        ties = rng.random(pieces) < 0.1  # B2 exactly a neighbour's (the skip's ">=")
+        fuel_low[ties] = np.roll(fuel_low, 1, axis=1)[ties]
+        energy_low[ties] = np.roll(energy_low, 1, axis=1)[ties]
+        energy_low[rng.random(pieces) < 0.05] = -np.inf
+        fuel_low[rng.random(pieces) < 0.05] = -np.inf
+        fuel_low[rng.random(pieces) < 0.1] = np.inf  # proved empty
+        fuel_low[:3] = np.inf  # whole stages empty
+        tables[group_steps] = ModeTable(
+            fuel, energy, fuel_error, energy_error, fuel_low, energy_low, kept, group_steps
+        )
     multipliers = (0.0, 1e-6, 3e-5, 7e-5, 1e-3)
     compiled = {
-        (mu, rigorous): cell_bounds(table, mu, rigorous=rigorous)
+        (g, mu, rigorous): cell_bounds(table, mu, rigorous=rigorous)
+        for g, table in tables.items()
         for mu in multipliers
         for rigorous in (True, False)
     }
     monkeypatch.setattr(lower_bound_kernels, "available", lambda: False)
-    for (mu, rigorous), values in compiled.items():
-        np.testing.assert_array_equal(values, cell_bounds(table, mu, rigorous=rigorous))
+    for (g, mu, rigorous), values in compiled.items():
+        want = cell_bounds(tables[g], mu, rigorous=rigorous)
+        np.testing.assert_array_equal(values, want, err_msg=f"group {g}, mu {mu}")
 
 
 def test_compiled_interval_operations_are_the_numpy_ones(monkeypatch):
@@ -412,3 +421,30 @@ def test_compiled_interval_operations_are_the_numpy_ones(monkeypatch):
             got, want = np.broadcast_arrays(np.asarray(got, float), np.asarray(want, float))
             assert got.shape == want.shape, name
             np.testing.assert_array_equal(got, want, err_msg=name)
+
+
+def test_compiled_directed_rounding_is_the_numpy_one(monkeypatch):
+    """The compiled float32 rounding (a bit step instead of ``np.nextafter``) gives
+    the numpy path's bits on every kind of float64: normal values of every scale,
+    values that round to float32 subnormals or to zero of either sign, beyond the
+    float32 range (to +-inf and the largest float32), infinities and NaN. And the
+    direction holds: no stored value above its float64 (down), none below (up)."""
+    from hevopt.comparisons.lower_bound import kernels as lower_bound_kernels
+    from hevopt.comparisons.lower_bound.nodes import round_down, round_up
+
+    if not lower_bound_kernels.available():
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(29)
+    scales = 10.0 ** rng.integers(-50, 45, 20000 - 16)
+    edge = [np.inf, -np.inf, np.nan, 0.0, -0.0, 1e300, -1e300, 3.4028235e38, 3.4028236e38]
+    edge += [-3.4028236e38, 1e-46, -1e-46, 5e-324, -5e-324, 1.401298464324817e-45, -1e-300]
+    x = np.concatenate([rng.normal(0, 1, scales.size) * scales, edge]).reshape(-1, 8)
+    compiled = (round_down(x), round_up(x))
+    monkeypatch.setattr(lower_bound_kernels, "available", lambda: False)
+    reference = (round_down(x), round_up(x))
+    for got, want in zip(compiled, reference, strict=True):
+        assert got.dtype == np.float32 and got.shape == x.shape
+        np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
+    finite = ~np.isnan(x)
+    assert np.all(compiled[0][finite].astype(float) <= x[finite])
+    assert np.all(compiled[1][finite].astype(float) >= x[finite])

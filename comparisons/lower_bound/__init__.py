@@ -60,9 +60,14 @@ The proof is a chain of lemmas, each keeping ``L <= J`` (each has a test in
    model's float64 evaluation (:data:`~.stage.MODEL_ROUNDING_REL`),
    and for the recursion's sum of N stages (``(N + 2) 2^-53`` times the sum of
    the stage terms' magnitudes).
-9. **Dual maximisation**: every ``mu >= 0`` gives a valid bound; the function
-   is concave (a minimum of functions affine in ``mu``), maximised by golden
-   section; the best value found is reported.
+9. **Dual maximisation**: every ``mu >= 0`` gives a valid bound, so the search
+   decides tightness only. The relaxed problem's dual is concave (a minimum of
+   functions affine in ``mu``); its certified lower estimate (the larger of two
+   bounds per sub-cell, the rounding allowances) is so nearly. A chord search
+   (:mod:`~.dual_search`) maximises it, stopping when the chords through the
+   values found enclose nothing higher by more than ``dual_tolerance`` of the
+   best (an enclosure exact for a concave function); the best value found is
+   reported, with that excess (``dual_excess_g``).
 
 What the proof does not cover is refused with the reason (``ValueError``,
 which ``compare`` prints as ``bracket: no certified lower bound: <reason>``):

@@ -20,11 +20,12 @@ import numpy as np
 
 from hevopt.comparisons.lower_bound import kernels
 from hevopt.comparisons.lower_bound.battery import battery_window, terminal_energy_lower_J
+from hevopt.comparisons.lower_bound.cells import cell_bounds
+from hevopt.comparisons.lower_bound.dual_search import Search, maximise_concave
 from hevopt.comparisons.lower_bound.interval import spline_boxes
 from hevopt.comparisons.lower_bound.stage import (
     THETA_GROUPS,
     ModeTable,
-    cell_bounds,
     mode_tables,
     ratio_cells,
 )
@@ -41,12 +42,16 @@ RELAXATION_STEPS = (
     "inner minimum: corners minus proved curvature, or a proved enclosure, per sub-cell",
     "drivability: events exact, ratio rate by the distance between ratio cells",
     "rounding: directed float32 storage, derived float64 allowances, one float64 mu",
-    "dual: best mu >= 0 by golden section (any mu is a valid bound)",
+    "dual: best mu >= 0 by a chord search on the concave dual (any mu is a valid bound)",
 )
 RATE_STEP = 6  # position of the drivability step in RELAXATION_STEPS
 
-GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 DUAL_DOUBLINGS = 6  # widenings of the mu search before the dual is declared unbounded
+GUESS_EFFICIENCY = 0.35
+"""The search's first multiplier is ``1 / (0.35 LHV)``: fuel per joule of charge at a
+good engine's efficiency, where the best multiplier of a charge-sustaining cycle
+lies (6.6e-5 to 7.0e-5 g/J on the bundled cycles, 1 / (0.34..0.36 LHV)). Only a
+starting point: any multiplier gives a valid bound, the search goes on from it."""
 
 
 THETA_STEPS_PER_KNOT = 3
@@ -77,6 +82,7 @@ class LowerBound:
     options: dict[str, Any] = field(default_factory=dict)
     battery_window: dict[str, float] = field(default_factory=dict)
     n_dual_evaluations: int = 0
+    dual_excess_g: float = math.nan  # the chords' enclosure above value_g (search's end)
     timings_s: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -99,6 +105,7 @@ class LowerBound:
             "options": dict(self.options),
             "battery_window": dict(self.battery_window),
             "n_dual_evaluations": self.n_dual_evaluations,
+            "dual_excess_g": num(self.dual_excess_g),
             "timings_s": dict(self.timings_s),
         }
 
@@ -170,6 +177,7 @@ def lower_bound(
     keep_ratio_rate: bool = True,
     dual_iterations: int = 30,
     mu_max_g_per_J: float | None = None,
+    dual_tolerance: float = 1e-8,
     block_stages: int = 200,
     threads: int | None = None,
 ) -> LowerBound:
@@ -181,22 +189,24 @@ def lower_bound(
     n_ratio : int
         Ratio cells (the recursion's ratio states when ``beta > 0``).
     n_theta : int, optional
-        Torque steps within the exact torque interval at each ratio; default
-        per vehicle (:func:`theta_resolution`:
-        24 on parametric maps, finer on tabulated ones, with narrower enclosures).
+        Torque steps within the exact torque interval at each ratio; default per
+        vehicle (:func:`theta_resolution`: 24 on parametric maps, finer on tables).
     keep_ratio_rate : bool
         Keep the ratio-rate term (False drops it: still a bound, looser).
     dual_iterations : int
-        Golden-section steps on ``mu``.
+        At most this many evaluations of the dual in each interval searched
+        (:func:`~hevopt.comparisons.lower_bound.dual_search.maximise_concave`).
     mu_max_g_per_J : float, optional
         Upper end of the search; default ``1 / (0.05 LHV)`` (5 % efficiency),
         doubled while the best ``mu`` sits at the end.
+    dual_tolerance : float
+        Stop when the chords of the dual's values enclose nothing above the best by
+        more than this share of it (tightness only: any multiplier gives a bound).
     block_stages : int
         Stages tabulated at once (memory).
     threads : int, optional
         Threads for the tables and the cell bounds (the kernels release the GIL);
-        default 2 as the exact DP (at most the cores): the same bound to the last
-        digit, 10-20 % more CPU time, less wall time on a quiet machine (UDDS).
+        default 2 as the exact DP (at most the cores): the same bound, less wall time.
 
     Returns
     -------
@@ -214,14 +224,7 @@ def lower_bound(
         (:func:`unsupported_reason`).
     """
     n_theta, steps = (n_theta, None) if n_theta is not None else theta_resolution(problem.vehicle)
-    if n_ratio < 1 or n_theta < 2 or dual_iterations < 1:
-        raise ValueError(
-            f"lower_bound: need n_ratio >= 1, n_theta >= 2, dual_iterations >= 1; "
-            f"got {n_ratio}, {n_theta}, {dual_iterations}"
-        )
-    reason = unsupported_reason(problem)
-    if reason:
-        raise ValueError(f"lower_bound: {reason}")
+    _check_options(problem, n_ratio, n_theta, dual_iterations, dual_tolerance)
     start = time.perf_counter()
     battery = problem.vehicle.battery
     window = battery_window(battery)
@@ -237,11 +240,26 @@ def lower_bound(
         built = list(run(lambda job: mode_tables(problem, window, *job), jobs))
         tables = _Tables(on=built[: len(blocks)], off=built[len(blocks) :], row=row)
         t_tables = time.perf_counter() - start
-        settings = _Settings(n_ratio, n_theta, keep_ratio_rate, dual_iterations, mu_max_g_per_J)
+        settings = _Settings(
+            n_ratio, n_theta, keep_ratio_rate, dual_iterations, mu_max_g_per_J, dual_tolerance
+        )
         return _finish(problem, _Built(tables, window, run, start, t_tables), settings)
     finally:
         if pool is not None:
             pool.shutdown()
+
+
+def _check_options(problem, n_ratio, n_theta, dual_iterations, dual_tolerance) -> None:
+    """Refuse options out of range and a model outside the proof (``ValueError``)."""
+    if n_ratio < 1 or n_theta < 2 or dual_iterations < 1 or not 0 < dual_tolerance < 1:
+        raise ValueError(
+            f"lower_bound: need n_ratio >= 1, n_theta >= 2, dual_iterations >= 1, "
+            f"0 < dual_tolerance < 1; got {n_ratio}, {n_theta}, {dual_iterations}, "
+            f"{dual_tolerance}"
+        )
+    reason = unsupported_reason(problem)
+    if reason:
+        raise ValueError(f"lower_bound: {reason}")
 
 
 class _Settings(NamedTuple):
@@ -252,6 +270,7 @@ class _Settings(NamedTuple):
     keep_ratio_rate: bool
     dual_iterations: int
     mu_max_g_per_J: float | None
+    dual_tolerance: float
 
 
 class _Built(NamedTuple):
@@ -307,42 +326,33 @@ def _finish(problem: EMSProblem, built: _Built, settings: _Settings) -> LowerBou
             "proved_share": proved_share,
             "keep_ratio_rate": bool(with_rate),
             "dual_iterations": settings.dual_iterations,
+            "dual_tolerance": settings.dual_tolerance,
         },
         battery_window=window.to_dict(),
         n_dual_evaluations=len(search.values) + 1,
+        dual_excess_g=float(search.envelope_excess_g),
         timings_s={"tables": t_tables, "dual": elapsed - t_tables, "total": elapsed},
     )
 
 
-class _Search(NamedTuple):
-    """The dual's values at the multipliers tried, and whether the search closed in."""
-
-    values: dict  # mu (g/J) -> L(mu) (g)
-    bounded: bool  # the best mu fell inside the last interval searched
-    mu_high: float  # that interval's upper end (g/J)
-
-
-def _maximise(problem: EMSProblem, dual, settings: _Settings) -> _Search:
-    """Golden section on ``[0, mu_hi]``, ``mu_hi`` doubled while the best ``mu`` sits at the end."""
+def _maximise(problem: EMSProblem, dual, settings: _Settings) -> Search:
+    """The best ``mu`` on ``[0, mu_hi]``, ``mu_hi`` doubled while the best sits at the end."""
     mu_hi = settings.mu_max_g_per_J or 1.0 / (
         0.05 * problem.vehicle.engine.lower_heating_value_J_per_g
     )
-    evaluations: dict[float, float] = {}
-
-    def value(mu: float) -> float:
-        if mu not in evaluations:
-            evaluations[mu] = dual(mu)
-        return evaluations[mu]
-
-    for _ in range(DUAL_DOUBLINGS):
-        best_mu = _golden_section(value, 0.0, mu_hi, settings.dual_iterations)
-        if best_mu < 0.98 * mu_hi:
-            return _Search(evaluations, True, mu_hi)
-        mu_hi *= 2.0
-    return _Search(evaluations, False, mu_hi)
+    rel = settings.dual_tolerance
+    lhv = problem.vehicle.engine.lower_heating_value_J_per_g
+    return maximise_concave(
+        dual,
+        mu_hi,
+        guess=1.0 / (GUESS_EFFICIENCY * lhv),
+        evaluations=settings.dual_iterations,
+        tolerance=lambda best: rel * abs(best),
+        doublings=DUAL_DOUBLINGS,
+    )
 
 
-def _message(best: float, best_mu: float, search: _Search) -> str:
+def _message(best: float, best_mu: float, search: Search) -> str:
     if not math.isfinite(best):
         return "the relaxed problem has no feasible control at some stage"
     if not search.bounded:
@@ -401,24 +411,6 @@ def unsupported_reason(problem: EMSProblem) -> str | None:
             "enclosures cover a table's grid only (extrapolation = 'infeasible')"
         )
     return None
-
-
-def _golden_section(f, low: float, high: float, iterations: int) -> float:
-    """Maximiser of a concave function on ``[low, high]`` (also evaluates the ends)."""
-    f(low), f(high)
-    a, b = low, high
-    x1, x2 = b - GOLDEN * (b - a), a + GOLDEN * (b - a)
-    f1, f2 = f(x1), f(x2)
-    for _ in range(iterations):
-        if f1 < f2:
-            a, x1, f1 = x1, x2, f2
-            x2 = a + GOLDEN * (b - a)
-            f2 = f(x2)
-        else:
-            b, x2, f2 = x2, x1, f1
-            x1 = b - GOLDEN * (b - a)
-            f1 = f(x1)
-    return x1 if f1 >= f2 else x2
 
 
 def _ratio_penalty(problem: EMSProblem, n_ratio: int):

@@ -96,6 +96,35 @@ def _square_py(a0, a1, lo, hi):
         hi[i] = n + (abs(n) * WIDEN + TINY)
 
 
+def _round_py(x, out, bits, step):
+    # bits: out viewed as int32. One float32 step in the direction `step` (+1 up, -1
+    # down) is one unit of the magnitude bits, added where the sign bit is clear,
+    # subtracted where it is set: np.nextafter's result (also from 0, -0 and inf),
+    # without its libm call
+    for i in range(x.size):
+        y = np.float32(x[i])
+        out[i] = y
+        if (step < 0 and np.float64(y) > x[i]) or (step > 0 and np.float64(y) < x[i]):
+            b = bits[i]
+            bits[i] = b + step if b >= 0 else b - step
+
+
+def round_toward(x: np.ndarray, up: bool):
+    """float32 of each entry of ``x`` not below (``up``) or not above it, or None.
+
+    The nearest float32, moved one step where it overshoots: the numpy path's
+    operations (:func:`~hevopt.comparisons.lower_bound.nodes.round_down`) in one
+    compiled pass. None where the numpy path runs (numba off).
+    """
+    if not kernels.available():
+        return None
+    x = np.ascontiguousarray(x, dtype=float)
+    out = np.empty(x.shape, np.float32)
+    flat = out.reshape(-1)
+    _kernel("round")(x.reshape(-1), flat, flat.view(np.int32), 1 if up else -1)
+    return out
+
+
 def _kernel(name: str):
     """The numba-compiled loop ``name`` (compiled and cached on first use)."""
     if name not in _COMPILED:
@@ -115,11 +144,19 @@ def apply(name: str, *operands):
     if not kernels.available():
         return None
     arrays = [np.asarray(x, dtype=float) for x in operands]
-    if all(a.ndim == 0 for a in arrays):
+    shapes = {a.shape for a in arrays if a.ndim}
+    if not shapes:
         return None
-    arrays = np.broadcast_arrays(*arrays)
-    shape = arrays[0].shape
-    flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
+    if len(shapes) == 1 and all(a.flags.c_contiguous for a in arrays):
+        # the common case (operands of one shape, or scalars): views, no broadcast
+        # machinery, which costs more than the loop on a chunk of pieces
+        (shape,) = shapes
+        size = arrays[0].size if arrays[0].ndim else math.prod(shape)
+        flat = [a.reshape(-1) if a.ndim else np.full(size, a) for a in arrays]
+    else:
+        arrays = np.broadcast_arrays(*arrays)
+        shape = arrays[0].shape
+        flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
     lo, hi = np.empty(flat[0].size), np.empty(flat[0].size)
     _kernel(name)(*flat, lo, hi)
     return lo.reshape(shape), hi.reshape(shape)

@@ -13,10 +13,10 @@ temporaries, the second a Python loop over the stages. Here each is one pass.
 The kernels repeat the numpy operations in the same float64 order (product, sum,
 corner minimum, the two error terms subtracted in turn, the rounding allowance,
 the enclosure's bound), so the bound is the same number on either path. The cell
-kernel computes the enclosure's bound ``B2`` of a sub-cell first and skips the
-rest where it is not below the cell's least bound so far (``max(B1, B2) >= B2``:
-that minimum cannot change), about half of the sub-cells near the optimal
-multiplier;
+kernel computes the enclosure's bound ``B2`` of a piece and theta group (one
+enclosure for its eight or so sub-cells) first and skips them where it is not
+below the cell's least bound so far (``max(B1, B2) >= B2``: that minimum cannot
+change), about half of the sub-cells near the optimal multiplier;
 ``tests/test_lower_bound.py`` checks it. numba
 is optional: without it, or with ``HEVOPT_DP_NUMBA=0`` (the switch of
 :mod:`hevopt.dp.kernels`), the numpy path runs.
@@ -45,13 +45,17 @@ each within half a unit in the last place of a term no larger than the allowance
 base: the corner sizes plus the errors)."""
 
 
-def _cell_bounds_py(tables, kept, mu, rigorous, group, out):
-    # tables: (fuel, energy, fuel_error, energy_error, fuel_low, energy_low) of a ModeTable.
-    # out[k, c] = min over the `group` sub-cells of cell c and every theta step of
+def _cell_bounds_py(tables, kept, mu, rigorous, layout, out):
+    # tables: (fuel, energy, fuel_error, energy_error, fuel_low, energy_low) of a ModeTable;
+    # layout: (sub-cell rows per cell, theta steps per enclosure group).
+    # out[k, c] = min over the sub-cells of cell c and every theta step of
     # max(B1, B2): B1 the least corner of fuel + mu energy less the errors, B2 the
-    # enclosure's lower end (see the stage module), in float64 as numpy does it
+    # enclosure's lower end of the sub-cell's piece and theta group (see the stage
+    # module), in float64 as numpy does it. A piece is two sub-cell rows.
     fuel, energy, fuel_error, energy_error, fuel_low, energy_low = tables
+    rows_per_cell, steps_per_group = layout
     n, rows, cols = fuel.shape
+    n_groups = fuel_low.shape[2]
     value_at = np.empty((rows, cols))
     size_at = np.empty((rows, cols))
     for k in range(n):
@@ -63,46 +67,50 @@ def _cell_bounds_py(tables, kept, mu, rigorous, group, out):
                 out[k, c] = np.inf
                 continue
             # each node of the cell once: c = energy mu + fuel, and its size
-            for s in range(c * group, (c + 1) * group + 1):
+            for s in range(c * rows_per_cell, (c + 1) * rows_per_cell + 1):
                 for t in range(cols):
                     e, f = float(energy[k, s, t]), float(fuel[k, s, t])
                     value_at[s, t] = e * mu + f
                     size_at[s, t] = abs(e) * mu + abs(f)
             best = np.inf
-            for s in range(c * group, (c + 1) * group):
-                for t in range(cols - 1):
-                    low = float(fuel_low[k, s, t])
+            for p in range(c * rows_per_cell // 2, (c + 1) * rows_per_cell // 2):
+                for g in range(n_groups):
+                    low = float(fuel_low[k, p, g])
                     if low == np.inf:
                         continue  # proved empty: +inf, never below best
+                    b2 = -np.inf
                     if rigorous:
                         if mu > 0:
-                            b2 = low + mu * float(energy_low[k, s, t])
+                            b2 = low + mu * float(energy_low[k, p, g])
                         else:
                             b2 = low
                         if abs(b2) < np.inf:
                             b2 = b2 - ROUND64 * abs(b2)
                         if b2 != b2:
                             b2 = -np.inf
-                        if b2 >= best:
-                            continue  # max(B1, B2) >= B2 >= best: the minimum stays
-                    value = min(
-                        min(value_at[s, t], value_at[s, t + 1]),
-                        min(value_at[s + 1, t], value_at[s + 1, t + 1]),
-                    )
-                    if rigorous:
-                        big = max(
-                            max(size_at[s, t], size_at[s, t + 1]),
-                            max(size_at[s + 1, t], size_at[s + 1, t + 1]),
-                        )
-                        b1 = value - float(fuel_error[k, s, t])
-                        b1 = b1 - mu * float(energy_error[k, s, t])
-                        if b1 > -np.inf:
-                            b1 = b1 - ROUND64 * (big + abs(value - b1))
-                        if b1 != b1:
-                            b1 = -np.inf
-                        value = max(b1, b2)
-                    if value < best:
-                        best = value
+                    steps = range(g * steps_per_group, min((g + 1) * steps_per_group, cols - 1))
+                    for s in range(2 * p, 2 * p + 2):
+                        for t in steps:
+                            if b2 >= best:
+                                break  # max(B1, B2) >= B2 >= best: the minimum stays
+                            value = min(
+                                min(value_at[s, t], value_at[s, t + 1]),
+                                min(value_at[s + 1, t], value_at[s + 1, t + 1]),
+                            )
+                            if rigorous:
+                                big = max(
+                                    max(size_at[s, t], size_at[s, t + 1]),
+                                    max(size_at[s + 1, t], size_at[s + 1, t + 1]),
+                                )
+                                b1 = value - float(fuel_error[k, s, t])
+                                b1 = b1 - mu * float(energy_error[k, s, t])
+                                if b1 > -np.inf:
+                                    b1 = b1 - ROUND64 * (big + abs(value - b1))
+                                if b1 != b1:
+                                    b1 = -np.inf
+                                value = max(b1, b2)
+                            if value < best:
+                                best = value
             out[k, c] = best
 
 
@@ -147,10 +155,11 @@ def _kernel(name: str):
     return _COMPILED[name]
 
 
-def cell_minima(table, mu: float, rigorous: bool, group: int) -> np.ndarray:
-    """``(n, cells)`` float64 minima of the sub-cell bounds, ``group`` sub-cells per cell."""
+def cell_minima(table, mu: float, rigorous: bool, rows_per_cell: int) -> np.ndarray:
+    """``(n, cells)`` float64 minima of the sub-cell bounds, ``rows_per_cell`` sub-cell
+    rows per cell (two per piece)."""
     n, rows, _ = table.fuel_g.shape
-    out = np.empty((n, (rows - 1) // group), dtype=float)
+    out = np.empty((n, (rows - 1) // rows_per_cell), dtype=float)
     tables = (
         table.fuel_g,
         table.energy_J,
@@ -164,7 +173,7 @@ def cell_minima(table, mu: float, rigorous: bool, group: int) -> np.ndarray:
         table.kept,
         float(mu),
         bool(rigorous),
-        int(group),
+        (int(rows_per_cell), int(table.group_steps)),
         out,
     )
     return out

@@ -27,6 +27,7 @@ import numpy as np
 
 from hevopt.comparisons.lower_bound.battery import energy_drawn_lower_J
 from hevopt.comparisons.lower_bound.controls import torque_interval
+from hevopt.comparisons.lower_bound.fused import round_toward
 from hevopt.comparisons.lower_bound.interval import Taylor
 from hevopt.model import admissible
 from hevopt.model.admissible import engine_may_run
@@ -179,7 +180,12 @@ def round_up(x) -> np.ndarray:
 
 def _round_toward(x, toward, overshoots) -> np.ndarray:
     """The nearest float32 of each entry, moved one step ``toward`` where it ``overshoots``
-    the float64 value (elementwise, in chunks of :data:`ROUND_CHUNK`)."""
+    the float64 value (elementwise, in chunks of :data:`ROUND_CHUNK`; compiled in one
+    pass by :func:`~hevopt.comparisons.lower_bound.fused.round_toward`, the same
+    operations)."""
+    compiled = round_toward(x, up=toward > 0)
+    if compiled is not None:
+        return compiled
     x = np.ascontiguousarray(x, dtype=float)
     out = np.empty(x.shape, np.float32)
     flat, stored = x.reshape(-1), out.reshape(-1)

@@ -101,7 +101,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hevopt.comparisons.lower_bound import kernels
 from hevopt.comparisons.lower_bound.battery import BatteryWindow
 from hevopt.comparisons.lower_bound.controls import (
     SEGMENTS,
@@ -139,12 +138,15 @@ valid bound for each step; fewer enclosures, a little looser)."""
 class ModeTable:
     """One engine state's tables for a block of stages.
 
-    Shapes: nodes ``(n, 2 SEGMENTS n_ratio + 1, n_theta + 1)``, sub-cells
-    ``(n, 2 SEGMENTS n_ratio, n_theta)``, cells ``(n, n_ratio)``. float32: nodes
-    and enclosure ends rounded down, errors rounded up. The error terms and
-    enclosures are computed on the kept cells only (+inf and -inf elsewhere,
-    never read); ``proved_share`` is the share of their sub-cells where the
-    second order is proved.
+    Shapes: nodes ``(n, 2 SEGMENTS n_ratio + 1, n_theta + 1)``, error terms per
+    sub-cell ``(n, 2 SEGMENTS n_ratio, n_theta)``, enclosure ends per piece and
+    theta group ``(n, SEGMENTS n_ratio, groups)`` (a piece's two sub-cells and a
+    group's ``group_steps`` theta steps share one enclosure: stored once, 8x less
+    to read per dual evaluation, and the cell kernel tests it once for all of
+    them), cells ``(n, n_ratio)``. float32: nodes and enclosure ends rounded
+    down, errors rounded up. The error terms and enclosures are computed on the
+    kept cells only (+inf and -inf elsewhere, never read); ``proved_share`` is
+    the share of their sub-cells where the second order is proved.
     """
 
     fuel_g: np.ndarray
@@ -154,7 +156,17 @@ class ModeTable:
     fuel_low_g: np.ndarray
     energy_low_J: np.ndarray
     kept: np.ndarray
+    group_steps: int
     proved_share: float = 1.0
+
+    def sub_cell_lows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The enclosure ends spread onto the sub-cells ``(n, 2 SEGMENTS n_ratio, n_theta)``."""
+        n_theta = self.fuel_error_g.shape[2]
+
+        def spread(x):
+            return np.repeat(np.repeat(x, 2, axis=1), self.group_steps, axis=2)[:, :, :n_theta]
+
+        return spread(self.fuel_low_g), spread(self.energy_low_J)
 
 
 def ratio_cells(problem: EMSProblem, n_ratio: int) -> np.ndarray:
@@ -255,11 +267,14 @@ def mode_tables(
         return _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta, group_steps)
     n = v.shape[0]
     nodes, sub = (n, 2 * SEGMENTS * n_ratio + 1, n_theta + 1), (n, 2 * SEGMENTS * n_ratio, n_theta)
+    group = _group_steps(n_theta, group_steps)
+    pieces = (n, SEGMENTS * n_ratio, -(-n_theta // group))
     full = ModeTable(
         *(np.zeros(shape, np.float32) for shape in (nodes, nodes, sub, sub)),
-        np.full(sub, np.inf, np.float32),  # proved empty
-        np.zeros(sub, np.float32),
+        np.full(pieces, np.inf, np.float32),  # proved empty
+        np.zeros(pieces, np.float32),
         np.zeros((n, n_ratio), dtype=bool),
+        group,
     )
     if live.any():
         part = _tabulate(
@@ -314,7 +329,7 @@ def _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta, group_steps=No
     # enclosures and error terms: on the pieces of kept ratio cells only (the others
     # are +inf whatever they hold), gathered into a flat axis of pieces
     stage_of, piece = np.nonzero(np.repeat(intersects, SEGMENTS, axis=1))
-    group = group_steps or max(1, -(-n_theta // THETA_GROUPS))
+    group = _group_steps(n_theta, group_steps)
     widths = np.diff(ends, axis=1)[stage_of, piece // SEGMENTS]
     parts, proved_count = [], 0
     for start in range(0, max(stage_of.size, 1), PIECE_CHUNK):
@@ -333,22 +348,30 @@ def _tabulate(problem, window, v, a, engine_on, n_ratio, n_theta, group_steps=No
     size = stage_of.size * 2 * n_theta
     proved = proved_count / size if size else 1.0
     sub = (v.shape[0], 2 * SEGMENTS * n_ratio, n_theta)
+    pieces = (v.shape[0], SEGMENTS * n_ratio, -(-n_theta // group))
     stored = [np.concatenate(chunks) for chunks in zip(*parts, strict=True)]
     return ModeTable(
         round_down(fuel),
         round_down(energy),
-        *(_scatter(e, sub, stage_of, piece, np.inf) for e in stored[:2]),
-        *(_scatter(low, sub, stage_of, piece, -np.inf) for low in stored[2:]),
+        *(_scatter(e, sub, stage_of, piece, np.inf, 2) for e in stored[:2]),
+        *(_scatter(low, pieces, stage_of, piece, -np.inf, 1) for low in stored[2:]),
         intersects,
+        group,
         proved,
     )
 
 
-def _scatter(values, shape, stage_of, piece, fill) -> np.ndarray:
-    """The pieces' sub-cell values ``(m, 2, n_theta)`` into a block's table ``shape``
-    (``fill`` on the pieces of cells not kept: never read)."""
+def _group_steps(n_theta: int, group_steps: int | None) -> int:
+    """Theta steps per enclosure: ``group_steps``, or ``n_theta`` in THETA_GROUPS groups."""
+    return group_steps or max(1, -(-n_theta // THETA_GROUPS))
+
+
+def _scatter(values, shape, stage_of, piece, fill, per_piece) -> np.ndarray:
+    """The pieces' values ``(m, per_piece, last)`` into a block's table ``shape`` whose
+    rows are ``per_piece`` per piece (``fill`` on the pieces of cells not kept:
+    never read)."""
     full = np.full(shape, fill, np.float32)
-    full.reshape(shape[0], -1, 2, shape[2])[stage_of, piece] = values
+    full.reshape(shape[0], -1, per_piece, shape[2])[stage_of, piece] = values
     return full
 
 
@@ -391,8 +414,9 @@ def _enclosures(problem, window, stages, at, n_theta, group) -> _Enclosures:
 
 
 def _errors(enclosures: _Enclosures, node_values, n_theta, group):
-    """``(errors, lows, proved)`` of the sub-cells: the cell-bound lemma's error terms
-    and enclosure lower ends of fuel and energy, and where the second order is proved.
+    """``(errors, lows, proved)``: the cell-bound lemma's error terms of the sub-cells,
+    the enclosure lower ends of fuel and energy per piece and theta group, and
+    which sub-cells have the second order proved.
 
     Every term but the rounding allowance of the corners is the same on the sub-cells
     of one piece and theta group: it is computed there and spread (the same numbers).
@@ -403,6 +427,7 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
     h_t = 1.0 / n_theta
     fuel = node_values[0]
     sub_shape = (fuel.shape[0], fuel.shape[1] - 1, n_theta)
+    groups_shape = (fuel.shape[0], 1, th_lo.shape[2])  # a piece's enclosure per group
 
     def spread(x):
         """A piece-and-group array onto the sub-cells."""
@@ -441,49 +466,5 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
             if key == "fuel":
                 low_end = np.where(empty, np.inf, low_end)
             errors.append(np.broadcast_to(np.where(np.isnan(error), np.inf, error), sub_shape))
-            lows.append(np.broadcast_to(spread(low_end), sub_shape))
+            lows.append(np.broadcast_to(low_end, groups_shape))
     return errors, lows, spread(proved)
-
-
-def cell_bounds(table: ModeTable, mu: float, *, rigorous: bool = True) -> np.ndarray:
-    """``(n, n_ratio)`` lower bounds of ``fuel + mu D`` over each kept cell (+inf else).
-
-    ``rigorous=False`` gives the plain grid minimum (for the reported error bound).
-    One float64 multiplier in every term; compiled by
-    :mod:`hevopt.comparisons.lower_bound.kernels` where numba is available (the
-    same operations in the same order: the same bound).
-    """
-    mu = float(mu)
-    if kernels.available():
-        cells = kernels.cell_minima(table, mu, rigorous, 2 * SEGMENTS)
-        return np.where(table.kept, cells, np.inf)
-    fuel, energy = table.fuel_g.astype(float), table.energy_J.astype(float)
-    c = energy * mu + fuel
-    size = np.abs(energy) * mu + np.abs(fuel)
-    corners = np.minimum(c[:, :, :-1], c[:, :, 1:])
-    corners = np.minimum(corners[:, :-1], corners[:, 1:])
-    if rigorous:
-        corners = _rigorous_corners(table, mu, size, corners)
-    corners = np.where(table.fuel_low_g == np.inf, np.inf, corners)  # proved empty
-    sub = corners.min(axis=2)  # (n, 2 SEGMENTS n_ratio)
-    cells = sub.reshape(sub.shape[0], -1, 2 * SEGMENTS).min(axis=2)
-    return np.where(table.kept, cells, np.inf)
-
-
-@np.errstate(invalid="ignore")
-def _rigorous_corners(table: ModeTable, mu: float, size, corners):
-    """``max(B1, B2)`` per sub-cell (numpy path of the kernel, same operations)."""
-    big = np.maximum(size[:, :, :-1], size[:, :, 1:])
-    big = np.maximum(big[:, :-1], big[:, 1:])
-    b1 = corners - table.fuel_error_g.astype(float)
-    b1 = b1 - mu * table.energy_error_J.astype(float)
-    allowance = kernels.ROUND64 * (big + np.abs(corners - b1))
-    b1 = np.where(np.isfinite(b1), b1 - allowance, b1)
-    if mu > 0:
-        b2 = table.fuel_low_g.astype(float) + mu * table.energy_low_J.astype(float)
-    else:
-        b2 = table.fuel_low_g.astype(float)
-    b2 = np.where(np.isfinite(b2), b2 - kernels.ROUND64 * np.abs(b2), b2)
-    b1 = np.where(np.isnan(b1), -np.inf, b1)
-    b2 = np.where(np.isnan(b2), -np.inf, b2)
-    return np.maximum(b1, b2)
