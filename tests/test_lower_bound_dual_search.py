@@ -130,3 +130,59 @@ def _lines_around(peak, n):
     at = np.linspace(0.0, 2.0 * peak, n)
     slopes = -2.0 * (at - peak)
     return -((at - peak) ** 2) - slopes * at, slopes
+
+
+def _two_duals(shift):
+    """A grid dual (kinked, concave, peak at 6.6e-5 g/J as on the bundled cycles) and a
+    certified one below it whose error term grows with ``mu``: its peak lies left of
+    the grid's by ``shift`` of it."""
+    intercepts, slopes = _lines_around(6.6e-5, 200)
+    scale = 1e11  # grams at the peak's curvature of the dual
+    peak = 6.6e-5 * (1.0 - shift)
+    calls = {"grid": 0, "certified": 0}
+
+    def dual(mu, rigorous=True):
+        calls["certified" if rigorous else "grid"] += 1
+        grid = 500.0 + scale * float(np.min(intercepts + slopes * mu))
+        if not rigorous:
+            return grid
+        # subtracting a line keeps it concave and moves its peak to `peak`
+        return grid - 2.0 * scale * (6.6e-5 - peak) * mu - 0.3
+
+    return dual, calls
+
+
+@pytest.mark.parametrize("shift", [0.0, 1e-5, 3e-4, 0.02, 0.3])
+def test_the_certified_search_starts_from_the_grid_and_still_finds_its_own_peak(shift):
+    """The two-phase search: the grid dual places the certified one's first interval;
+    when their peaks differ (by up to 30 %, far beyond the narrow first interval)
+    the interval widens until it holds the certified peak, found to the tolerance,
+    and the certified evaluations stay few where the peaks agree."""
+    from hevopt.comparisons.lower_bound.dual_search import best_multiplier
+
+    dual, calls = _two_duals(shift)
+    search, n_grid = best_multiplier(
+        dual, lhv_J_per_g=42600.0, mu_high=4.7e-4, evaluations=30, tolerance=1e-8
+    )
+    exact = max(dual(mu) for mu in np.linspace(0.0, 2e-4, 200001))
+    best = _best(search)
+    assert search.bounded
+    assert best >= exact - 1e-8 * abs(exact) - 1e-6  # the dense scan's own resolution
+    assert n_grid == calls["grid"]
+    if shift <= 3e-4:
+        assert len(search.values) <= 12
+
+
+def test_an_unbounded_grid_dual_falls_back_to_the_certified_search():
+    """A grid dual that still grows at the last interval: the certified search runs
+    on its own from ``[0, mu_high]`` and reports what it finds (here: unbounded)."""
+    from hevopt.comparisons.lower_bound.dual_search import best_multiplier
+
+    search, n_grid = best_multiplier(
+        lambda mu, rigorous=True: 7.0 * mu,
+        lhv_J_per_g=42600.0,
+        mu_high=1.0,
+        evaluations=30,
+        tolerance=1e-8,
+    )
+    assert not search.bounded and n_grid > 0

@@ -21,7 +21,7 @@ import numpy as np
 from hevopt.comparisons.lower_bound import kernels
 from hevopt.comparisons.lower_bound.battery import battery_window, terminal_energy_lower_J
 from hevopt.comparisons.lower_bound.cells import cell_bounds
-from hevopt.comparisons.lower_bound.dual_search import Search, maximise_concave
+from hevopt.comparisons.lower_bound.dual_search import Search, best_multiplier
 from hevopt.comparisons.lower_bound.interval import spline_boxes
 from hevopt.comparisons.lower_bound.stage import (
     THETA_GROUPS,
@@ -45,13 +45,6 @@ RELAXATION_STEPS = (
     "dual: best mu >= 0 by a chord search on the concave dual (any mu is a valid bound)",
 )
 RATE_STEP = 6  # position of the drivability step in RELAXATION_STEPS
-
-DUAL_DOUBLINGS = 6  # widenings of the mu search before the dual is declared unbounded
-GUESS_EFFICIENCY = 0.35
-"""The search's first multiplier is ``1 / (0.35 LHV)``: fuel per joule of charge at a
-good engine's efficiency, where the best multiplier of a charge-sustaining cycle
-lies (6.6e-5 to 7.0e-5 g/J on the bundled cycles, 1 / (0.34..0.36 LHV)). Only a
-starting point: any multiplier gives a valid bound, the search goes on from it."""
 
 
 THETA_STEPS_PER_KNOT = 3
@@ -306,7 +299,7 @@ def _finish(problem: EMSProblem, built: _Built, settings: _Settings) -> LowerBou
             total -= (n + 2) * 2.0**-53 * (size + abs(mu * terminal_J) + abs(total))
         return total
 
-    search = _maximise(problem, dual, settings)
+    search, n_grid = _maximise(problem, dual, settings)
     best_mu = max(search.values, key=lambda m: (search.values[m], -m))
     best = search.values[best_mu]
     grid_value = dual(best_mu, rigorous=False)
@@ -329,26 +322,21 @@ def _finish(problem: EMSProblem, built: _Built, settings: _Settings) -> LowerBou
             "dual_tolerance": settings.dual_tolerance,
         },
         battery_window=window.to_dict(),
-        n_dual_evaluations=len(search.values) + 1,
+        n_dual_evaluations=len(search.values) + n_grid + 1,
         dual_excess_g=float(search.envelope_excess_g),
         timings_s={"tables": t_tables, "dual": elapsed - t_tables, "total": elapsed},
     )
 
 
-def _maximise(problem: EMSProblem, dual, settings: _Settings) -> Search:
-    """The best ``mu`` on ``[0, mu_hi]``, ``mu_hi`` doubled while the best sits at the end."""
-    mu_hi = settings.mu_max_g_per_J or 1.0 / (
-        0.05 * problem.vehicle.engine.lower_heating_value_J_per_g
-    )
-    rel = settings.dual_tolerance
+def _maximise(problem: EMSProblem, dual, settings: _Settings) -> tuple[Search, int]:
+    """The best ``mu`` (:func:`~.dual_search.best_multiplier`) with the options' limits."""
     lhv = problem.vehicle.engine.lower_heating_value_J_per_g
-    return maximise_concave(
+    return best_multiplier(
         dual,
-        mu_hi,
-        guess=1.0 / (GUESS_EFFICIENCY * lhv),
+        lhv_J_per_g=lhv,
+        mu_high=settings.mu_max_g_per_J or 1.0 / (0.05 * lhv),
         evaluations=settings.dual_iterations,
-        tolerance=lambda best: rel * abs(best),
-        doublings=DUAL_DOUBLINGS,
+        tolerance=settings.dual_tolerance,
     )
 
 

@@ -36,6 +36,23 @@ KEEP_AWAY = 0.05
 (the safeguard that makes every step shrink the bracket)."""
 
 
+DUAL_DOUBLINGS = 6
+"""Widenings of the interval before the dual is declared unbounded."""
+
+GUESS_EFFICIENCY = 0.35
+"""The first multiplier is ``1 / (0.35 LHV)``: fuel per joule of charge at a good
+engine's efficiency, where the best multiplier of a charge-sustaining cycle lies
+(6.6e-5 to 7.0e-5 g/J on the bundled cycles, 1 / (0.34..0.36 LHV)). Only a
+starting point: the search goes on from it."""
+
+LOCAL_WIDTH = 1e-3
+"""The certified search starts on ``best (1 +- 0.001)`` around the grid dual's best
+multiplier (on the bundled cycles the two maximisers differ by under 1e-4 of it;
+the interval widens where they differ more)."""
+
+GRID_TOLERANCE = 1e-6
+"""The grid dual's search only places the certified one: to 1e-6 of its value."""
+
 REACH = 0.25
 """Without a chord beyond an interval, a new point goes this share of the interval
 from the best point (the maximum is more likely near it than far)."""
@@ -111,19 +128,25 @@ def maximise_concave(
     f: Callable[[float], float],
     high: float,
     *,
+    low: float = 0.0,
     guess: float | None = None,
     evaluations: int,
     tolerance: Callable[[float], float],
     doublings: int,
 ) -> Search:
-    """Maximise a concave ``f`` on ``[0, high]``, doubling ``high`` while the best is at it.
+    """Maximise a concave ``f`` on ``[low, high]``, widening while the best is at an end.
+
+    The interval doubles its width towards the end where the best value lies
+    (never below 0); a best value at ``0`` is a maximum (``mu >= 0``).
 
     Parameters
     ----------
     f : callable
         The function (``-inf`` where infeasible is allowed).
     high : float
-        First upper end of the interval (> 0).
+        First upper end of the interval (> ``low``).
+    low : float
+        First lower end (>= 0).
     guess : float, optional
         A first point inside it, where the maximum is expected.
     evaluations : int
@@ -132,8 +155,8 @@ def maximise_concave(
         ``tolerance(best value)``: stop once the chords' enclosure of the maximum
         exceeds the best value by no more than this.
     doublings : int
-        At most this many intervals (each twice the previous) before the search
-        reports that the maximum lies beyond.
+        At most this many intervals before the search reports that the maximum
+        lies beyond (``bounded`` False).
     """
     values: dict[float, float] = {}
 
@@ -142,27 +165,83 @@ def maximise_concave(
             values[x] = f(x)
         return values[x]
 
+    def inside():
+        xs = sorted(x for x in values if low <= x <= high)
+        return xs, [values[x] for x in xs]
+
+    def at_an_open_end(xs, fs) -> bool:
+        best = max(range(len(xs)), key=lambda i: (fs[i], -xs[i]))
+        return best == len(xs) - 1 or (best == 0 and low > 0.0)
+
     excess = math.inf
     for _ in range(doublings):
-        value(0.0), value(high)
-        if guess is not None and 0.0 < guess < high:
+        value(low), value(high)
+        if guess is not None and low < guess < high:
             value(guess)
         for _ in range(evaluations):
-            xs = sorted(x for x in values if x <= high)
-            fs = [values[x] for x in xs]
+            xs, fs = inside()
             if max(fs) == math.inf:
                 return Search(values, True, high, 0.0)  # infeasible at every mu
-            if max(fs) == fs[-1] and math.isfinite(fs[-1]):
-                break  # best at the end: widen
+            if at_an_open_end(xs, fs) and math.isfinite(max(fs)):
+                break  # widen
             excess, x = _step(xs, fs)
             if excess <= tolerance(max(fs)) or x in values:
                 break
             value(x)
-        xs = sorted(x for x in values if x <= high)
-        best_x = max(xs, key=lambda x: (values[x], -x))
-        if best_x < high:
-            xs_f = [values[x] for x in xs]
-            excess = _step(xs, xs_f)[0] if len(xs) > 2 else math.inf
+        xs, fs = inside()
+        if not at_an_open_end(xs, fs):
+            excess = _step(xs, fs)[0] if len(xs) > 2 else math.inf
             return Search(values, True, high, excess)
-        high *= 2.0
+        width = high - low
+        if max(fs) == fs[-1]:
+            high += width
+        else:
+            low = max(0.0, low - width)
     return Search(values, False, high, math.inf)
+
+
+def best_multiplier(
+    dual: Callable[..., float],
+    *,
+    lhv_J_per_g: float,
+    mu_high: float,
+    evaluations: int,
+    tolerance: float,
+) -> tuple[Search, int]:
+    """The certified dual's best multiplier, and the grid-dual evaluations it took.
+
+    First on the grid dual (``dual(mu, rigorous=False)``: the node values only,
+    about half the work of an evaluation), from ``[0, mu_high]`` and a physical
+    guess (:data:`GUESS_EFFICIENCY`); then on the certified dual ``dual(mu)``
+    from a narrow interval around the grid's best multiplier (the two differ by
+    the error terms, small and smooth in ``mu``), widened while its best value
+    sits at an end. Where the grid search does not close in (an unbounded or
+    infinite dual, or a best multiplier of 0), or the certified peak lies beyond
+    the widened interval, the certified search runs from ``[0, mu_high]``.
+    ``tolerance`` is relative to the best value.
+    """
+
+    def search(f, low, high, guess, rel):
+        return maximise_concave(
+            f,
+            high,
+            low=low,
+            guess=guess,
+            evaluations=evaluations,
+            tolerance=lambda best: rel * abs(best),
+            doublings=DUAL_DOUBLINGS,
+        )
+
+    guess = 1.0 / (GUESS_EFFICIENCY * lhv_J_per_g)
+    grid = search(lambda mu: dual(mu, rigorous=False), 0.0, mu_high, guess, GRID_TOLERANCE)
+    best = max(grid.values, key=lambda m: (grid.values[m], -m))
+    if not (grid.bounded and math.isfinite(grid.values[best]) and best > 0.0):
+        return search(dual, 0.0, mu_high, guess, tolerance), len(grid.values)
+    half = LOCAL_WIDTH * best
+    local = search(dual, max(0.0, best - half), best + half, best, tolerance)
+    if local.bounded:
+        return local, len(grid.values)
+    # the certified peak lies far from the grid's: the whole interval, from the best so far
+    at = max(local.values, key=lambda m: (local.values[m], -m))
+    full = search(dual, 0.0, max(mu_high, 2.0 * at), at, tolerance)
+    return full._replace(values={**local.values, **full.values}), len(grid.values)
