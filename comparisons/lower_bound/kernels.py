@@ -2,8 +2,9 @@
 """Compiled inner loops of the certified lower bound (numba), with numpy as the reference.
 
 The dual function of :func:`hevopt.comparisons.lower_bound.lower_bound` is
-evaluated some thirty times, and each evaluation makes two passes over the stage
-tables: the cell bounds (:func:`hevopt.comparisons.lower_bound.stage.cell_bounds`,
+evaluated some twenty-five times (the grid dual, then the certified one:
+:mod:`.dual_search`), and each evaluation makes two passes over the stage
+tables: the cell bounds (:func:`hevopt.comparisons.lower_bound.cells.cell_bounds`,
 a minimum of ``fuel + mu D`` over the four corners of every sub-cell, less the
 error terms, or the enclosure's bound where larger) and the forward recursion
 over (engine state, ratio cell). In numpy
