@@ -30,7 +30,8 @@ from hevopt.clitools import (
 )
 from hevopt.comparisons import checks as ck
 from hevopt.comparisons.compare import GRIDS, QUICK_DURATION_S, compare, default_jobs
-from hevopt.comparisons.workers import keep_freed_memory
+from hevopt.comparisons.comparison import warm_up_figures
+from hevopt.comparisons.workers import Workers, keep_freed_memory
 from hevopt.dp.cli import add_limit_arguments, with_limit_arguments
 
 
@@ -137,7 +138,9 @@ def run_compare(args: argparse.Namespace) -> int:
     grid_name = args.grid or ("coarse" if args.quick else "default")
     problem = with_limit_arguments(problem_from_args(args), args)
     _check_grids(problem, GRIDS[grid_name], args.refine)
-    with output_directory(args.out) as tmp:
+    # the workers outlive the solves: one draws figures while this process draws others
+    prepare = None if args.no_figures else warm_up_figures
+    with Workers(prepare) as workers, output_directory(args.out) as tmp:
         result = compare(
             problem,
             grid=GRIDS[grid_name],
@@ -150,8 +153,9 @@ def run_compare(args: argparse.Namespace) -> int:
             grid_tolerance_rel=args.grid_tolerance,
             jobs=args.jobs,
             progress=_progress(args),
+            workers=workers,
         )
-        files = result.write(tmp, figures=not args.no_figures)
+        files = result.write(tmp, figures=not args.no_figures, workers=workers)
     print(
         f"compare on {problem.cycle.name}: alpha = {problem.alpha_g:g} g, "
         f"beta = {problem.beta_g_s2:g} g s^2, DP {result.settings['formulation']} on the "

@@ -46,7 +46,7 @@ from hevopt.comparisons.comparison import Comparison, bracket_note, maps_note
 from hevopt.comparisons.lower_bound import LowerBound, lower_bound
 from hevopt.comparisons.replay import replay
 from hevopt.comparisons.tables import format_table, solution_record, write_timeseries
-from hevopt.comparisons.workers import Backlog, terminate_pool, worker_pool
+from hevopt.comparisons.workers import Backlog, Workers
 from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import HEVGrid
 from hevopt.model.ems import EMSProblem
@@ -162,6 +162,7 @@ def compare(
     jobs: int | None = None,
     progress: bool = False,
     bound: bool = True,
+    workers: Workers | None = None,
 ) -> Comparison:
     """Solve by DP and NLP, replay both, cross-check them and bracket them by a bound.
 
@@ -198,6 +199,8 @@ def compare(
     bound : bool
         Compute the certified lower bound and check every answer against it
         (``settings["bound_skipped"]`` says why when it cannot be computed).
+    workers : Workers, optional
+        Worker processes the caller keeps for later work and closes (default: own).
 
     Returns
     -------
@@ -206,26 +209,38 @@ def compare(
     grid = grid or GRIDS["default"]
     formulation = formulation or formulation_for(problem)
     pair = _Pair(formulation, grid, nlp, relaxation, nlp_options, progress)
-    tolerances = (
-        problem.soc_tolerance if terminal_tolerance is None else terminal_tolerance,
-        grid_gap_tolerance(grid) if gap_tolerance_rel is None else gap_tolerance_rel,
-        grid_tolerance_rel,
-    )
+    tol = _tolerances(problem, grid, terminal_tolerance, gap_tolerance_rel, grid_tolerance_rel)
     settings = _settings(problem, pair, refine)
     # grid study: a coarser and optionally a refined grid
     aux = [(2.0, coarsened(grid))] if coarser_check else []
     if refine:
         aux.append((0.5, grid.refined(2)))
-    dp, nlp_solution, levels, lb = _solve_all(problem, pair, aux, settings, jobs=jobs, bound=bound)
+    dp, nlp_solution, levels, lb = _solve_all(
+        problem, pair, aux, settings, jobs=jobs, bound=bound, workers=workers
+    )
     study = _grid_study(levels, nlp_solution, lb)
-
     source = ("refined grid" if refine else "coarser grid") if aux else None
-    checks = _checks(dp, nlp_solution, study, source, tolerances, _gap_allowance(problem, grid))
+    checks = _checks(dp, nlp_solution, study, source, tol, _gap_allowance(problem, grid))
     if lb is not None:
         answers = {"dp": dp} if nlp_solution is None else {"dp": dp, "nlp": nlp_solution}
         checks.append(ck.above_lower_bound(lb.value_g, answers))
     settings["grid_levels"] = [asdict(lv) for lv in study.levels]
     return Comparison(problem, dp, nlp_solution, study, checks, settings, lb)
+
+
+def _tolerances(
+    problem: EMSProblem,
+    grid: HEVGrid,
+    terminal: float | None,
+    gap_rel: float | None,
+    grid_rel: float,
+) -> tuple[float, float, float]:
+    """The terminal, gap and grid tolerances of the checks: those given, else the defaults."""
+    return (
+        problem.soc_tolerance if terminal is None else terminal,
+        grid_gap_tolerance(grid) if gap_rel is None else gap_rel,
+        grid_rel,
+    )
 
 
 def _grid_study(
@@ -271,12 +286,17 @@ def _solve_all(
     *,
     jobs: int | None,
     bound: bool,
+    workers: Workers | None = None,
 ) -> tuple[Solution, Solution | None, list[ck.GridLevel], LowerBound | None]:
     """The DP and NLP pair, the grid-study levels (compared grid first) and the bound.
 
     ``aux`` holds the grid study's ``(spacing, grid)``; records ``bound_skipped``.
+    The pool comes from ``workers`` (then left running for the caller) or is this
+    call's own (stopped on the way out).
     """
-    workers = min(len(aux) + int(bound), max(0, (jobs or default_jobs()) - 1))
+    own = workers is None
+    workers = Workers() if own else workers
+    n_workers = min(len(aux) + int(bound), max(0, (jobs or default_jobs()) - 1))
     pool = None
     futures = []
     backlog = None
@@ -287,15 +307,16 @@ def _solve_all(
     # or for this process after the DP and the NLP, whichever is free first (on 2 cores:
     # the bound then the coarser DP beside DP + NLP; one thread per process, no more
     # threads than cores)
-    spare = workers - int(bound)
-    remote = aux[:spare] if workers else []
-    if workers:
-        pool = worker_pool(workers)
+    spare = n_workers - int(bound)
+    remote = aux[:spare] if n_workers else []
+    if n_workers:
+        pool = workers.pool(n_workers)
         if bound:
             bound_future = pool.submit(solve_bound, problem, 1)
         futures = [pool.submit(solve_level, *_level_args(problem, pair, h, g)) for h, g in remote]
         queued = [(solve_level, _level_args(problem, pair, h, g)) for h, g in aux[spare:]]
         first = [bound_future, *futures] if bound else futures
+        workers.prepare()  # behind the first jobs, before the queued ones
         backlog = Backlog(pool, first, queued) if queued else None
     try:
         # beside a busy worker a second DP thread only takes the bound's core
@@ -313,8 +334,8 @@ def _solve_all(
             found = bound_future.result() if bound_future is not None else solve_bound(problem)
             lb, settings["bound_skipped"] = found
     finally:
-        if pool is not None:
-            terminate_pool(pool)  # normally idle by now; after Ctrl-C it must not linger
+        if own:
+            workers.close()  # normally idle by now; after Ctrl-C it must not linger
     return dp, nlp_solution, levels, lb
 
 

@@ -11,6 +11,7 @@ writes ``summary.json``, the time series and the figures (:meth:`Comparison.writ
 from __future__ import annotations
 
 import math
+from concurrent.futures import BrokenExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,11 +19,12 @@ from typing import Any
 from hevopt.comparisons import checks as ck
 from hevopt.comparisons.lower_bound import LowerBound
 from hevopt.comparisons.tables import format_table, solution_record, write_timeseries
+from hevopt.comparisons.workers import Workers
 from hevopt.jsonio import to_jsonable, write_json
 from hevopt.model.ems import EMSProblem
 from hevopt.solution import Solution
 
-__all__ = ["Comparison", "bracket_note", "maps_note"]
+__all__ = ["WORKER_FIGURES", "Comparison", "bracket_note", "maps_note", "warm_up_figures"]
 
 
 @dataclass
@@ -131,8 +133,14 @@ class Comparison:
             self.solutions(), self.checks, self.gap_rel, self.lower, [n for n in notes if n]
         )
 
-    def write(self, out_dir: str | Path, *, figures: bool = True) -> dict[str, Path]:
+    def write(
+        self, out_dir: str | Path, *, figures: bool = True, workers: Workers | None = None
+    ) -> dict[str, Path]:
         """Write ``summary.json``, ``timeseries.csv``, each solution and the figures.
+
+        With ``workers`` that have a pool (those :func:`~hevopt.comparisons.compare.
+        compare` ran in), the figures of :data:`WORKER_FIGURES` are drawn there while
+        this process writes the rest: the same files either way.
 
         Returns
         -------
@@ -143,22 +151,64 @@ class Comparison:
         """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
+        drawn = _figures(self.solutions(), out, workers) if figures else None
         files: dict[str, Path] = {}
         for label, solution in self.solutions().items():
             saved = solution.save(out / label)
             files[label] = saved["json"]
             files.update({f"{label}:{kind}": saved[kind] for kind in ("nodes", "stages")})
         files["timeseries"] = write_timeseries(out / "timeseries.csv", self.solutions())
-        if figures:
-            from hevopt.comparisons.figures import comparison_figures
-
-            for name, path in comparison_figures(self.solutions(), out).items():
-                files[f"figure:{name}"] = path
+        if drawn is not None:
+            files.update({f"figure:{name}": path for name, path in drawn().items()})
         data = self.summary()
         data["files"] = {k: p.name for k, p in files.items()}
         files["summary"] = out / "summary.json"
         write_json(files["summary"], data)
         return files
+
+
+WORKER_FIGURES = ("ratio", "split", "fuel", "jerk")
+"""The figures :meth:`Comparison.write` leaves to a worker: about 1 s of drawing on
+UDDS, where this process first imports matplotlib (0.4 s) and draws the other two
+(the worker imported it while idle, :func:`hevopt.comparisons.figures.warm_up`)."""
+
+
+def warm_up_figures() -> None:
+    """In a worker that will draw figures: import matplotlib now (:func:`~hevopt.comparisons.
+    figures.warm_up`); module-level and light, so naming it imports no matplotlib here."""
+    from hevopt.comparisons.figures import warm_up
+
+    warm_up()
+
+
+def _figures(solutions: dict[str, Solution], out: Path, workers: Workers | None):
+    """Start the worker's share of the figures; the returned call draws the rest here.
+
+    That call returns every figure's path in :data:`~hevopt.comparisons.figures.
+    FIGURES` order. A pool that is shut down or broken leaves every figure to this
+    process; an error in drawing is raised as it would be here.
+    """
+    from hevopt.comparisons.figures import FIGURES, comparison_figures
+
+    pool = workers.active if workers is not None else None
+    remote = None
+    if pool is not None:
+        try:
+            remote = pool.submit(comparison_figures, solutions, out, names=WORKER_FIGURES)
+        except RuntimeError:  # shut down: drawn here
+            remote = None
+
+    def draw() -> dict[str, Path]:
+        here = [n for n in FIGURES if remote is None or n not in WORKER_FIGURES]
+        paths = comparison_figures(solutions, out, names=here)
+        if remote is not None:
+            try:
+                paths.update(remote.result())
+            except BrokenExecutor:  # the worker died: drawn here
+                paths.update(comparison_figures(solutions, out, names=WORKER_FIGURES))
+        return {name: paths[name] for name in FIGURES if name in paths}
+
+    return draw
 
 
 def bracket_note(

@@ -80,8 +80,17 @@ def _node_line(ax, solution: Solution, key: str, style: dict, label: str):
     ax.plot(t, y, label=label, linewidth=1.2, **style)
 
 
+FIGURES = ("soc", "engine", "ratio", "split", "fuel", "jerk")
+"""The overlay figures of :func:`comparison_figures`, in the order they are listed."""
+
+
 def comparison_figures(
-    solutions: Mapping[str, Solution], out_dir: str | Path, *, prefix: str = "", title: str = ""
+    solutions: Mapping[str, Solution],
+    out_dir: str | Path,
+    *,
+    prefix: str = "",
+    title: str = "",
+    names: Sequence[str] = FIGURES,
 ) -> dict[str, Path]:
     """Write the overlay figures as PNG.
 
@@ -94,13 +103,20 @@ def comparison_figures(
         Prepended to the file names (e.g. ``"udds_"``).
     title : str
         Figure title prefix (default: the problem's cycle).
+    names : sequence of str
+        The figures to draw, of :data:`FIGURES` (default: all). Each is drawn on its
+        own, so a subset drawn here and the rest elsewhere (another process) give the
+        same files as one call.
 
     Returns
     -------
     dict
-        ``{"soc", "engine", "ratio", "split", "fuel", "jerk"}`` to the PNG paths
-        (``"jerk"`` when the solutions carry the replay's ``jerk_mps3``).
+        ``{"soc", "engine", "ratio", "split", "fuel", "jerk"}`` (those of ``names``)
+        to the PNG paths (``"jerk"`` when the solutions carry the replay's ``jerk_mps3``).
     """
+    unknown = [name for name in names if name not in FIGURES]
+    if unknown:
+        raise ValueError(f"comparison_figures: unknown figure(s) {unknown}; known: {FIGURES}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     solutions = {k: s for k, s in solutions.items() if s.time_s.size and s.stages}
@@ -109,53 +125,77 @@ def comparison_figures(
     if not title:
         first = next(iter(solutions.values()))
         title = str(first.settings.get("problem", {}).get("cycle", ""))
-    items = list(solutions.items())
     paths = {}
+    for name in FIGURES:
+        if name in names:
+            path = _DRAW[name](solutions, out / f"{prefix}{name}.png", title)
+            if path is not None:
+                paths[name] = path
+    return paths
 
+
+def warm_up() -> None:
+    """Load what a first figure loads (matplotlib, Agg, the fonts) ahead of the figures.
+
+    For a worker process that will draw figures later: a figure of its own to an
+    in-memory PNG, so that the first real figure costs what the others cost.
+    """
+    from io import BytesIO
+
+    fig, (_, ax) = _figure(1, "warm-up")
+    ax.step([0.0, 1.0], [0.0, 1.0], where="post", label="warm-up")
+    _finish(fig, ax, BytesIO())
+
+
+def _soc_figure(solutions: Mapping[str, Solution], path: Path, title: str) -> Path:
     fig, (ax0, ax) = _figure(1, f"{title}: state of charge")
     _speed_panel(ax0, solutions)
-    for j, (label, s) in enumerate(items):
+    for j, (label, s) in enumerate(solutions.items()):
         _node_line(ax, s, "soc", _style(label, j), _name(label))
     ax.set_ylabel("SOC")
-    paths["soc"] = _finish(fig, ax, out / f"{prefix}soc.png")
+    return _finish(fig, ax, path)
 
+
+def _engine_figure(solutions: Mapping[str, Solution], path: Path, title: str) -> Path:
+    items = list(solutions.items())
     fig, (ax0, ax) = _figure(1, f"{title}: engine on/off")
     _speed_panel(ax0, solutions)
     for j, (label, s) in enumerate(items):
         _stage_line(ax, s, "engine_on", _style(label, j), _name(label), offset=1.2 * j)
     ax.set_yticks([1.2 * j + 0.5 for j in range(len(items))], [_name(k) for k, _ in items])
     ax.set_ylabel("engine (one lane each:\nlow off, high on)")
-    paths["engine"] = _finish(fig, ax, out / f"{prefix}engine.png")
+    return _finish(fig, ax, path)
 
+
+def _ratio_figure(solutions: Mapping[str, Solution], path: Path, title: str) -> Path:
     fig, (ax0, ax1, ax2) = _figure(2, f"{title}: CVT ratio and its rate")
     _speed_panel(ax0, solutions)
-    for j, (label, s) in enumerate(items):
+    for j, (label, s) in enumerate(solutions.items()):
         _stage_line(ax1, s, "ratio", _style(label, j), _name(label))
         _stage_line(ax2, s, "ratio_rate_per_s", _style(label, j), _name(label))
     ax1.set_ylabel("ratio i")
     ax2.set_ylabel("di/dt, 1/s")
     ax1.grid(True, alpha=0.3)
     ax1.legend(loc="upper right", fontsize="small")
-    paths["ratio"] = _finish(fig, ax2, out / f"{prefix}ratio.png")
+    return _finish(fig, ax2, path)
 
+
+def _split_figure(solutions: Mapping[str, Solution], path: Path, title: str) -> Path:
     fig, (ax0, ax) = _figure(1, f"{title}: torque split factor u = T_m / T_in")
     _speed_panel(ax0, solutions)
-    for j, (label, s) in enumerate(items):
+    for j, (label, s) in enumerate(solutions.items()):
         _stage_line(ax, s, "split", _style(label, j), _name(label))
     ax.set_ylabel("split factor u")
-    paths["split"] = _finish(fig, ax, out / f"{prefix}split.png")
+    return _finish(fig, ax, path)
 
+
+def _fuel_figure(solutions: Mapping[str, Solution], path: Path, title: str) -> Path:
     fig, (ax0, ax) = _figure(1, f"{title}: cumulative fuel")
     _speed_panel(ax0, solutions)
-    for j, (label, s) in enumerate(items):
+    for j, (label, s) in enumerate(solutions.items()):
         _node_line(ax, s, "fuel_g", _style(label, j), _name(label))
     ax.set_ylabel("fuel, g")
-    paths["fuel"] = _finish(fig, ax, out / f"{prefix}fuel.png")
-
-    jerk_path = jerk_figure(solutions, out / f"{prefix}jerk.png", title=title)
-    if jerk_path is not None:
-        paths["jerk"] = jerk_path
-    return paths
+    return _finish(fig, ax, path)
 
 
 def jerk_figure(
@@ -194,6 +234,20 @@ def jerk_figure(
             ax.axhline(sign * limit, color="k", linestyle=":", linewidth=0.8)
     ax.set_ylabel("jerk, m/s^3\n(dotted: comfort limit)")
     return _finish(fig, ax, path)
+
+
+def _jerk_figure(solutions: Mapping[str, Solution], path: Path, title: str) -> Path | None:
+    return jerk_figure(solutions, path, title=title)
+
+
+_DRAW = {
+    "soc": _soc_figure,
+    "engine": _engine_figure,
+    "ratio": _ratio_figure,
+    "split": _split_figure,
+    "fuel": _fuel_figure,
+    "jerk": _jerk_figure,
+}
 
 
 def _finish(fig: Figure, ax, path: Path) -> Path:

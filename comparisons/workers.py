@@ -15,6 +15,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor, wait
 
 # glibc's mallopt parameters (malloc.h) and its largest mmap threshold on 64 bits
@@ -89,6 +90,55 @@ def terminate_pool(pool: ProcessPoolExecutor) -> None:
         process.join(timeout=1.0)
         if process.is_alive():
             process.kill()
+
+
+class Workers:
+    """A pool of worker processes made on first use and kept until :meth:`close`.
+
+    For work that goes on after the solves that started the pool: ``compare`` takes
+    one, solves, and its outputs are written with the same workers (a figure drawn
+    in a worker while this process draws another). As a context manager it closes
+    the pool on the way out, whatever happened.
+
+    Parameters
+    ----------
+    prepare : callable, optional
+        A module-level function without arguments that one worker runs behind the
+        jobs queued when :meth:`prepare` is called (e.g. importing what a later job
+        needs while the worker would be idle otherwise).
+    """
+
+    def __init__(self, prepare: Callable[[], None] | None = None) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._prepare = prepare
+
+    def pool(self, jobs: int) -> ProcessPoolExecutor:
+        """The pool, made with ``jobs`` processes on the first call."""
+        if self._pool is None:
+            self._pool = worker_pool(jobs)
+        return self._pool
+
+    @property
+    def active(self) -> ProcessPoolExecutor | None:
+        """The pool if one was made and not closed, else ``None``."""
+        return self._pool
+
+    def prepare(self) -> None:
+        """Queue :attr:`prepare` behind the jobs submitted so far (no-op without a pool)."""
+        if self._pool is not None and self._prepare is not None:
+            self._pool.submit(self._prepare)
+
+    def close(self) -> None:
+        """Stop the pool now (:func:`terminate_pool`); a later :meth:`pool` makes a new one."""
+        if self._pool is not None:
+            pool, self._pool = self._pool, None
+            terminate_pool(pool)
+
+    def __enter__(self) -> Workers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 class Backlog:

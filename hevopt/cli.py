@@ -15,6 +15,7 @@ is reported in one line too (exit 1); ``HEVOPT_DEBUG=1`` shows its traceback.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import re
 import signal
@@ -150,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the ``hevopt`` command line; returns the exit code.
 
     Called without ``argv`` (the installed script), Ctrl-C ends the process at
-    once (:func:`_exit_on_interrupt`); called with ``argv`` (tests, embedding) it
+    once (:func:`_exit_on_interrupt`) and the collector is frozen once the command
+    is done (the process is ending); called with ``argv`` (tests, embedding) it
     raises no further than here: ``KeyboardInterrupt`` gives exit code 130.
     """
     from hevopt.model.validation import ValidationError
@@ -174,7 +176,13 @@ def main(argv: list[str] | None = None) -> int:
 
         check_options(args)
         check_output_paths(args)
-        return int(handler(args) or 0)
+        code = int(handler(args) or 0)
+        if argv is None:
+            # the process ends now: its collector would walk every object of numba,
+            # casadi, matplotlib and the solves once more (0.5-1 s after a compare);
+            # objects still alive are not garbage, and every file is closed by now
+            gc.freeze()
+        return code
     except _UsageError as error:
         print(_one_line(error), file=sys.stderr)
         return 2

@@ -1,0 +1,108 @@
+# SPDX-License-Identifier: MIT
+"""``compare``'s workers kept for its outputs: figures drawn in a worker are the same files.
+
+:class:`~hevopt.comparisons.workers.Workers` keeps the pool ``compare`` solved in,
+and :meth:`~hevopt.comparisons.comparison.Comparison.write` draws some figures
+there while this process draws the others. The tests compare every file written
+that way, byte for byte (PNGs included), with the files written by this process
+alone; try to lose figures by killing the worker before the outputs are written;
+check that a ``compare`` without workers of the caller's leaves no process behind;
+and that ``hevopt``'s main, called with arguments (tests, embedding), leaves the
+garbage collector as it found it (only the process's own command line freezes it
+on the way out).
+"""
+
+from __future__ import annotations
+
+import gc
+import multiprocessing
+import signal
+import sys
+
+import pytest
+
+from hevopt import cycles
+from hevopt.cli import main
+from hevopt.comparisons import compare as cmp
+from hevopt.comparisons.comparison import WORKER_FIGURES, warm_up_figures
+from hevopt.comparisons.figures import FIGURES, comparison_figures
+from hevopt.comparisons.workers import Workers
+from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
+
+
+@pytest.fixture(scope="module")
+def problem() -> EMSProblem:
+    cycle = cycles.load("udds").head(100.0)
+    return EMSProblem(cycle, alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2)
+
+
+@pytest.fixture(scope="module")
+def kept(problem):
+    """A comparison solved in workers that are still running, and those workers."""
+    workers = Workers(warm_up_figures)
+    result = cmp.compare(problem, grid=cmp.GRIDS["coarse"], jobs=2, workers=workers)
+    yield result, workers
+    workers.close()
+
+
+def _same_files(one: dict, two: dict) -> None:
+    assert list(one) == list(two)  # the same roles, in the same order
+    for role, path in one.items():
+        assert path.name == two[role].name, role
+        assert path.read_bytes() == two[role].read_bytes(), role
+
+
+def test_figures_drawn_in_parts_are_those_drawn_at_once(kept, tmp_path):
+    result, _ = kept
+    solutions = result.solutions()
+    whole = comparison_figures(solutions, tmp_path / "whole")
+    assert list(whole) == list(FIGURES)
+    parts = comparison_figures(solutions, tmp_path / "parts", names=["jerk", "soc"])
+    assert list(parts) == ["soc", "jerk"]  # always in the order of FIGURES
+    parts.update(comparison_figures(solutions, tmp_path / "parts", names=["engine", "fuel"]))
+    parts.update(comparison_figures(solutions, tmp_path / "parts", names=["ratio", "split"]))
+    _same_files({k: parts[k] for k in FIGURES}, whole)
+    with pytest.raises(ValueError, match="unknown figure.*'speed'"):
+        comparison_figures(solutions, tmp_path / "bad", names=["soc", "speed"])
+
+
+def test_write_with_workers_writes_the_files_written_alone(kept, tmp_path):
+    result, workers = kept
+    assert workers.active is not None  # compare left the caller's pool running
+    shared = result.write(tmp_path / "shared", workers=workers)
+    alone = result.write(tmp_path / "alone")
+    assert {f"figure:{name}" for name in FIGURES} <= shared.keys()
+    assert set(WORKER_FIGURES) < set(FIGURES)  # some drawn there, some here
+    _same_files(shared, alone)
+
+
+def test_write_after_the_worker_died_draws_every_figure_here(problem, tmp_path):
+    with Workers(warm_up_figures) as workers:
+        result = cmp.compare(problem, grid=cmp.GRIDS["coarse"], jobs=2, workers=workers)
+        for process in multiprocessing.active_children():
+            process.kill()
+            process.join(5.0)
+        written = result.write(tmp_path / "dead", workers=workers)
+    alone = result.write(tmp_path / "alone")
+    _same_files(written, alone)
+    assert workers.active is None
+
+
+def test_compare_without_the_callers_workers_leaves_no_process(problem):
+    result = cmp.compare(problem, grid=cmp.GRIDS["coarse"], nlp=False, jobs=2)
+    assert result.bound is not None
+    assert multiprocessing.active_children() == []
+
+
+def test_main_with_arguments_leaves_the_collector_unfrozen(monkeypatch):
+    frozen = gc.get_freeze_count()
+    assert main(["cycles", "--json"]) == 0
+    assert gc.get_freeze_count() == frozen
+    monkeypatch.setattr(sys, "argv", ["hevopt", "cycles", "--json"])
+    interrupt = signal.getsignal(signal.SIGINT)  # main() takes Ctrl-C over: given back
+    try:
+        assert main() == 0  # the process's own command line: frozen on the way out
+        assert gc.get_freeze_count() > frozen
+    finally:
+        gc.unfreeze()
+        signal.signal(signal.SIGINT, interrupt)
