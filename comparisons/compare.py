@@ -319,8 +319,9 @@ def _solve_all(
         workers.prepare()  # behind the first jobs, before the queued ones
         backlog = Backlog(pool, first, queued) if queued else None
     try:
-        # beside a busy worker a second DP thread only takes the bound's core
-        dp, nlp_solution = _solve_pair(problem, pair, settings, threads=1 if workers else None)
+        # beside a busy worker a second DP thread only takes the bound's core (the
+        # tables still take a thread of their own: a share of that core for 0.5 s)
+        dp, nlp_solution = _solve_pair(problem, pair, settings, threads=1 if n_workers else None)
 
         claimed = set(backlog.claim()) if backlog is not None else set(range(len(aux)))
         levels = [_level(1.0, pair.grid, dp)] + [f.result() for f in futures]
@@ -359,10 +360,18 @@ def _solve_pair(
 ) -> tuple[Solution, Solution | None]:
     """DP on ``pair.grid`` (with ``threads``), then the NLP warm-started from it; both replayed.
 
-    Records in ``settings`` whether the NLP ran and from which warm start.
+    One backward thread (beside a busy worker) still computes the tables in a thread
+    of its own. Records in ``settings`` whether the NLP ran and from which warm start.
     """
     progress = pair.progress
-    dp_raw = dp_hev.solve(problem, pair.formulation, pair.grid, progress=progress, threads=threads)
+    dp_raw = dp_hev.solve(
+        problem,
+        pair.formulation,
+        pair.grid,
+        progress=progress,
+        threads=threads,
+        tables_thread=True if threads == 1 else None,
+    )
     dp = _replay_or_failed(problem, dp_raw)
     # the grid as the DP ran it (no split candidates with inertia, hevopt.dp.hev.solve)
     settings["grid"] = dp_raw.settings.get("grid", settings["grid"])

@@ -7,7 +7,9 @@ there while this process draws the others. The tests compare every file written
 that way, byte for byte (PNGs included), with the files written by this process
 alone; try to lose figures by killing the worker before the outputs are written;
 check that a ``compare`` without workers of the caller's leaves no process behind;
-and that ``hevopt``'s main, called with arguments (tests, embedding), leaves the
+that the DP beside a busy worker (one backward thread, its stage tables in a
+thread of their own) finds the optimum of the DP without that thread, bit for
+bit; and that ``hevopt``'s main, called with arguments (tests, embedding), leaves the
 garbage collector as it found it (only the process's own command line freezes it
 on the way out).
 """
@@ -19,6 +21,7 @@ import multiprocessing
 import signal
 import sys
 
+import numpy as np
 import pytest
 
 from hevopt import cycles
@@ -27,6 +30,7 @@ from hevopt.comparisons import compare as cmp
 from hevopt.comparisons.comparison import WORKER_FIGURES, warm_up_figures
 from hevopt.comparisons.figures import FIGURES, comparison_figures
 from hevopt.comparisons.workers import Workers
+from hevopt.dp import hev as dp_hev
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
 
 
@@ -92,6 +96,42 @@ def test_compare_without_the_callers_workers_leaves_no_process(problem):
     result = cmp.compare(problem, grid=cmp.GRIDS["coarse"], nlp=False, jobs=2)
     assert result.bound is not None
     assert multiprocessing.active_children() == []
+
+
+@pytest.mark.parametrize("formulation", ["basic", "exact"])
+def test_dp_with_its_tables_in_a_thread_is_the_dp_without(formulation, monkeypatch):
+    # 300 s on the coarse grid: the tables come in several blocks, the backward pass
+    # waits for the thread's blocks from the last stage on
+    from hevopt.dp.hev import grid as hev_grid
+
+    started = []
+    pipeline = hev_grid._Pipeline
+    monkeypatch.setattr(hev_grid, "_Pipeline", lambda *a: started.append(len(a[1])) or pipeline(*a))
+    problem = EMSProblem(
+        cycles.load("udds").head(300.0), alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2
+    )
+    runs = {
+        tables: dp_hev.solve(
+            problem,
+            formulation,
+            cmp.GRIDS["coarse"],
+            progress=False,
+            store_cost_to_go=True,
+            threads=1,
+            tables_thread=tables,
+        )
+        for tables in (False, True)
+    }
+    one, two = runs[False], runs[True]
+    assert len(started) == 1 and started[0] > 3, started  # one thread, for several blocks
+    assert one.success and two.success
+    assert two.cost == one.cost
+    a, b = one.diagnostics["cost_to_go"], two.diagnostics["cost_to_go"]
+    assert np.array_equal(a, b, equal_nan=True)
+    for key in one.stages:
+        assert np.array_equal(one.stages[key], two.stages[key], equal_nan=True), key
+    for key in one.nodes:
+        assert np.array_equal(one.nodes[key], two.nodes[key], equal_nan=True), key
 
 
 def test_main_with_arguments_leaves_the_collector_unfrozen(monkeypatch):

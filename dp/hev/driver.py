@@ -55,6 +55,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -96,19 +97,35 @@ def _grid_that_runs(problem, grid: HEVGrid, forward: str) -> HEVGrid:
     return grid
 
 
+class _Threads(NamedTuple):
+    """The backward pass's threads and whether the stage tables take one more."""
+
+    backward: int
+    tables: bool
+
+
+def _threads(threads: int | None, tables_thread: bool | None) -> _Threads:
+    """:func:`solve`'s ``threads`` and ``tables_thread`` with their defaults."""
+    backward = min(os.cpu_count() or 1, 2) if threads is None else threads
+    return _Threads(backward, backward > 1 if tables_thread is None else bool(tables_thread))
+
+
 def _run(problem, formulation, grid, forward, progress, pareto_pruning, threads, timings):
-    """Tables, backward and forward pass; returns ``(rec, ctg0, split, ratio, backtracks)``."""
-    if threads is None:
-        threads = min(os.cpu_count() or 1, 2)
+    """Tables, backward and forward pass; returns ``(rec, ctg0, split, ratio, backtracks)``.
+
+    ``threads`` is a :class:`_Threads`.
+    """
+    threads, tables_thread = threads
     inertia = hev_inertia.has_inertia(problem)
     t0 = time.perf_counter()
-    # with a second thread, the tables are computed while the backward pass runs on the
-    # blocks already done (last stage first): the same tables, one core otherwise idle
+    # in a thread of their own the tables are computed while the backward pass runs on
+    # the blocks already done (last stage first): the same tables, a core otherwise idle
+    # (or, beside one backward thread, a share of a core that another process keeps busy)
     tables = stage_tables(
         problem,
         grid,
         threads=threads,
-        background=threads > 1 and not inertia,
+        background=tables_thread and not inertia,
         candidates=grid.split_candidates,  # as _grid_that_runs left it
     )
     timings["precompute"] = time.perf_counter() - t0
@@ -177,6 +194,7 @@ def solve(
     store_cost_to_go: bool = False,
     pareto_pruning: bool = True,
     threads: int | None = None,
+    tables_thread: bool | None = None,
 ) -> Solution:
     """Solve the HEV problem by DP.
 
@@ -207,9 +225,9 @@ def solve(
     pareto_pruning : bool
         Use the exact Pareto pruning of ``basic`` (see the module docstring);
         False searches every control at every node (for checking the pruning).
-    threads : int, optional
-        Threads for the large per-stage blocks (default: the number of CPUs, at
-        most 2; results do not depend on it).
+    threads, tables_thread : int, bool, optional
+        Threads for the large per-stage blocks (default: the CPUs, at most 2), and
+        the stage tables in one more beside the backward pass (default: with two).
 
     Returns
     -------
@@ -224,9 +242,8 @@ def solve(
     problem, grid = _checked(problem, formulation, forward, grid)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    settings = hev_report.settings(problem, formulation, forward, grid, pareto_pruning)
-    if hev_inertia.has_inertia(problem):
-        settings["inertia"] = hev_inertia.settings(problem, grid)
+    settings = _settings(problem, formulation, forward, grid, pareto_pruning)
+    threads = _threads(threads, tables_thread)  # results depend on neither
     try:
         rec, ctg0, split, ratio, backtracks = _run(
             problem, formulation, grid, forward, progress, pareto_pruning, threads, timings
@@ -246,6 +263,14 @@ def solve(
     }
     replay.status = "solved" if replay.success else "infeasible"
     return replay
+
+
+def _settings(problem, formulation, forward, grid, pareto_pruning) -> dict:
+    """The solution's settings: the report's, and with inertia its estimate."""
+    settings = hev_report.settings(problem, formulation, forward, grid, pareto_pruning)
+    if hev_inertia.has_inertia(problem):
+        settings["inertia"] = hev_inertia.settings(problem, grid)
+    return settings
 
 
 def _checked(problem, formulation, forward, grid):
