@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy import sparse
 
 from hevopt.ocp.relaxations.mi_cia_binary import binary_cia
 from hevopt.ocp.relaxations.mi_relax import Modes
@@ -217,6 +216,8 @@ def deviation(omega: np.ndarray, index: np.ndarray, dt_s: float) -> float:
 
 def _cia_rows(omega: np.ndarray, problem: Problem | Horizon, modes: Modes):
     """``(A, lba, uba, n_switch)``: the CIA MILP's rows on ``x = (b, S, theta)``."""
+    from scipy import sparse  # here: 0.15 s of start-up for every NLP that rounds no CIA
+
     omega = np.asarray(omega, dtype=float)
     N, M = omega.shape
     dt = float(problem.dt_s)
