@@ -5,15 +5,15 @@ The command runs in a fresh interpreter (``--child``) whose phases are timed by
 wrapping hevopt's functions from the outside (hevopt itself is not changed): the
 imports, the problem, the DP (tables, backward, forward), the NLP (build,
 derivatives, Ipopt set-up and each solve), the replays, the outputs (JSON and
-CSV files, the figures drawn here and in the worker), and in the worker its
+CSV files; the figures drawn here are part of ``write``), and in the worker its
 start-up, the bound, the figures' warm-up, the grid-study DP and its figures;
 last the exit (from the command's return to the end of the process). Each line
 gives the process (``main`` or ``w1``...), the wall start and end (s since the
 interpreter started), the wall span and the CPU time of the span in that
 process (all its threads): where the main process waits, its CPU falls behind its
 wall span. On a shared machine the wall spans stretch; the CPU column is the one
-to compare. The summary prints the main process's CPU, the worker's, and the
-command's wall and CPU.
+to compare. The last lines give the exit's wall time, the main process's CPU up
+to the command's return and the command's wall time.
 
 Run: ``.venv/bin/python benchmarks/profile_compare.py [--cycle udds]
 [-- extra compare arguments]``.
@@ -51,6 +51,7 @@ WRAPPED = [
     ("hevopt.comparisons.figures", "warm_up", "figures.warm-up"),
     ("hevopt.comparisons.cli", "problem_from_args", "problem"),
 ]
+LAZY = {"hevopt.comparisons.figures"}  # imported by the command when it draws
 WORKER_JOBS = [("solve_bound", "job:bound"), ("solve_level", "job:grid-level")]
 
 
@@ -72,14 +73,20 @@ def _timed(name: str, function):
     return timed
 
 
-def _instrument() -> None:
-    """Wrap the phases (in this process; the worker's jobs wrap them there too)."""
+def _instrument(worker: bool = True) -> None:
+    """Wrap the phases (in this process; the worker's jobs wrap them there too).
+
+    The main process's figures are left in ``write``: wrapping them would import
+    matplotlib ahead of the command, which imports it when it draws.
+    """
     import importlib
 
     if getattr(_instrument, "done", False):
         return
     _instrument.done = True
     for module_name, attribute, name in WRAPPED:
+        if module_name in LAZY and not worker:
+            continue
         owner = importlib.import_module(module_name)
         *classes, last = attribute.split(".")
         for cls in classes:
@@ -125,7 +132,7 @@ def child(argv: list[str]) -> int:
 
     t_cli, c_cli = time.time(), time.process_time()
     _log("start-up, imports", STARTED, t_cli, c_cli)
-    _instrument()  # imports the wrapped modules now: timed apart from the command's
+    _instrument(worker=False)  # imports the wrapped modules now: timed apart
     _log("the profile's imports", t_cli, time.time(), time.process_time() - c_cli)
     sys.argv = ["hevopt", *argv]  # main() without arguments: as the installed command
     code = _timed("command", hevopt.cli.main)()

@@ -24,7 +24,14 @@ from hevopt.jsonio import to_jsonable, write_json
 from hevopt.model.ems import EMSProblem
 from hevopt.solution import Solution
 
-__all__ = ["WORKER_FIGURES", "Comparison", "bracket_note", "maps_note", "warm_up_figures"]
+__all__ = [
+    "WORKER_FIGURES",
+    "Comparison",
+    "bracket_note",
+    "draw_figures",
+    "maps_note",
+    "warm_up_figures",
+]
 
 
 @dataclass
@@ -173,6 +180,18 @@ UDDS, where this process first imports matplotlib (0.4 s) and draws the other tw
 (the worker imported it while idle, :func:`hevopt.comparisons.figures.warm_up`)."""
 
 
+def draw_figures(
+    solutions: dict[str, Solution], out: Path, names: tuple[str, ...]
+) -> dict[str, Path]:
+    """:func:`~hevopt.comparisons.figures.comparison_figures` of ``names`` (for a worker).
+
+    Module-level and light: submitting it imports no matplotlib in this process.
+    """
+    from hevopt.comparisons.figures import comparison_figures
+
+    return comparison_figures(solutions, out, names=names)
+
+
 def warm_up_figures() -> None:
     """In a worker that will draw figures: import matplotlib now (:func:`~hevopt.comparisons.
     figures.warm_up`); module-level and light, so naming it imports no matplotlib here."""
@@ -188,17 +207,17 @@ def _figures(solutions: dict[str, Solution], out: Path, workers: Workers | None)
     FIGURES` order. A pool that is shut down or broken leaves every figure to this
     process; an error in drawing is raised as it would be here.
     """
-    from hevopt.comparisons.figures import FIGURES, comparison_figures
-
     pool = workers.active if workers is not None else None
     remote = None
-    if pool is not None:
+    if pool is not None:  # first: the worker draws while matplotlib is imported here
         try:
-            remote = pool.submit(comparison_figures, solutions, out, names=WORKER_FIGURES)
+            remote = pool.submit(draw_figures, solutions, out, WORKER_FIGURES)
         except RuntimeError:  # shut down: drawn here
             remote = None
 
     def draw() -> dict[str, Path]:
+        from hevopt.comparisons.figures import FIGURES, comparison_figures
+
         here = [n for n in FIGURES if remote is None or n not in WORKER_FIGURES]
         paths = comparison_figures(solutions, out, names=here)
         if remote is not None:
