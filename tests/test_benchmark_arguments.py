@@ -34,6 +34,7 @@ CASES = [
     ("bench_bound.py", ["--cycles", "udds", "nope"], "unknown cycle 'nope'"),
     ("bench_bound.py", ["--reference", "no_such_file.json"], "--reference no_such_file.json"),
     ("bench_compare.py", ["--repeat", "0"], "--repeat = 0"),
+    ("profile_compare.py", ["--cycle", "nope"], "unknown cycle 'nope'"),
     ("bench_jerk.py", ["--jerk-limit", "-1"], "--jerk-limit = -1.0"),
     ("bench_jerk.py", ["--n-split", "1"], "--n-split = 1"),
     ("bench_nlp.py", ["--cold-repeat", "0"], "--cold-repeat = 0"),
