@@ -8,7 +8,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from hevopt.dp.engine import costtogo as bnd
-from hevopt.dp.engine import reuse
+from hevopt.dp.engine import reuse, runs
+from hevopt.dp.engine.evaluation import StageInfo
 from hevopt.dp.engine.grids import ControlGrid, StateSpace
 from hevopt.dp.engine.options import DPOptions
 from hevopt.dp.engine.stage import bellman_stage
@@ -45,6 +46,9 @@ class BackwardResult:
         Boundary points that fell back to the outermost feasible grid node.
     bridged_nodes : int
         Holes between the boundary lines filled (``DPOptions.bridge_holes``).
+    compiled_stages, compiled_runs : int
+        Stages computed in compiled runs over reused evaluations, and runs
+        (:mod:`hevopt.dp.engine.runs`); the others took the per-stage path.
     """
 
     problem: Problem
@@ -59,6 +63,8 @@ class BackwardResult:
     reused_stages: int = 0
     boundary_fallbacks: int = 0
     bridged_nodes: int = 0
+    compiled_stages: int = 0
+    compiled_runs: int = 0
     stage_model: Callable[[int], Callable[[dict, dict], StageOutput]] | None = field(
         default=None, repr=False
     )
@@ -110,35 +116,10 @@ def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResu
     maps[n] = terminal_cost_to_go(problem, space, method, options)
     if isinstance(maps[n], bnd.LineCostToGo):
         maps[n].compiled = options.compiled  # compiled=False: the landing rules in numpy
-    # only models bound by reuse.default_stage_model carry a stage key: a stage_model
-    # hook of the user's may bind anything per stage and is never reused
-    reusing = options.reuse_evaluations
-    cache = reuse.StageCache(options.reuse_max_bytes) if reusing else None
-    evaluations = 0
-    points = 0
-    fallbacks = 0
-    bridged = 0
-    with Progress(n, f"DP backward ({problem.name})", enabled=options.progress) as bar:
-        for k in range(n - 1, -1, -1):
-            ctg, info = bellman_stage(
-                space,
-                controls,
-                stage_model(k),
-                k,
-                maps[k + 1],
-                options,
-                label=problem.name,
-                cache=cache,
-            )
-            if not (options.keep_policy or auto_policy) and k > 0:
-                # stage 0 keeps its policy: it is tiny next to the rest and handy to inspect
-                ctg.policy = None
-            maps[k] = ctg
-            evaluations += info.evaluations
-            points += info.bellman_points
-            fallbacks += info.boundary_fallbacks
-            bridged += info.bridged_nodes
-            bar.update()
+    keep = options.keep_policy or auto_policy
+    total, cache, compiled = _stages(
+        problem, options, space, controls, maps, stage_model, keep=keep, method=method
+    )
     return BackwardResult(
         problem=problem,
         options=options,
@@ -147,10 +128,53 @@ def backward(problem: Problem, options: DPOptions | None = None) -> BackwardResu
         controls=controls,
         maps=maps,
         time_s=time.perf_counter() - start,
-        evaluations=evaluations,
-        bellman_points=points,
+        evaluations=total.evaluations,
+        bellman_points=total.bellman_points,
         reused_stages=cache.hits if cache is not None else 0,
-        boundary_fallbacks=fallbacks,
-        bridged_nodes=bridged,
+        boundary_fallbacks=total.boundary_fallbacks,
+        bridged_nodes=total.bridged_nodes,
+        compiled_stages=compiled.stages if compiled is not None else 0,
+        compiled_runs=compiled.runs if compiled is not None else 0,
         stage_model=stage_model,
     )
+
+
+def _stages(problem, options, space, controls, maps, stage_model, *, keep, method):
+    """Every stage, last to first, into ``maps``: ``(totals, cache, runs)``.
+
+    Stages whose landings are stored go into compiled runs
+    (:mod:`hevopt.dp.engine.runs`) where they apply, the others one by one.
+    """
+    n = int(problem.n_stages)
+    # only models bound by reuse.default_stage_model carry a stage key: a stage_model
+    # hook of the user's may bind anything per stage and is never reused
+    cache = reuse.StageCache(options.reuse_max_bytes) if options.reuse_evaluations else None
+    total = StageInfo()
+    compiled = None
+    if runs.runs_apply(
+        space, controls, options, resolve_boundary(problem, options.boundary), cache
+    ):
+        compiled = runs.CompiledRuns(space, controls, options, problem.name, cache, keep)
+    with Progress(n, f"DP backward ({problem.name})", enabled=options.progress) as bar:
+        for k in range(n - 1, -1, -1):
+            model_k = stage_model(k)
+            if compiled is not None:
+                if compiled.take(k, model_k, maps):
+                    bar.update()
+                    continue
+                compiled.flush(maps)
+            ctg, info = bellman_stage(
+                space, controls, model_k, k, maps[k + 1], options, label=problem.name, cache=cache
+            )
+            if not keep and k > 0:
+                # stage 0 keeps its policy: it is tiny next to the rest and handy to inspect
+                ctg.policy = None
+            maps[k] = ctg
+            for name in ("evaluations", "bellman_points", "boundary_fallbacks", "bridged_nodes"):
+                setattr(total, name, getattr(total, name) + getattr(info, name))
+            bar.update()
+        if compiled is not None:
+            compiled.flush(maps)
+            total.evaluations += compiled.info.evaluations
+            total.bellman_points += compiled.info.bellman_points
+    return total, cache, compiled

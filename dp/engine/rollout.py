@@ -209,6 +209,12 @@ def _diagnostics(result: BackwardResult) -> dict[str, Any]:
         "model_evaluations": int(result.evaluations),
         "bellman_points": int(result.bellman_points),
         "reused_stages": int(result.reused_stages),
+        # which path the backward stages took (hevopt.dp.engine.runs)
+        "backward_loop": {
+            "compiled_runs": int(result.compiled_runs),
+            "compiled_stages": int(result.compiled_stages),
+            "per_stage": int(result.problem.n_stages) - int(result.compiled_stages),
+        },
         "stored_maps_bytes": int(sum(m.nbytes() for m in result.maps)),
     }
     if result.method == "line":

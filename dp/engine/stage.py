@@ -73,6 +73,20 @@ def bellman_stage(
     return stage.run(cache)
 
 
+def stage_landings(space, controls, model_k, k, options, *, label, cache, tables, info):
+    """The stored landings of a plain or level-set stage: from the cache, or located now.
+
+    What :func:`bellman_stage` reads on its compiled path over reused evaluations
+    (:mod:`hevopt.dp.engine.runs` reads them for its runs): the same blocks evaluated
+    the same way, at the same stage (model points counted in ``info.evaluations``).
+    Returned even where the cache refuses to keep them (a model that read ``w["k"]``).
+    """
+    stage = _BellmanStage(space, controls, model_k, k, None, options, label)
+    stage.info = info
+    nbytes = reuse.LocatedStage.nbytes_for(space.n_nodes, controls.size, len(space.grids))
+    return stage.located(cache, model_k.key, tables, nbytes)
+
+
 class _BellmanStage:
     """One Bellman stage, its path chosen once from the next cost-to-go and the options.
 
@@ -118,6 +132,24 @@ class _BellmanStage:
             compiled=self.options.compiled,
         )
 
+    def located(self, cache: reuse.StageCache, key, tables, nbytes: int) -> reuse.LocatedStage:
+        """The stage key's located landings: from the cache, or located now and stored.
+
+        Located from the model's outputs stored by a terminal-map stage when there
+        are some, else from a fresh evaluation of every block.
+        """
+        located = cache.get("located", key)
+        if located is None:
+            rows = self.rows_per_block
+            blocks = [slice(s, min(s + rows, self.space.n_nodes)) for s in self.starts]
+            stored = cache.get("blocks", key)  # the model's outputs from a terminal-map stage
+            evaluate = self.evaluate if stored is None else (lambda rows: stored[rows.start])
+            located = reuse.locate_stage(self.space, blocks, evaluate, tables)
+            if stored is None:
+                self.info.evaluations += located.evaluations
+            cache.put("located", key, located, nbytes, self.model_k)
+        return located
+
     def run(self, cache: reuse.StageCache | None) -> tuple[bnd.CostToGo, StageInfo]:
         space, n_u = self.space, self.controls.size
         key = getattr(self.model_k, "key", None) if cache is not None else None
@@ -126,20 +158,9 @@ class _BellmanStage:
             tables = _kernel_tables(self.next_ctg, self.cubic)
             nbytes = reuse.LocatedStage.nbytes_for(space.n_nodes, n_u, len(space.grids))
             if tables is not None and cache.fits(nbytes) and ctg_size_ok(tables):
-                rows = self.rows_per_block
-                blocks = [slice(s, min(s + rows, space.n_nodes)) for s in self.starts]
+                located = self.located(cache, key, tables, nbytes)
                 return _located_stage(
-                    space,
-                    self.next_ctg,
-                    model_k=self.model_k,
-                    key=key,
-                    cache=cache,
-                    blocks=blocks,
-                    evaluate=self.evaluate,
-                    tables=tables,
-                    nbytes=nbytes,
-                    options=self.options,
-                    info=self.info,
+                    space, self.next_ctg, located, tables, self.options, self.info
                 )
         self.values = np.full(space.n_nodes, np.inf)
         self.policy = np.full(space.n_nodes, -1, dtype=np.int32)
@@ -232,19 +253,8 @@ class _BellmanStage:
         )
 
 
-def _located_stage(
-    space, next_ctg, *, model_k, key, cache, blocks, evaluate, tables, nbytes, options, info
-):
+def _located_stage(space, next_ctg, located, tables, options, info):
     """A plain or level-set stage over stored landings (evaluated once per stage key)."""
-    located = cache.get("located", key)
-    if located is None:
-        stored = cache.get("blocks", key)  # the model's outputs from a terminal-map stage
-        if stored is not None:
-            located = reuse.locate_stage(space, blocks, lambda rows: stored[rows.start], tables)
-        else:
-            located = reuse.locate_stage(space, blocks, evaluate, tables)
-            info.evaluations += located.evaluations
-        cache.put("located", key, located, nbytes, model_k)
     threads = reuse.kernel_threads(options.kernel_threads)
     best, best_q, lmin = reuse.located_minimum(located, tables, threads)
     values = best_q.reshape(space.table_shape)
@@ -315,6 +325,14 @@ def _kernel_tables(ctg: bnd.CostToGo, cubic: bool):
             )
     ctg.__dict__[key] = tables
     return tables
+
+
+def kernel_tables(ctg: bnd.CostToGo, cubic: bool = False):
+    """The :class:`hevopt.dp.kernels.BlockTables` of a map (None: no compiled pass applies).
+
+    Made once per map and rule and kept on it (every block of a stage asks).
+    """
+    return _kernel_tables(ctg, cubic)
 
 
 def compiled_minimum(ev, next_ctg: bnd.CostToGo, cubic: bool = False):
