@@ -45,6 +45,7 @@ _corner_sum = getattr(kernels._corner_sum, "py_func", kernels._corner_sum)
 # array arguments are passed per landing (a call per landing made the pass 5x slower)
 _INLINE = {
     "_rows_body",
+    "_linear_body",
     "_locate_body",
     "_locate",
     "_catmull_rom_sum",
@@ -327,6 +328,30 @@ def _cached_rows_n(landing, table, first, last, out):
     _rows_body(landing, table, first, last, out, landing[1].shape[0])
 
 
+@_kernel
+def _linear_body(landing, table, first, last, out, m):
+    # _rows_body with the cubic off as a constant of the compiled loop: its branches fold
+    # away (a fifth of the two-state pass), the operations left are the same
+    values, level, usable, sizes, strides, tol, mode, _cubic, codes = table
+    table = (values, level, usable, sizes, strides, tol, mode, False, codes)
+    _rows_body(landing, table, first, last, out, m)
+
+
+@_kernel
+def _linear_rows_1(landing, table, first, last, out):
+    _linear_body(landing, table, first, last, out, 1)
+
+
+@_kernel
+def _linear_rows_2(landing, table, first, last, out):
+    _linear_body(landing, table, first, last, out, 2)
+
+
+@_kernel
+def _linear_rows_n(landing, table, first, last, out):
+    _linear_body(landing, table, first, last, out, landing[1].shape[0])
+
+
 def locate_rows(nxt, slot, feasible, tables, flat, frac) -> None:
     """Locate the landings of a block on regular grids, into ``flat`` and ``frac``.
 
@@ -375,6 +400,9 @@ def cached_rows(landing, tables, first, last, out) -> None:
     CALLS["cached_rows"] += 1
     values, level, usable, _origin, _inv, sizes, strides, tol, mode, cubic, codes = tables
     m = landing[1].shape[0]
-    kernel = _cached_rows_1 if m == 1 else _cached_rows_2 if m == 2 else _cached_rows_n
+    if cubic:
+        kernel = _cached_rows_1 if m == 1 else _cached_rows_2 if m == 2 else _cached_rows_n
+    else:
+        kernel = _linear_rows_1 if m == 1 else _linear_rows_2 if m == 2 else _linear_rows_n
     table = (values, level, usable, sizes, strides, float(tol), int(mode), bool(cubic), codes)
     kernel(landing, table, first, last, out)
