@@ -63,8 +63,11 @@ def _assert_same(out):
         assert _same_array(s0.nodes[name], s1.nodes[name])
     for name in s0.stages:
         assert _same_array(s0.stages[name], s1.stages[name])
-    d0 = {k: v for k, v in s0.diagnostics.items() if k != "backward_loop"}
-    d1 = {k: v for k, v in s1.diagnostics.items() if k != "backward_loop"}
+    # the maps of a run hold no per-stage caches of the cubic's nodes: fewer bytes
+    own = ("backward_loop", "stored_maps_bytes")
+    assert s1.diagnostics["stored_maps_bytes"] <= s0.diagnostics["stored_maps_bytes"]
+    d0 = {k: v for k, v in s0.diagnostics.items() if k not in own}
+    d1 = {k: v for k, v in s1.diagnostics.items() if k not in own}
     assert repr(d0) == repr(d1)  # evaluations, reused stages and Bellman points included
     return b1
 
@@ -100,18 +103,51 @@ def _transfer(n_stages=30, n_x=41, n_u=11, exogenous=None, reads_k=False, slots=
     )
 
 
+def _plane(n_stages=12):
+    """Two continuous states and a discrete one that flips with the sign of ``v``."""
+
+    def model(x, u, w, dt_s):
+        flip = u["v"] > 0.0
+        nxt = {
+            "x": x["x"] + u["u"],
+            "y": 0.95 * x["y"] + u["v"],
+            "d": np.where(flip, 1.0 - x["d"], x["d"]) + 0.0 * x["x"],
+        }
+        return StageOutput(nxt, u["u"] ** 2 + (u["v"] - 0.02) ** 2 + 0.001 * x["d"])
+
+    grid = np.linspace(-0.3, 0.6, 13)
+    step = np.linspace(-0.1, 0.1, 5)
+    return Problem(
+        model=model,
+        states=[
+            ContinuousState("x", grid),
+            ContinuousState("y", grid),
+            DiscreteState("d", np.array([0.0, 1.0])),
+        ],
+        controls=[Control("u", step), Control("v", step)],
+        n_stages=n_stages,
+        initial_state={"x": 0.0, "y": 0.0, "d": 0.0},
+        terminal_box={"x": (0.3, 0.4), "y": (0.1, 0.2)},
+        name="plane with a slot",
+    )
+
+
+@pytest.mark.parametrize("rule", ["linear", "cubic"])
 @pytest.mark.parametrize("boundary", ["levelset", "none"])
-def test_a_time_invariant_problem_is_one_run_with_the_per_stage_numbers(boundary, monkeypatch):
+def test_a_time_invariant_problem_is_one_run_with_the_per_stage_numbers(
+    boundary, rule, monkeypatch
+):
     from hevopt.dp.engine._kernels import runs as run_kernels
 
     problem, _ = analytic.scalar_transfer(n_stages=200)
     before = run_kernels.CALLS["run_stages"]
-    b = _assert_same(_both(problem, monkeypatch, boundary=boundary, kernel_threads=1))
+    options = {"boundary": boundary, "kernel_threads": 1, "interpolation": rule}
+    b = _assert_same(_both(problem, monkeypatch, **options))
     # the level set's last stage reads the exact terminal set (no compiled pass there)
     assert b.compiled_stages == (199 if boundary == "levelset" else 200)
     assert b.compiled_runs == 1
     assert run_kernels.CALLS["run_stages"] >= before + 2
-    sol = solve(problem, boundary=boundary, kernel_threads=1, progress=False)
+    sol = solve(problem, progress=False, **options)
     assert sol.diagnostics["backward_loop"] == {
         "compiled_runs": 1,
         "compiled_stages": b.compiled_stages,
@@ -119,23 +155,27 @@ def test_a_time_invariant_problem_is_one_run_with_the_per_stage_numbers(boundary
     }
 
 
+@pytest.mark.parametrize("rule", ["linear", "cubic"])
 @pytest.mark.parametrize("forward", ["value", "policy"])
-def test_the_analytic_problems_and_dpm_two_state(forward, monkeypatch):
+def test_the_analytic_problems_and_dpm_two_state(forward, rule, monkeypatch):
     cases = [
         analytic.two_state_transfer(n_stages=20, n_x=21, n_u=9)[0],
         analytic.min_effort_double_integrator()[0],
         dpm_examples.two_state(n_stages=20),
     ]
     for problem in cases:
-        b = _assert_same(_both(problem, monkeypatch, forward=forward, kernel_threads=1))
+        options = {"forward": forward, "kernel_threads": 1, "interpolation": rule}
+        b = _assert_same(_both(problem, monkeypatch, **options))
         assert b.compiled_stages == problem.n_stages - 1
 
 
-def test_stage_inputs_that_change_share_one_run(monkeypatch):
+@pytest.mark.parametrize("rule", ["linear", "cubic"])
+def test_stage_inputs_that_change_share_one_run(rule, monkeypatch):
     rng = np.random.default_rng(7)
     a = rng.choice([0.0, 0.25, 0.5, -0.25], size=40)  # four entries, in no order
     problem = _transfer(n_stages=40, exogenous={"a": a})
-    b = _assert_same(_both(problem, monkeypatch, boundary="levelset", store_policy=True))
+    options = {"boundary": "levelset", "store_policy": True, "interpolation": rule}
+    b = _assert_same(_both(problem, monkeypatch, **options))
     assert b.compiled_runs == 1 and b.compiled_stages == 39
 
 
@@ -160,13 +200,18 @@ def test_a_model_that_reads_the_stage_index_leaves_the_runs(boundary, monkeypatc
     assert b.compiled_stages <= 1
 
 
-def test_discrete_slots_and_three_continuous_states(monkeypatch):
-    b = _assert_same(_both(_transfer(slots=True), monkeypatch, boundary="levelset"))
+@pytest.mark.parametrize("rule", ["linear", "cubic"])
+def test_discrete_slots_and_three_continuous_states(rule, monkeypatch):
+    problem = _transfer(slots=True)
+    b = _assert_same(_both(problem, monkeypatch, boundary="levelset", interpolation=rule))
     assert b.compiled_stages == 29
-    b = _assert_same(
-        _both(analytic.rate_transfer(n_stages=20, n_x=21, n_u=5)[0], monkeypatch, boundary="none")
-    )
+    problem = analytic.rate_transfer(n_stages=20, n_x=21, n_u=5)[0]
+    b = _assert_same(_both(problem, monkeypatch, boundary="none", interpolation=rule))
     assert b.compiled_stages == 20
+    b = _assert_same(_both(_plane(), monkeypatch, interpolation=rule, forward="policy"))
+    assert b.compiled_stages == 11
+    if rule == "cubic":
+        return  # the cubic kernel covers one and two continuous states
 
     def model(x, u, w, dt_s):
         nxt = {"x": x["x"] + u["u"], "y": x["y"] - u["u"], "z": 0.9 * x["z"] + u["u"]}
@@ -201,10 +246,9 @@ def test_a_nan_at_a_later_stage_input_is_reported_as_per_stage(monkeypatch):
 
 def test_where_the_runs_do_not_apply(monkeypatch):
     problem = _transfer()
-    # boundary lines, the cubic, the numpy path, no reuse: every stage per stage
+    # boundary lines, the numpy path, no reuse: every stage per stage
     for options in (
         {"boundary": "line"},
-        {"boundary": "none", "interpolation": "cubic"},
         {"boundary": "none", "compiled": False},
         {"boundary": "none", "reuse_evaluations": False},
     ):

@@ -33,9 +33,12 @@ from hevopt.dp import kernels
 from hevopt.dp.engine import costtogo as bnd
 from hevopt.dp.engine import reuse
 from hevopt.dp.engine._kernels import runs as run_kernels
+from hevopt.dp.engine.costtogo import cubic
 from hevopt.dp.engine.evaluation import StageInfo
 from hevopt.dp.engine.stage import ctg_size_ok, kernel_tables, stage_landings
 
+# (first node, node count) of each stencil choice of the cubic (cubic.stencil_codes)
+_SPANS = np.array(cubic._STENCIL_SPANS, dtype=np.int64)
 ENABLED = True  # tests switch it off to compare with the per-stage path
 # pairs per stage from which the per-stage path's threaded pass beats one thread
 # without the Python per stage (two-state 51 x 51 x 441: 1.1e6 pairs, 5 ms a stage)
@@ -46,7 +49,7 @@ def runs_apply(space, controls, options, method: str, cache) -> bool:
     """Whether the backward recursion collects stages into compiled runs."""
     if not (ENABLED and cache is not None and options.compiled and kernels.AVAILABLE):
         return False
-    if method not in ("none", "levelset") or options.interpolation != "linear":
+    if method not in ("none", "levelset"):
         return False
     threaded = reuse.kernel_threads(options.kernel_threads) > 1
     large = space.n_nodes * controls.size >= THREADED_MIN_PAIRS
@@ -100,7 +103,7 @@ class CompiledRuns:
         if not (self.cache.usable(key) and self.cache.fits(self.nbytes)):
             return False
         if not self.pending:
-            tables = kernel_tables(maps[k + 1])
+            tables = kernel_tables(maps[k + 1], self.options.interpolation == "cubic")
             if tables is None or not ctg_size_ok(tables):
                 return False
             self.next_ctg, self.tables = maps[k + 1], tables
@@ -158,10 +161,14 @@ class CompiledRuns:
             run_kernels.RunTables(
                 tables.values,
                 tables.level,
+                tables.usable,
+                tables.codes,
                 tables.sizes,
                 tables.strides,
                 float(tables.tol),
                 int(tables.mode),
+                bool(tables.cubic),
+                _SPANS,
             ),
             out,
         )

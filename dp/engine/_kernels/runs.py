@@ -33,9 +33,8 @@ _rows_body = getattr(cached._rows_body, "py_func", cached._rows_body)
 
 CALLS: Counter = Counter()
 
-_REGISTRY = KernelRegistry(
-    globals(), ["_rows_body"], inline={"_rows_body", "_run_body"}, before=(cached._compiled,)
-)
+_INLINE = {"_rows_body", "_run_body", "_linear_run_body", "_box_usable"}
+_REGISTRY = KernelRegistry(globals(), ["_rows_body"], inline=_INLINE, before=(cached._compiled,))
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
 
@@ -57,18 +56,24 @@ class RunLandings(NamedTuple):
 class RunTables(NamedTuple):
     """The cost-to-go after the run's last stage and the layout every stage shares.
 
-    ``values`` and ``level`` flat (``level`` the values again for a plain map),
-    the ``sizes`` and element ``strides`` of the table, the level-set ``tol``
-    and ``mode`` (0 plain minimum, 1 level set), as in
-    :class:`hevopt.dp.kernels.BlockTables`.
+    As in :class:`hevopt.dp.kernels.BlockTables`: ``values`` and ``level`` flat
+    (``level`` the values again for a plain map), the nodes the cubic may use
+    (``usable``) and its stencil codes (``codes``), the ``sizes`` and element
+    ``strides`` of the table, the level-set ``tol``, ``mode`` (0 plain minimum, 1
+    level set) and ``cubic``; ``spans`` the (first node, node count) of each
+    stencil choice (:func:`hevopt.dp.engine.costtogo.cubic.stencil_codes`).
     """
 
     values: np.ndarray
     level: np.ndarray
+    usable: np.ndarray
+    codes: np.ndarray
     sizes: np.ndarray
     strides: np.ndarray
     tol: float
     mode: int
+    cubic: bool
+    spans: np.ndarray
 
 
 class RunOutput(NamedTuple):
@@ -88,11 +93,54 @@ class RunOutput(NamedTuple):
 
 
 @_kernel
+def _box_usable(usable, base, start, length, sizes, s1, m):
+    # whether every node of a stencil box lies in the grid and is usable (start[a], length[a]
+    # along each axis from the slot's first node ``base``)
+    for a in range(length[0]):
+        i = start[0] + a
+        if i < 0 or i >= sizes[0]:
+            return False
+        if m == 1:
+            if not usable[base + i]:
+                return False
+            continue
+        for b in range(length[1]):
+            j = start[1] + b
+            if j < 0 or j >= sizes[1] or not usable[base + i * s1 + j]:
+                return False
+    return True
+
+
+@_kernel
+def _stencil_codes(usable, sizes, strides, spans, codes, m):
+    # cubic.stencil_codes of one table of one or two axes: the first choice in
+    # catmull_rom's order (c_1 slowest) whose box of nodes is usable, 3**m where none is
+    none = 3**m
+    s1 = strides[1] if m == 2 else 1
+    rows = sizes[1] if m == 2 else 1
+    start = np.zeros(2, dtype=np.int64)
+    length = np.ones(2, dtype=np.int64)
+    for base in range(0, usable.size, strides[0]):
+        for i in range(sizes[0]):
+            for j in range(rows):
+                code = none
+                for choice in range(none):
+                    c0 = choice // 3 if m == 2 else choice
+                    start[0], length[0] = i + spans[c0, 0], spans[c0, 1]
+                    if m == 2:
+                        c1 = choice - 3 * c0
+                        start[1], length[1] = j + spans[c1, 0], spans[c1, 1]
+                    if _box_usable(usable, base, start, length, sizes, s1, m):
+                        code = choice
+                        break
+                codes[base + i * s1 + j] = code
+
+
+@_kernel
 def _run_body(landings, tables, out, m):
     # inlined with a constant m, like cached._rows_body (whose body it calls per stage)
     n_stages, n = out.values.shape
-    usable = np.zeros(1, dtype=np.bool_)
-    codes = np.zeros(1, dtype=np.int8)
+    usable, codes = tables.usable.copy(), tables.codes.copy()
     lmin = np.empty(n)
     for s in range(n_stages):
         if s == 0:
@@ -100,6 +148,13 @@ def _run_body(landings, tables, out, m):
         else:
             values = out.values[s - 1]
             level = out.level[s - 1] if tables.mode == 1 else values
+            if tables.cubic:
+                # the next map's nodes for the cubic, as stage._kernel_tables makes them
+                for r in range(n):
+                    usable[r] = np.isfinite(values[r]) and (
+                        tables.mode == 0 or level[r] <= tables.tol
+                    )
+                _stencil_codes(usable, tables.sizes, tables.strides, tables.spans, codes, m)
         e = landings.entry[s]
         landing = (landings.flat[e], landings.frac[e], landings.cost[e])
         table = (
@@ -110,7 +165,7 @@ def _run_body(landings, tables, out, m):
             tables.strides,
             tables.tol,
             tables.mode,
-            False,
+            tables.cubic,
             codes,
         )
         row_l = out.level[s] if tables.mode == 1 else lmin
@@ -125,6 +180,31 @@ def _run_body(landings, tables, out, m):
 
 
 @_kernel
+def _linear_run_body(landings, tables, out, m):
+    # _run_body with the cubic off as a constant (cached._linear_body: its branches fold away)
+    t = tables
+    linear = RunTables(
+        t.values, t.level, t.usable, t.codes, t.sizes, t.strides, t.tol, t.mode, False, t.spans
+    )
+    _run_body(landings, linear, out, m)
+
+
+@_kernel
+def _linear_run_1(landings, tables, out):
+    _linear_run_body(landings, tables, out, 1)
+
+
+@_kernel
+def _linear_run_2(landings, tables, out):
+    _linear_run_body(landings, tables, out, 2)
+
+
+@_kernel
+def _linear_run_n(landings, tables, out):
+    _linear_run_body(landings, tables, out, landings.frac[0].shape[0])
+
+
+@_kernel
 def _run_1(landings, tables, out):
     _run_body(landings, tables, out, 1)
 
@@ -132,11 +212,6 @@ def _run_1(landings, tables, out):
 @_kernel
 def _run_2(landings, tables, out):
     _run_body(landings, tables, out, 2)
-
-
-@_kernel
-def _run_n(landings, tables, out):
-    _run_body(landings, tables, out, landings.frac[0].shape[0])
 
 
 def run_stages(landings: RunLandings, tables: RunTables, out: RunOutput) -> None:
@@ -152,5 +227,8 @@ def run_stages(landings: RunLandings, tables: RunTables, out: RunOutput) -> None
     _compiled()
     CALLS["run_stages"] += 1
     m = landings.frac[0].shape[0]
-    kernel = _run_1 if m == 1 else _run_2 if m == 2 else _run_n
+    if tables.cubic:
+        kernel = _run_1 if m == 1 else _run_2  # the cubic kernel: one and two axes
+    else:
+        kernel = _linear_run_1 if m == 1 else _linear_run_2 if m == 2 else _linear_run_n
     kernel(landings, tables, out)
