@@ -119,7 +119,12 @@ plain and level-set methods the landings are located once and every later stage
 is one compiled pass over them (:mod:`hevopt.dp.engine._kernels.cached`, in
 ``DPOptions.kernel_threads`` threads, every core by default; the model is never
 called from them); for the boundary lines and the numpy path the checked model
-outputs are kept. A stage whose model reads ``w["k"]`` is never reused, nor
+outputs are kept. Consecutive plain or level-set stages over stored landings
+run in one compiled loop per run (:mod:`hevopt.dp.engine.runs`: a time-invariant
+problem's whole recursion below its last stage in one call;
+``diagnostics["backward_loop"]`` counts the stages that ran there); the
+boundary lines stay per stage (their refinement calls the model at off-grid
+states every stage). A stage whose model reads ``w["k"]`` is never reused, nor
 are the stages of a ``stage_model`` hook; ``DPOptions.reuse_max_bytes`` caps the
 memory. The numbers are the same as without reuse, bit for bit.
 ``diagnostics["model_evaluations"]`` counts the model points actually

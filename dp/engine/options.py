@@ -114,6 +114,9 @@ class DPOptions:
         no thread safety is asked of the model (unlike ``threads``). The grid
         pass of a line stage below :data:`~hevopt.dp.engine._kernels.line_pass.THREADED_MIN_POINTS`
         pairs runs in the calling thread (a second thread measured no faster there).
+        The compiled runs of stages over reused landings (:mod:`hevopt.dp.engine.runs`)
+        are single-threaded: with more than one thread, stages of at least
+        :data:`~hevopt.dp.engine.runs.THREADED_MIN_PAIRS` pairs stay per stage.
     boundary_tol : float
         Landing tolerance on the boundary lines, in grid steps.
     line_max_iter : int

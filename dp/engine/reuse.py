@@ -13,7 +13,8 @@ input, either
   corner of each landing's cell, fractions, stage cost), when the compiled
   plain or level-set minimum applies: every later stage is one compiled pass
   over them (:func:`hevopt.dp.engine._kernels.cached.cached_rows`), in
-  ``DPOptions.kernel_threads`` threads; or
+  ``DPOptions.kernel_threads`` threads, and consecutive such stages run in one
+  compiled loop (:mod:`hevopt.dp.engine.runs`); or
 * the checked model outputs of each block (:class:`hevopt.dp.engine.evaluation.StageEval`),
   for the numpy path and the boundary lines. A boundary-line stage's grid
   minimum over them is one compiled pass per block (:mod:`hevopt.dp.engine.line_reuse`);
