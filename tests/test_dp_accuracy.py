@@ -313,9 +313,11 @@ def test_compiled_kernel_and_numpy_path_agree(case, rule):
     if "level_set" in numpy_path:
         np.testing.assert_allclose(numpy_path["level_set"], kernel["level_set"], rtol=1e-12)
     assert runs[True].cost == pytest.approx(runs[False].cost, rel=1e-12)
-    # the compiled run took its stages in the pass over reused landings (time-invariant
-    # model: all but the first one or two stages), so the comparison is not vacuous
-    assert cached_kernels.CALLS["cached_rows"] >= before + problem.n_stages - 2
+    # the compiled run took its stages in the pass over reused landings, per stage or in
+    # the compiled runs (time-invariant model: all but the first one or two stages), so the
+    # comparison is not vacuous
+    in_runs = runs[True].diagnostics["backward_loop"]["compiled_stages"]
+    assert cached_kernels.CALLS["cached_rows"] + in_runs >= before + problem.n_stages - 2
     assert runs[True].diagnostics["reused_stages"] >= problem.n_stages - 2
     # and the per-block kernel (no reuse) gives the same numbers bit for bit
     block = solve(

@@ -269,3 +269,47 @@ def test_the_boundary_line_problems_report_the_per_stage_path():
         "compiled_stages": 0,
         "per_stage": 21,
     }
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+@pytest.mark.parametrize("n_slots", [1, 3])
+@pytest.mark.parametrize("level_set", [False, True])
+def test_the_compiled_forward_landing_is_the_landing_rule(m, n_slots, level_set):
+    from types import SimpleNamespace
+
+    from hevopt.dp.engine import stage
+    from hevopt.dp.engine.costtogo import LevelSetCostToGo, NaiveCostToGo
+
+    rng = np.random.default_rng(11 + m + 10 * n_slots)
+    sizes = [7, 5, 4][:m]
+    grids = [np.linspace(-1.0, 1.0, n) for n in sizes]
+    shape = (n_slots, *sizes)
+    values = rng.uniform(0.0, 2.0, shape)
+    values[rng.uniform(size=shape) < 0.2] = np.inf  # infeasible nodes
+    level = np.where(np.isfinite(values), rng.uniform(-1.0, 0.5, shape), np.inf)
+    if level_set:
+        ctg = LevelSetCostToGo(values, level, grids, 0.0)
+    else:
+        ctg = NaiveCostToGo(values, grids)
+    rows, n_u = 9, 13
+    # landings anywhere in the grid, on nodes and a round-off away from them
+    points = []
+    for g in grids:
+        p = rng.uniform(g[0], g[-1], (rows, n_u))
+        on = rng.uniform(size=p.shape) < 0.3
+        p[on] = rng.choice(g, on.sum()) + rng.choice([0.0, 1e-12, -1e-12], on.sum())
+        points.append(np.clip(p, g[0], g[-1]))
+    slot = rng.integers(0, n_slots, (rows, n_u))
+    feasible = rng.uniform(size=(rows, n_u)) < 0.8
+    ev = SimpleNamespace(next_cont=points, next_slot=slot, feasible=feasible, shape=(rows, n_u))
+    from hevopt.dp.engine._kernels import cached
+
+    before = cached.CALLS["landing_rows"]
+    fast = stage.forward_landing(ctg, ev, False, True)
+    assert cached.CALLS["landing_rows"] == before + 1
+    rule = ctg.landing(points, slot)
+    assert np.all(np.isinf(fast[~feasible]))
+    assert _same_array(fast[feasible], rule[feasible])
+    # numpy path and the cubic: the rule itself
+    assert _same_array(stage.forward_landing(ctg, ev, False, False), rule)
+    assert np.isfinite(rule[feasible]).any() and np.isinf(rule[feasible]).any()

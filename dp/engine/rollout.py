@@ -27,7 +27,7 @@ from hevopt.dp.engine.result import (
     terminal_tolerances,
 )
 from hevopt.dp.engine.reuse import default_stage_model
-from hevopt.dp.engine.stage import landing_values
+from hevopt.dp.engine.stage import forward_landing
 from hevopt.progress import Progress
 from hevopt.solution import Solution
 
@@ -81,7 +81,7 @@ def _value_step(result: BackwardResult, k: int, model_k, x, state):
         compiled=options.compiled,
     )
     cubic = options.interpolation == "cubic"
-    landing = landing_values(result.maps[k + 1], ev.next_cont, ev.next_slot, cubic)
+    landing = forward_landing(result.maps[k + 1], ev, cubic, options.compiled)
     best, best_q = bellman_minimum(ev, landing, options.compiled)
     j, q_j = int(best[0]), float(best_q[0])
     if not np.isfinite(q_j):
@@ -121,7 +121,7 @@ def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, ro
         compiled=options.compiled,
     )
     index = (0, 0)
-    landing = result.maps[k + 1].landing(ev.next_cont, ev.next_slot)
+    landing = forward_landing(result.maps[k + 1], ev, False, options.compiled)
     if not (ev.feasible[index] and np.isfinite(landing[index])) or _next_to_a_miss(
         result.maps[k], points, slot
     ):

@@ -39,6 +39,8 @@ from hevopt.dp.engine.stage import ctg_size_ok, kernel_tables, stage_landings
 
 # (first node, node count) of each stencil choice of the cubic (cubic.stencil_codes)
 _SPANS = np.array(cubic._STENCIL_SPANS, dtype=np.int64)
+_NONE_USABLE = np.zeros(1, dtype=bool)  # the tables' placeholders of the linear rule
+_NO_CODES = np.zeros(1, dtype=np.int8)
 ENABLED = True  # tests switch it off to compare with the per-stage path
 # pairs per stage from which the per-stage path's threaded pass beats one thread
 # without the Python per stage (two-state 51 x 51 x 441: 1.1e6 pairs, 5 ms a stage)
@@ -181,6 +183,16 @@ class CompiledRuns:
                 maps[k] = bnd.LevelSetCostToGo(values, level, space.grids, tol, policy)
             else:
                 maps[k] = bnd.NaiveCostToGo(values, space.grids, policy)
+            # the linear kernel tables of the map, as stage.kernel_tables would make them
+            # (the forward steps read them): its rows and the run's grids
+            flat_level = out.level[s] if level_set else out.values[s]
+            maps[k].__dict__["_kernel_linear"] = tables._replace(
+                values=out.values[s],
+                level=flat_level,
+                usable=_NONE_USABLE,
+                cubic=False,
+                codes=_NO_CODES,
+            )
         self.stages += s_count
         self.runs += 1
         self._clear()

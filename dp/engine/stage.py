@@ -284,6 +284,27 @@ def landing_values(next_ctg: bnd.CostToGo, points, slot, cubic: bool) -> np.ndar
     return next_ctg.landing(points, slot)
 
 
+def forward_landing(next_ctg: bnd.CostToGo, ev, cubic: bool, compiled: bool) -> np.ndarray:
+    """:func:`landing_values` at a block's landings, in one compiled call where it applies.
+
+    The linear rule on a plain or level-set map on regular grids
+    (:func:`hevopt.dp.engine._kernels.cached.landing_rows`, the numbers of the
+    numpy rule at every feasible pair; ``+inf`` at the infeasible ones, which no
+    Bellman sum reads); otherwise :func:`landing_values`.
+    """
+    if compiled and not cubic and kernels.AVAILABLE and len(ev.shape) == 2:
+        tables = _kernel_tables(next_ctg, False)
+        if tables is not None and ctg_size_ok(tables):
+            shape = ev.shape
+            nxt = np.stack([np.broadcast_to(v, shape) for v in ev.next_cont])
+            slot = np.broadcast_to(np.asarray(ev.next_slot, dtype=np.int64), shape)
+            out = np.empty(shape)
+            feasible = np.broadcast_to(ev.feasible, shape)
+            cached_kernels.landing_rows(nxt, slot, feasible, tables, out)
+            return out
+    return landing_values(next_ctg, ev.next_cont, ev.next_slot, cubic)
+
+
 def _kernel_tables(ctg: bnd.CostToGo, cubic: bool):
     """The arrays the compiled Bellman minima read, once per map (None: no kernel).
 

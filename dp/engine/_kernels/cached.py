@@ -45,6 +45,7 @@ _corner_sum = getattr(kernels._corner_sum, "py_func", kernels._corner_sum)
 # array arguments are passed per landing (a call per landing made the pass 5x slower)
 _INLINE = {
     "_rows_body",
+    "_landing_body",
     "_linear_body",
     "_locate_body",
     "_locate",
@@ -350,6 +351,64 @@ def _linear_rows_2(landing, table, first, last, out):
 @_kernel
 def _linear_rows_n(landing, table, first, last, out):
     _linear_body(landing, table, first, last, out, landing[1].shape[0])
+
+
+@_kernel
+def _landing_body(block, table, out, m):
+    # the landing rule of a plain or level-set map at the feasible pairs of a block (the
+    # strict corner sum of _rows_body; +inf at the others, whose landing is never read)
+    values, level, origin, inv_step, sizes, strides, tol, mode = table
+    rows, n_u = out.shape
+    flat = np.empty((rows, n_u), dtype=np.int64)
+    frac = np.empty((m, rows, n_u))
+    _locate_body(block, (origin, inv_step, sizes, strides), flat, frac, m)
+    for r in range(rows):
+        for j in range(n_u):
+            corner = flat[r, j]
+            out[r, j] = np.inf
+            if corner < 0:
+                continue
+            if mode == 1 and not _strict_at(level, corner, frac, r, j, strides, m) <= tol:
+                continue
+            out[r, j] = _strict_at(values, corner, frac, r, j, strides, m)
+
+
+@_kernel
+def _landing_rows_1(block, table, out):
+    _landing_body(block, table, out, 1)
+
+
+@_kernel
+def _landing_rows_2(block, table, out):
+    _landing_body(block, table, out, 2)
+
+
+@_kernel
+def _landing_rows_n(block, table, out):
+    _landing_body(block, table, out, block[0].shape[0])
+
+
+def landing_rows(nxt, slot, feasible, tables, out) -> None:
+    """The cost-to-go of a plain or level-set map at a block's landings, into ``out``.
+
+    The values of its ``landing`` (the strict multilinear rule; ``+inf`` outside
+    the level set) at every feasible pair, ``+inf`` at the others: the forward
+    steps' landing (:func:`hevopt.dp.engine.stage.forward_landing`) in one call.
+
+    Parameters
+    ----------
+    nxt, slot, feasible, tables
+        As in :func:`locate_rows`.
+    out : numpy.ndarray
+        Output ``(rows, n_u)``.
+    """
+    _compiled()
+    CALLS["landing_rows"] += 1
+    m = nxt.shape[0]
+    kernel = _landing_rows_1 if m == 1 else _landing_rows_2 if m == 2 else _landing_rows_n
+    t = tables
+    table = (t.values, t.level, t.origin, t.inv_step, t.sizes, t.strides, float(t.tol), t.mode)
+    kernel((nxt, slot, feasible), table, out)
 
 
 def locate_rows(nxt, slot, feasible, tables, flat, frac) -> None:
