@@ -281,12 +281,11 @@ def test_the_compiled_forward_landing_is_the_landing_rule(m, n_slots, level_set)
     from hevopt.dp.engine.costtogo import LevelSetCostToGo, NaiveCostToGo
 
     rng = np.random.default_rng(11 + m + 10 * n_slots)
-    sizes = [7, 5, 4][:m]
-    grids = [np.linspace(-1.0, 1.0, n) for n in sizes]
-    shape = (n_slots, *sizes)
-    values = rng.uniform(0.0, 2.0, shape)
-    values[rng.uniform(size=shape) < 0.2] = np.inf  # infeasible nodes
-    level = np.where(np.isfinite(values), rng.uniform(-1.0, 0.5, shape), np.inf)
+    grids = [np.linspace(-1.0, 1.0, n) for n in (7, 5, 4)[:m]]
+    table = rng.uniform(0.0, 2.0, (n_slots, *(g.size for g in grids)))
+    # infeasible nodes (a fifth), and a level set that cuts through the feasible ones
+    values = np.where(rng.uniform(size=table.shape) < 0.2, np.inf, table)
+    level = np.where(np.isfinite(values), table - 1.25, np.inf)
     if level_set:
         ctg = LevelSetCostToGo(values, level, grids, 0.0)
     else:
