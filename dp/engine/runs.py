@@ -15,8 +15,10 @@ problem is one run below its last stage (whose terminal map the compiled pass
 does not read); a driving cycle whose stage inputs all fit
 ``DPOptions.reuse_max_bytes`` is one run as well.
 
-A run applies with the compiled kernels, linear interpolation, one or more
-continuous states on regular grids and a stage key the cache accepts; it is
+A run applies with the compiled kernels, one or more continuous states on
+regular grids (one or two with the cubic, whose stencil codes the loop makes
+per stage as :func:`hevopt.dp.engine.stage.kernel_tables` does) and a stage key
+the cache accepts; it is
 single-threaded, so where the per-stage path's threads pay (``kernel_threads``
 above one and at least :data:`THREADED_MIN_PAIRS` pairs a stage) the stages
 stay per stage. Elsewhere, and for the boundary lines (whose line refinement
