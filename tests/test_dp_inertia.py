@@ -356,8 +356,8 @@ def test_compiled_pass_reproduces_the_reference_path_bit_for_bit(
     seen = {"skipped": 0, "spared": 0, "general": 0}
     kernel = hev_inertia.previous_ratio_minimum
 
-    def counting(*args):
-        out = kernel(*args)
+    def counting(*args, **kwargs):
+        out = kernel(*args, **kwargs)
         seen["skipped"] += int(out[2])
         seen["spared"] += int(out[4])
         seen["general"] += int(out[5])
@@ -462,7 +462,7 @@ def test_block_floor_never_exceeds_a_member_total():
         for _ in range(20):
             power = rng.uniform(-1.5, 1.5) * scale + rng.uniform(-0.05, 0.05, 4) * scale
             fuel = rng.uniform(0.0, 2.0, 4)
-            bound = kernel._block_floor(
+            bound = kernel.block_floor(
                 (minima, 0, cells),
                 (s, v, res, cap, limits),
                 (fuel.min(), power.min(), power.max()),

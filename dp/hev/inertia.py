@@ -60,8 +60,10 @@ import numpy as np
 
 from hevopt.dp.engine.options import DPInfeasibleError
 from hevopt.dp.hev._kernels import lines as hev_lines
-from hevopt.dp.hev._kernels.inertia import previous_ratio_minimum
+from hevopt.dp.hev._kernels.inertia import member_floors, previous_ratio_minimum
+from hevopt.dp.hev._kernels.inertia_lines import PreviousRows, slot_members
 from hevopt.dp.hev.grid import HEVGrid, StageTables, all_hold
+from hevopt.dp.hev.inertia_share import copy_first, rows_like_first, slot_lines_all
 from hevopt.dp.hev.limits import LimitedRecursion
 from hevopt.dp.hev.slot_lines import SlotLineCostToGo
 from hevopt.dp.hev.stages import HEVStages
@@ -228,12 +230,22 @@ class InertiaStages(HEVStages):
         self._rows: dict[tuple[int, int], dict] = {}
         self._loaded: int | None = None
         self.arrays = None  # the loaded stage's (fuel, power, engine, feasible), (R, C)
+        self._groups = None  # their slot_members, on first use
+
+    def member_groups(self):
+        """The loaded stage's candidates by next slot in power order (compiled, once)."""
+        if self._groups is None:
+            fuel, power, engine, feasible = self.arrays
+            rows = PreviousRows(power, fuel, engine, feasible, self.ratio_index)
+            self._groups = slot_members(rows)
+        return self._groups
 
     def _store(self, k: int, previous: np.ndarray) -> None:
         rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
         slot = rows.engine_on.astype(np.intp) * self.n_ratio + self.ratio_index[None, :]
         if np.size(previous) == self.n_ratio:
             self.arrays = rows.fuel_g, rows.power_W, rows.engine_on, rows.feasible
+            self._groups = None
         for j, r in enumerate(previous):
             self._rows[k, int(r)] = {
                 "fuel_g": rows.fuel_g[j],
@@ -271,8 +283,8 @@ class InertiaStages(HEVStages):
             return np.logical_or.reduce([v["feasible"] for v in loaded])
         return self.common[field][k]
 
-    def _preimage(self, power, target):
-        # HEVStages.preimage on given powers (the same operations)
+    def preimage_powers(self, power, target):
+        """:meth:`HEVStages.preimage` of given powers (the same operations): ``(start, ok)``."""
         cap = self.dt / (3600.0 * self.battery.capacity_Ah)
         start = np.array(target, dtype=float)
         for _ in range(hev_lines.PREIMAGE_ITERATIONS):
@@ -305,6 +317,7 @@ class InertiaRecursion(LimitedRecursion):
         self.skipped_groups = 0  # (previous ratio, node) blocks of controls the bound skipped
         self.evaluated = 0  # (previous ratio, node, control) landings the compiled pass evaluated
         self.spared = 0  # (previous ratio, node, control) landings the per-member bound skipped
+        self._few_preimages = None  # the lines' compiled search applies (on first use)
 
     def _line_ctg(self, values, lower, upper, value_lower, value_upper, policy=None):
         lines = np.full(self.n_slots, lower), np.full(self.n_slots, upper)
@@ -349,54 +362,18 @@ class InertiaRecursion(LimitedRecursion):
         return lines[0], lines[1], values[0], values[1]
 
     def _slot_lines_all(self, k: int):
-        """:meth:`LimitedRecursion._slot_lines` of every previous ratio in one array pass.
-
-        The same selections (extremes, ties within 1e-12, least costs) on the
-        candidates of all previous ratios at once, each ratio's keyed by ``(r,
-        next slot)``; the battery step is elementwise, so the preimages are each
-        ratio's own. Only the two slots ``(e, r)`` of ratio ``r`` keep its lines,
-        as the reference loop (``fast = False``) keeps them.
-        """
-        stages, nxt, n_ratio, n_slots = self.stages, self.maps[k + 1], self.n_ratio, self.n_slots
-        fuel, power, engine, feasible = stages.arrays
-        row, cand = np.nonzero(feasible)
-        slots = engine[row, cand].astype(np.intp) * n_ratio + stages.ratio_index[cand]
-        key = row * n_slots + slots
-        cost, power = fuel[row, cand], power[row, cand]
-        ratios = np.arange(n_ratio)
-        # previous slot (e, r) of each ratio r: its row of the penalty matrix
-        previous = np.stack([ratios, ratios + n_ratio], axis=1)  # (R, 2)
-        penalty = self.penalty_matrix[previous]  # (R, 2, next slots)
-        allowed = np.isfinite(penalty)
-        out = []
-        for side, pick, worst in (("lower", np.minimum, np.inf), ("upper", np.maximum, -np.inf)):
-            target = np.asarray(getattr(nxt, side), float)[slots]
-            next_value = np.asarray(getattr(nxt, f"value_{side}"), float)[slots]
-            usable = np.flatnonzero(np.isfinite(target) & np.isfinite(next_value))
-            start = np.full(cand.size, np.nan)
-            if usable.size:
-                s, ok = stages._preimage(power[usable], target[usable])
-                start[usable[ok]] = s[ok]
-            valid = np.isfinite(start)
-            extreme = np.full(n_ratio * n_slots, worst)
-            pick.at(extreme, key[valid], start[valid])
-            ties = valid & (np.abs(start - extreme[key]) <= 1e-12)
-            group_cost = np.full(n_ratio * n_slots, np.inf)
-            np.minimum.at(group_cost, key[ties], cost[ties] + next_value[ties])
-            extreme = extreme.reshape(n_ratio, 1, n_slots)
-            group_cost = group_cost.reshape(n_ratio, 1, n_slots)
-            reach = np.where(allowed & np.isfinite(extreme), extreme, worst)
-            line = reach.min(axis=2) if side == "lower" else reach.max(axis=2)
-            with np.errstate(invalid="ignore"):  # inf - inf: slots without a line
-                at_line = allowed & (np.abs(extreme - line[:, :, None]) <= 1e-12)
-            value = np.where(at_line, group_cost + penalty, np.inf).min(axis=2)
-            # (R, 2) -> slot e * R + r
-            out.append((np.where(np.isfinite(line), line, np.nan).T.ravel(), value.T.ravel()))
-        (lower, value_lower), (upper, value_upper) = out
-        empty = ~(lower <= upper)
-        lower[empty] = upper[empty] = np.nan
-        value_lower[empty] = value_upper[empty] = np.inf
-        return lower, upper, value_lower, value_upper
+        """:meth:`LimitedRecursion._slot_lines` of every previous ratio at once
+        (:func:`hevopt.dp.hev.inertia_share.slot_lines_all`)."""
+        if self._few_preimages is None:
+            stages = self.stages
+            self._few_preimages = bool(
+                self.compiled
+                and stages.accelerator().compiled_steps()
+                and hev_lines.applies(stages.battery, stages.grid)
+            )
+        return slot_lines_all(
+            self.stages, self.maps[k + 1], self.penalty_matrix, self._few_preimages
+        )
 
     def _minimise(self, k: int, cand: np.ndarray, x: np.ndarray):
         """Bellman minimum at nodes ``x``: ``(value[slot, node], policy[slot, node])``.
@@ -430,15 +407,20 @@ class InertiaRecursion(LimitedRecursion):
         )
         fuel, power, engine, feasible = stages.arrays
         tables = power, fuel, engine, feasible, stages.ratio_index
-        rows = np.arange(self.n_ratio)
-        parts = [rows]
-        if self.pool is not None and x.size * feasible.sum() >= 4 * PARALLEL_MIN_ELEMENTS:
-            parts = [p for p in np.array_split(rows, self.threads) if p.size]
         factors = self.penalty.factors
+        # ratios with ratio 0's rows and factors (standstill) take its results
+        same = rows_like_first(stages.arrays, factors[1])
+        rows = np.flatnonzero(~same | (np.arange(self.n_ratio) == 0))
+        parts = [rows]
+        if self.pool is not None and x.size * feasible[rows].sum() >= 4 * PARALLEL_MIN_ELEMENTS:
+            parts = [p for p in np.array_split(rows, self.threads) if p.size]
+
+        # the bounds' data once for all parts (it is every previous ratio's)
+        shared = member_floors(stages.battery, x, tables, stages.dt, line), stages.member_groups()
 
         def run(part):
             return previous_ratio_minimum(
-                stages.battery, x, part, tables, factors, stages.dt, line, slot_lines
+                stages.battery, x, part, tables, factors, stages.dt, line, slot_lines, shared=shared
             )
 
         out = list(self.pool.map(run, parts)) if len(parts) > 1 else [run(rows)]
@@ -449,6 +431,7 @@ class InertiaRecursion(LimitedRecursion):
         for part, (v, p, *_) in zip(parts[1:], out[1:], strict=True):
             slots = np.concatenate([part, part + self.n_ratio])
             value[slots], policy[slots] = v[slots], p[slots]
+        copy_first(value, policy, same)
         return value, policy
 
     def _minimise_rows(self, k: int, x: np.ndarray, rows: np.ndarray):

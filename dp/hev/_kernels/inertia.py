@@ -16,7 +16,7 @@ point; so the order in which candidates are evaluated does not change the
 choice, and a candidate may be skipped wherever a lower bound of its total
 exceeds both incumbents (strictly: a tie must be evaluated). Two bounds do
 that, both only where every landing they cover is one the interior rule takes:
-:func:`_block_floor` (a block's least fuel plus the least node its landings can
+:func:`block_floor` (a block's least fuel plus the least node its landings can
 meet) for a group of candidates (one next slot) or a block of it, by ascending
 battery power; and the member bound ``fuel + kappa P + offset`` of
 :mod:`hevopt.dp.hev._kernels.inertia_floor` (tangents of the next map's lower
@@ -40,10 +40,13 @@ from hevopt.dp import kernels
 from hevopt.dp.engine.costtogo import line as line_cost_to_go
 from hevopt.dp.hev._kernels.inertia_floor import (
     FLOOR_HELPERS,
+    FLOOR_INLINE,
+    landing_window,
     lower_hulls,
     member_floor,
     offer,
     range_minima,
+    window_floor,
 )
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
@@ -59,7 +62,7 @@ general_one_slot_into = getattr(
 _REGISTRY = KernelRegistry(
     globals(),
     BATTERY_HELPERS + FLOOR_HELPERS + ("general_one_slot_into",),
-    inline=BATTERY_INLINE + ("member_floor", "offer"),
+    inline=BATTERY_INLINE + FLOOR_INLINE,
     before=(line_cost_to_go.compile_line_rules,),
 )
 _kernel = _REGISTRY.kernel
@@ -69,6 +72,7 @@ BLOCK = 6  # members of a group bounded together (a tighter bound against fewer 
 
 __all__ = [
     "battery_current_ok_scalar",
+    "block_floor",
     "battery_ocv_scalar_V",
     "battery_resistance_scalar_ohm",
     "battery_step_scalar",
@@ -79,75 +83,25 @@ __all__ = [
 
 
 @_kernel(inline="always")
-def _window_floor(minima, base, cells, y_low, y_high):
-    """A lower bound of every interior landing in ``[y_low, y_high]``, or ``-inf``.
-
-    ``minima`` the next map's :func:`range_minima`; ``cells = (n, origin,
-    inv_step, first_in, last_in)``: its grid and the range of cells its interior
-    rule takes.
-
-    The interior rule interpolates between the two finite nodes of a cell strictly
-    between the lines, so its value is at least the least node of the cells the
-    window meets, less round-off (the relative 1e-8 covers the interpolation and
-    a landing up to the landing tolerance past the last node). ``-inf`` where the
-    window meets a cell the interior rule does not take (a line, an infinite
-    node): those landings go to the general rule, which this bound does not cover.
-    """
-    n, origin, inv_step, first_in, last_in = cells
-    j_low = int(np.floor((y_low - origin) * inv_step))
-    j_high = int(np.floor((y_high - origin) * inv_step))
-    j_low = min(max(j_low, 0), n - 2)
-    j_high = min(max(j_high, 0), n - 2)
-    if j_low < first_in or j_high >= last_in:
-        return -np.inf
-    # the nodes j_low .. j_high + 1: two overlapping runs of 2**lev nodes
-    a, b = base + j_low, base + j_high + 1
-    lev = 0
-    while (2 << lev) <= b - a + 1:
-        lev += 1
-    low = min(minima[lev, a], minima[lev, b - (1 << lev) + 1])
-    if not np.isfinite(low):
-        return -np.inf
-    return low - 1e-8 * (abs(low) + 1.0)
-
-
-@_kernel(inline="always")
-def _landing_window(battery, p_low, p_high):
-    """``(y_low, y_high)``: every accepted landing of a power in ``[p_low, p_high]`` lies there.
-
-    ``battery = (s, v, res, cap, limits)`` (:func:`_block_floor`); ``y_low > y_high``
-    where no power of the range draws a current within the limits.
-    """
-    s, v, res, cap, limits = battery
-    i_max, i_min = limits
-    i_low = max(p_low / v, i_min)
-    drop = v - res * (i_max if p_high >= 0 else i_min)
-    i_high = min(p_high / drop, i_max) if drop > 0 else i_max
-    if i_low > i_high:
-        return np.inf, -np.inf
-    return s - i_high * cap - 1e-9, s - i_low * cap + 1e-9
-
-
-@_kernel(inline="always")
-def _block_floor(window, battery, block):
+def block_floor(window, battery, block):
     """A lower bound of ``fuel + landing`` over controls with fuel ``>= f_low`` and power in
     ``[p_low, p_high]`` at SOC ``s`` (``v``, ``res`` the battery's there), or ``-inf``.
 
-    ``window = (minima, base, cells)`` the next map's range minima (:func:`_window_floor`),
+    ``window = (minima, base, cells)`` the next map's range minima (:func:`window_floor`),
     ``battery = (s, v, res, cap, limits)``, ``block = (f_low, p_low, p_high)``.
 
     The current of a power ``P`` solves ``v I - res I^2 = P``, so it lies between
     ``P / v`` and ``P / (v - res i)`` at the current limit ``i`` of ``P``'s sign;
     the landings ``s - I cap`` then lie in a window, whose least cost-to-go
-    :func:`_window_floor` bounds. Currents beyond the limits are refused before
+    :func:`window_floor` bounds. Currents beyond the limits are refused before
     the landing, so the window is cut to them.
     """
     minima, base, cells = window
     f_low, p_low, p_high = block
-    y_low, y_high = _landing_window(battery, p_low, p_high)
+    y_low, y_high = landing_window(battery, p_low, p_high)
     if y_low > y_high:
         return np.inf  # no control of the block draws a current within the limits
-    return f_low + _window_floor(minima, base, cells, y_low, y_high)
+    return f_low + window_floor(minima, base, cells, y_low, y_high)
 
 
 @_kernel
@@ -182,11 +136,11 @@ def _member_floors(params, x, tables, numbers, line, minima):
         s = x[node]
         v = battery_ocv_scalar_V(params, s)
         res = battery_resistance_scalar_ohm(params, s)
-        y_lo, y_hi = _landing_window((s, v, res, cap, limits), p_low, p_high)
+        y_lo, y_hi = landing_window((s, v, res, cap, limits), p_low, p_high)
         if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
             continue
         for row in range(rows):
-            if _window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
+            if window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
                 continue
             kappa[row, node], offset[row, node], at[row] = member_floor(
                 hull, row, at[row], (s - origin) * inv_step, (v, res, cap * inv_step), reference
@@ -195,7 +149,7 @@ def _member_floors(params, x, tables, numbers, line, minima):
 
 
 @_kernel
-def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slot_lines):
+def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rules):
     """``value[e * R + r, node]``, ``policy[...]``, blocks skipped, candidates evaluated,
     candidates the member bound skipped and landings the general rule took.
 
@@ -206,16 +160,20 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
     ``kernel_arguments()``. A group (the controls of one next slot) or a block of
     it (``BLOCK`` members adjacent in power) is skipped at a node where a lower
     bound of its totals (its least fuel plus the least cost-to-go its landings
-    can meet, :func:`_block_floor`) exceeds both incumbents: none of its
+    can meet, :func:`block_floor`) exceeds both incumbents: none of its
     candidates could be chosen. The group's bound is tested first (one test for
     all its blocks), then each block's (tighter: a narrower power range).
 
-    ``slot_lines = (grid, lower, upper, value_lower, value_upper, last_at_or_below,
-    first_at_or_above)`` per slot: a landing the interior rule does not take (next
-    to a line or an infinite node) takes the slot's general rule
-    (``boundary_line_1d`` compiled: :func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`),
-    which is also what the bounds cover (a window
-    that meets such a cell gives no bound).
+    ``rules = (slot_lines, floors, groups)``: ``slot_lines = (grid, lower, upper,
+    value_lower, value_upper, last_at_or_below, first_at_or_above)`` per slot,
+    ``floors = (minima, kappa, offset)`` (:func:`member_floors`, of every
+    previous ratio's rows, so each part of ``rows`` reads the same) and
+    ``groups`` the candidates by next slot in power order
+    (:func:`hevopt.dp.hev._kernels.inertia_lines.slot_members`); a landing
+    the interior rule does not take (next to a line or an infinite node) takes
+    the slot's general rule (``boundary_line_1d`` compiled:
+    :func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`), which is also
+    what the bounds cover (a window that meets such a cell gives no bound).
     """
     power, fuel, engine, feasible, ratio_index = tables
     ratio, event = factors
@@ -223,7 +181,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
     dt = numbers[0]
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
-    minima = range_minima(values)
+    slot_lines, (minima, kappa_of, offset_of), (group_start, group_members) = rules
     grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
     # the landings of a node the general rule takes, finished together after its groups
@@ -244,7 +202,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
     m_power = np.empty(n_cand + 2)
     m_fuel = np.empty(n_cand + 2)
     m_slot = np.empty((n_cand + 2, 2), dtype=np.intp)
-    fill = np.empty(n_groups, dtype=np.intp)
     f_min = np.empty(n_cand)
     p_min = np.empty(n_cand)
     p_max = np.empty(n_cand)
@@ -253,29 +210,18 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
     group_blocks = np.zeros(n_groups + 1, dtype=np.intp)
     group_f = np.empty(n_groups)
     group_p = np.empty((n_groups, 2))
-    kappa_of, offset_of = _member_floors(params, x, tables, numbers, line, minima)
     skipped = 0
     spared = 0  # members the per-member bound skipped
     general = 0  # landings the general rule took
     evaluated = 0
     for rr in range(rows.size):
         r = rows[rr]
-        # the candidates after r by next slot, by ascending power within each (ties in
-        # candidate order): adjacent members land close, so a block's window is narrow
-        order = np.argsort(power[r], kind="mergesort")
-        start[:] = 0
-        for c in range(n_cand):
-            if feasible[r, c]:
-                start[engine[r, c] * n_ratio + ratio_index[c] + 1] += 1
-        for g in range(n_groups):
-            start[g + 1] += start[g]
-            fill[g] = start[g]
-        for o in range(n_cand):
-            c = order[o]
-            if feasible[r, c]:
-                g = engine[r, c] * n_ratio + ratio_index[c]
-                members[fill[g]] = c
-                fill[g] += 1
+        # the candidates after r by next slot, by ascending power within each
+        # (slot_members: adjacent members land close, so a block's window is narrow)
+        for g in range(n_groups + 1):
+            start[g] = group_start[r, g]
+        for m in range(start[n_groups]):
+            members[m] = group_members[r, m]
         # blocks of BLOCK adjacent members of a group, with their least fuel and power
         # range. A member with the power and fuel of the group's last kept one lands
         # where it does at the same cost and loses the tie to it (a lower candidate:
@@ -345,7 +291,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
                     base = g * n if multi else 0
                     if best[0, 5] >= 0 and best[1, 5] >= 0:
                         w = (
-                            _block_floor(
+                            block_floor(
                                 (minima, base, cells),
                                 (s, v, res, cap, limits),
                                 (group_f[g], group_p[g, 0], group_p[g, 1]),
@@ -370,7 +316,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
                                 continue
                         if best[0, 5] >= 0 and best[1, 5] >= 0 and b_last - b_first > 1:
                             w = (
-                                _block_floor(
+                                block_floor(
                                     (minima, base, cells),
                                     (s, v, res, cap, limits),
                                     (f_min[b], p_min[b], p_max[b]),
@@ -441,38 +387,61 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, slo
     return value, policy, skipped, evaluated, spared, general
 
 
-def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines):
+def _plain(battery, x, tables, dt_s):
+    """The kernels' ``(params, x, tables, numbers)`` from the wrappers' arguments."""
+    power, fuel, engine, feasible, ratio_index = tables
+    numbers = np.array(
+        [dt_s, battery.capacity_Ah, battery.current_max_A, battery.current_min_A], float
+    )
+    plain = (
+        np.ascontiguousarray(power, dtype=float),
+        np.ascontiguousarray(fuel, dtype=float),
+        np.ascontiguousarray(engine, dtype=np.intp),
+        np.ascontiguousarray(feasible, dtype=np.bool_),
+        np.ascontiguousarray(ratio_index, dtype=np.intp),
+    )
+    return battery.scalar_parameters(), np.ascontiguousarray(x, dtype=float), plain, numbers
+
+
+def member_floors(battery, x, tables, dt_s, line):
+    """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
+
+    :func:`range_minima` of the next map's values and :func:`_member_floors` of
+    the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
+    arguments as :func:`previous_ratio_minimum`'s.
+    """
+    _compiled()
+    params, x, plain, numbers = _plain(battery, x, tables, dt_s)
+    minima = range_minima(line[0])
+    return (minima, *_member_floors(params, x, plain, numbers, line, minima))
+
+
+def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines, *, shared):
     """Compiled :func:`_previous_ratio_minimum`: ``(value, policy, counts...)``.
 
     The counts: blocks skipped, landings evaluated, controls the member bound
     skipped, landings the general rule took.
 
-    ``tables = (power_W, fuel_g, engine_on, feasible)`` of shape ``(R, C)``,
+    ``tables = (power_W, fuel_g, engine_on, feasible, ratio_index)`` of shape
+    ``(R, C)`` (all previous ratios; ``rows`` those to minimise over),
     ``factors = (event, ratio)``, ``line`` the next map's ``kernel_arguments()``
     and ``slot_lines`` its ``(grid, lower, upper, value_lower, value_upper)`` per
-    slot (lines NaN for an empty slot).
+    slot (lines NaN for an empty slot); ``shared = (floors, groups)`` what every
+    part of ``rows`` reads: :func:`member_floors` and
+    :func:`hevopt.dp.hev._kernels.inertia_lines.slot_members` of ``tables``.
     """
     _compiled()
-    power, fuel, engine, feasible, ratio_index = tables
+    params, x, plain, numbers = _plain(battery, x, tables, dt_s)
     event, ratio = factors
-    numbers = np.array(
-        [dt_s, battery.capacity_Ah, battery.current_max_A, battery.current_min_A], float
-    )
     return _previous_ratio_minimum(
-        battery.scalar_parameters(),
-        np.ascontiguousarray(x, dtype=float),
+        params,
+        x,
         np.asarray(rows, dtype=np.intp),
-        (
-            np.ascontiguousarray(power, dtype=float),
-            np.ascontiguousarray(fuel, dtype=float),
-            np.ascontiguousarray(engine, dtype=np.intp),
-            np.ascontiguousarray(feasible, dtype=np.bool_),
-            np.ascontiguousarray(ratio_index, dtype=np.intp),
-        ),
+        plain,
         (np.ascontiguousarray(ratio, dtype=float), np.ascontiguousarray(event, dtype=float)),
         numbers,
         line,
-        _slot_rules(*slot_lines),
+        (_slot_rules(*slot_lines), *shared),
     )
 
 

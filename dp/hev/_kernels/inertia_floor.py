@@ -21,7 +21,7 @@ least fuel with its least power, which belong to different members):
 
 The bound holds only for landings the interior rule takes; the caller applies
 it where every landing the controls' currents allow lies in interior cells
-within the grid. These, the window bound's range minima and the incumbents'
+within the grid. These, the window bound's range minima and landing window and the incumbents'
 rule of choice are plain functions the kernel module compiles with its own
 (:mod:`hevopt.dp.hev._kernels.inertia` registers them): they call no other
 kernel.
@@ -31,7 +31,15 @@ from __future__ import annotations
 
 import numpy as np
 
-FLOOR_HELPERS = ("range_minima", "lower_hulls", "member_floor", "offer")
+FLOOR_HELPERS = (
+    "range_minima",
+    "lower_hulls",
+    "member_floor",
+    "offer",
+    "window_floor",
+    "landing_window",
+)
+FLOOR_INLINE = ("member_floor", "offer", "window_floor", "landing_window")
 
 
 def lower_hulls(values, n, first_in, last_in):
@@ -174,3 +182,52 @@ def offer(best, event, candidate):
         if better:
             best[e, 0], best[e, 1], best[e, 2] = t, ec_c, wc
             best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
+
+
+def window_floor(minima, base, cells, y_low, y_high):
+    """A lower bound of every interior landing in ``[y_low, y_high]``, or ``-inf``.
+
+    ``minima`` the next map's :func:`range_minima`; ``cells = (n, origin,
+    inv_step, first_in, last_in)``: its grid and the range of cells its interior
+    rule takes.
+
+    The interior rule interpolates between the two finite nodes of a cell strictly
+    between the lines, so its value is at least the least node of the cells the
+    window meets, less round-off (the relative 1e-8 covers the interpolation and
+    a landing up to the landing tolerance past the last node). ``-inf`` where the
+    window meets a cell the interior rule does not take (a line, an infinite
+    node): those landings go to the general rule, which this bound does not cover.
+    """
+    n, origin, inv_step, first_in, last_in = cells
+    j_low = int(np.floor((y_low - origin) * inv_step))
+    j_high = int(np.floor((y_high - origin) * inv_step))
+    j_low = min(max(j_low, 0), n - 2)
+    j_high = min(max(j_high, 0), n - 2)
+    if j_low < first_in or j_high >= last_in:
+        return -np.inf
+    # the nodes j_low .. j_high + 1: two overlapping runs of 2**lev nodes
+    a, b = base + j_low, base + j_high + 1
+    lev = 0
+    while (2 << lev) <= b - a + 1:
+        lev += 1
+    low = min(minima[lev, a], minima[lev, b - (1 << lev) + 1])
+    if not np.isfinite(low):
+        return -np.inf
+    return low - 1e-8 * (abs(low) + 1.0)
+
+
+def landing_window(battery, p_low, p_high):
+    """``(y_low, y_high)``: every accepted landing of a power in ``[p_low, p_high]`` lies there.
+
+    ``battery = (s, v, res, cap, limits)``
+    (:func:`hevopt.dp.hev._kernels.inertia.block_floor`); ``y_low > y_high`` where
+    no power of the range draws a current within the limits.
+    """
+    s, v, res, cap, limits = battery
+    i_max, i_min = limits
+    i_low = max(p_low / v, i_min)
+    drop = v - res * (i_max if p_high >= 0 else i_min)
+    i_high = min(p_high / drop, i_max) if drop > 0 else i_max
+    if i_low > i_high:
+        return np.inf, -np.inf
+    return s - i_high * cap - 1e-9, s - i_low * cap + 1e-9

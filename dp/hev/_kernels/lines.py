@@ -48,6 +48,7 @@ _REGISTRY = KernelRegistry(
 )
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
+compile_kernels = _REGISTRY.compile  # for the kernels of other modules that call these
 
 
 @_kernel

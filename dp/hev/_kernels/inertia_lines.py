@@ -1,0 +1,167 @@
+# SPDX-License-Identifier: MIT
+"""The extreme preimages of every (previous ratio, next slot) group of an inertia stage.
+
+:func:`group_extremes` gives what the array pass of
+:func:`hevopt.dp.hev.inertia_share.slot_lines_all` forms from every
+candidate's preimage, from a few preimages per group: per previous ratio ``r``
+and next slot ``q``, the lowest feasible start onto ``q``'s lower line and the
+highest onto its upper line over the candidates feasible after ``r`` that move
+to ``q``, and the least ``fuel + line value`` of their ties (within 1e-12).
+Each group is one call of the single-line search of
+:mod:`hevopt.dp.hev._kernels.lines` (bisection to the current limit in power
+order, exact preimages in a window around it), which finds the full scan's
+extremes and ties bit for bit where :func:`hevopt.dp.hev._kernels.lines.applies`
+holds; a stage costs about ``4 R x slots`` preimages instead of ``10 R x C``
+battery steps.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from hevopt.dp.hev._kernels import lines as hev_lines
+from hevopt.dp.hev._kernels.battery import battery_step_arguments
+from hevopt.dp.jit import KernelRegistry
+
+# the single-line search, compiled in its home module first (its helpers are there)
+line_side = getattr(hev_lines._side, "py_func", hev_lines._side)
+
+_REGISTRY = KernelRegistry(globals(), ("line_side",), before=(hev_lines.compile_kernels,))
+_kernel = _REGISTRY.kernel
+_compiled = _REGISTRY.compile
+
+
+class PreviousRows(NamedTuple):
+    """A stage's rows per previous ratio, ``(R, C)``, and each control's ratio node."""
+
+    power_W: np.ndarray
+    fuel_g: np.ndarray
+    engine_on: np.ndarray
+    feasible: np.ndarray
+    ratio_index: np.ndarray
+
+
+class NextLines(NamedTuple):
+    """The next map's lines per slot, ``(2, slots)``: ``[lower, upper]`` and their values."""
+
+    line: np.ndarray
+    value: np.ndarray
+
+
+@_kernel
+def _slot_members(power, engine, feasible, ratio_index, n_slots):
+    """``(start, members)``: see :func:`slot_members`."""
+    n_ratio, n_cand = power.shape
+    start = np.zeros((n_ratio, n_slots + 1), dtype=np.intp)
+    members = np.empty((n_ratio, n_cand), dtype=np.intp)
+    fill = np.empty(n_slots, dtype=np.intp)
+    for r in range(n_ratio):
+        by_power = np.argsort(power[r], kind="mergesort")
+        for c in range(n_cand):
+            if feasible[r, c]:
+                start[r, engine[r, c] * n_ratio + ratio_index[c] + 1] += 1
+        for q in range(n_slots):
+            start[r, q + 1] += start[r, q]
+            fill[q] = start[r, q]
+        for o in range(n_cand):
+            c = by_power[o]
+            if feasible[r, c]:
+                q = engine[r, c] * n_ratio + ratio_index[c]
+                members[r, fill[q]] = c
+                fill[q] += 1
+    return start, members
+
+
+@_kernel
+def _group_extremes(cell, rows, lines, groups):
+    """``(extreme, cost)[side, r, q]``: see :func:`group_extremes`."""
+    power, fuel, engine, feasible, ratio_index = rows
+    line, line_value = lines
+    start, members = groups
+    n_ratio, n_cand = power.shape
+    n_slots = line.shape[1]
+    extreme = np.empty((2, n_ratio, n_slots))
+    extreme[0], extreme[1] = np.inf, -np.inf
+    cost = np.full((2, n_ratio, n_slots), np.inf)
+    p = np.empty(n_cand)
+    order = np.arange(n_cand)
+    mark = np.zeros(n_cand, dtype=np.bool_)
+    for r in range(n_ratio):
+        for q in range(n_slots):
+            a, b = start[r, q], start[r, q + 1]
+            if a == b:
+                continue
+            size = b - a
+            for j in range(size):
+                p[j] = power[r, members[r, a + j]]
+            for side in range(2):
+                target, value = line[side, q], line_value[side, q]
+                if not (np.isfinite(target) and np.isfinite(value)):
+                    continue
+                mark[:size] = False
+                s = line_side(cell, p[:size], order[:size], target, side == 0, mark[:size])
+                if np.isnan(s):
+                    continue
+                extreme[side, r, q] = s
+                least = np.inf
+                for j in range(size):
+                    if mark[j]:
+                        least = min(least, fuel[r, members[r, a + j]] + value)
+                cost[side, r, q] = least
+    return extreme, cost
+
+
+def _plain_rows(rows: PreviousRows):
+    return (
+        np.ascontiguousarray(rows.power_W, dtype=float),
+        np.ascontiguousarray(rows.fuel_g, dtype=float),
+        np.ascontiguousarray(rows.engine_on, dtype=np.intp),
+        np.ascontiguousarray(rows.feasible, dtype=np.bool_),
+        np.ascontiguousarray(rows.ratio_index, dtype=np.intp),
+    )
+
+
+def slot_members(rows: PreviousRows):
+    """The candidates feasible after each previous ratio by next slot, in power order.
+
+    Returns ``(start, members)``: ``members[r, start[r, q] : start[r, q + 1]]``
+    are the candidates feasible after ratio ``r`` that move to slot ``q``
+    (engine state ``* R +`` ratio node), by ascending battery power (equal
+    powers in candidate order). Computed once per stage for the lines and the
+    Bellman minimum.
+    """
+    _compiled()
+    power, _fuel, engine, feasible, ratio_index = _plain_rows(rows)
+    return _slot_members(power, engine, feasible, ratio_index, 2 * power.shape[0])
+
+
+def group_extremes(battery, dt_s: float, rows: PreviousRows, lines: NextLines, groups):
+    """Per side, previous ratio and next slot: the extreme feasible start and its ties' cost.
+
+    Parameters
+    ----------
+    battery : hevopt.model.components.Battery
+        Without tables, with :func:`hevopt.dp.hev._kernels.lines.applies` true.
+    dt_s : float
+    rows : PreviousRows
+    lines : NextLines
+    groups : tuple
+        :func:`slot_members` of ``rows``.
+
+    Returns
+    -------
+    extreme, cost : numpy.ndarray
+        ``(2, R, slots)``: side 0 the lowest start onto the lower line (``+inf``
+        without a feasible candidate or line), side 1 the highest onto the upper
+        one (``-inf``); ``cost`` the least ``fuel + line value`` of the
+        candidates within 1e-12 of the extreme (``+inf`` without one).
+    """
+    _compiled()
+    cell = tuple(battery_step_arguments(battery, dt_s))  # plain: numba's fast typing path
+    next_lines = (
+        np.ascontiguousarray(lines.line, dtype=float),
+        np.ascontiguousarray(lines.value, dtype=float),
+    )
+    return _group_extremes(cell, _plain_rows(rows), next_lines, groups)
