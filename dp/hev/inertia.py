@@ -371,8 +371,9 @@ class InertiaRecursion(LimitedRecursion):
                 and stages.accelerator().compiled_steps()
                 and hev_lines.applies(stages.battery, stages.grid)
             )
+        pool = (self.pool, self.threads) if self.pool is not None else None
         return slot_lines_all(
-            self.stages, self.maps[k + 1], self.penalty_matrix, self._few_preimages
+            self.stages, self.maps[k + 1], self.penalty_matrix, self._few_preimages, pool
         )
 
     def _minimise(self, k: int, cand: np.ndarray, x: np.ndarray):
@@ -413,7 +414,8 @@ class InertiaRecursion(LimitedRecursion):
         rows = np.flatnonzero(~same | (np.arange(self.n_ratio) == 0))
         parts = [rows]
         if self.pool is not None and x.size * feasible[rows].sum() >= 4 * PARALLEL_MIN_ELEMENTS:
-            parts = [p for p in np.array_split(rows, self.threads) if p.size]
+            # interleaved: neighbouring ratios cost alike, so the parts take as long
+            parts = [p for p in (rows[i :: self.threads] for i in range(self.threads)) if p.size]
 
         # the bounds' data once for all parts (it is every previous ratio's)
         shared = member_floors(stages.battery, x, tables, stages.dt, line), stages.member_groups()

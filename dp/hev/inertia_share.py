@@ -59,7 +59,7 @@ def copy_first(value: np.ndarray, policy: np.ndarray, same: np.ndarray) -> None:
         policy[e * n_ratio + copies] = policy[e * n_ratio]
 
 
-def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool):
+def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool, pool=None):
     """The per-slot lines of :meth:`hevopt.dp.hev.limits.LimitedRecursion._slot_lines`
     for every previous ratio at once: ``(lower, upper, value_lower, value_upper)``.
 
@@ -78,6 +78,8 @@ def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool)
         ``[previous slot, next slot]``, ``+inf`` where forbidden.
     few_preimages : bool
         Use the compiled search (numba, no battery tables, ``lines.applies``).
+    pool : tuple, optional
+        ``(executor, threads)``: the compiled search's workers.
     """
     n_ratio = stages.n_ratio
     n_slots = 2 * n_ratio
@@ -94,7 +96,10 @@ def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool)
             ),
         )
         groups = stages.member_groups()
-        extremes, group_costs = group_extremes(stages.battery, stages.dt, rows, lines, groups)
+        executor, threads = pool if pool is not None else (None, 1)
+        extremes, group_costs = group_extremes(
+            stages.battery, stages.dt, rows, lines, groups, pool=executor, threads=threads
+        )
     else:
         extremes, group_costs = _every_preimage(stages, nxt)
     ratios = np.arange(n_ratio)

@@ -75,8 +75,9 @@ def _slot_members(power, engine, feasible, ratio_index, n_slots):
 
 
 @_kernel
-def _group_extremes(cell, rows, lines, groups):
-    """``(extreme, cost)[side, r, q]``: see :func:`group_extremes`."""
+def _group_extremes(cell, rows, lines, groups, part):
+    """``(extreme, cost)[side, r, q]`` for the previous ratios ``r`` in ``part``:
+    see :func:`group_extremes`."""
     power, fuel, engine, feasible, ratio_index = rows
     line, line_value = lines
     start, members = groups
@@ -88,7 +89,7 @@ def _group_extremes(cell, rows, lines, groups):
     p = np.empty(n_cand)
     order = np.arange(n_cand)
     mark = np.zeros(n_cand, dtype=np.bool_)
-    for r in range(n_ratio):
+    for r in part:
         for q in range(n_slots):
             a, b = start[r, q], start[r, q + 1]
             if a == b:
@@ -137,7 +138,9 @@ def slot_members(rows: PreviousRows):
     return _slot_members(power, engine, feasible, ratio_index, 2 * power.shape[0])
 
 
-def group_extremes(battery, dt_s: float, rows: PreviousRows, lines: NextLines, groups):
+def group_extremes(
+    battery, dt_s: float, rows: PreviousRows, lines: NextLines, groups, *, pool=None, threads=1
+):
     """Per side, previous ratio and next slot: the extreme feasible start and its ties' cost.
 
     Parameters
@@ -149,6 +152,11 @@ def group_extremes(battery, dt_s: float, rows: PreviousRows, lines: NextLines, g
     lines : NextLines
     groups : tuple
         :func:`slot_members` of ``rows``.
+    pool : concurrent.futures.ThreadPoolExecutor, optional
+        With ``threads`` workers: runs the previous ratios in ``threads``
+        interleaved parts (the kernel releases the GIL; each ratio's numbers are
+        its own, so the parts change none).
+    threads : int
 
     Returns
     -------
@@ -164,4 +172,14 @@ def group_extremes(battery, dt_s: float, rows: PreviousRows, lines: NextLines, g
         np.ascontiguousarray(lines.line, dtype=float),
         np.ascontiguousarray(lines.value, dtype=float),
     )
-    return _group_extremes(cell, _plain_rows(rows), next_lines, groups)
+    plain = _plain_rows(rows)
+    n_ratio = plain[0].shape[0]
+    workers = threads if pool is not None else 1
+    parts = [np.arange(i, n_ratio, workers) for i in range(min(workers, n_ratio))]
+    if len(parts) == 1:
+        return _group_extremes(cell, plain, next_lines, groups, parts[0])
+    out = list(pool.map(lambda part: _group_extremes(cell, plain, next_lines, groups, part), parts))
+    extreme, cost = out[0]
+    for part, (e, c) in zip(parts[1:], out[1:], strict=True):
+        extreme[:, part], cost[:, part] = e[:, part], c[:, part]
+    return extreme, cost
