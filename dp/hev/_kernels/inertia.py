@@ -41,6 +41,8 @@ from hevopt.dp.engine.costtogo import line as line_cost_to_go
 from hevopt.dp.hev._kernels.inertia_floor import (
     FLOOR_HELPERS,
     FLOOR_INLINE,
+    fuel_power_hull,
+    hull_floor,
     landing_window,
     lower_hulls,
     member_floor,
@@ -210,6 +212,9 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     group_blocks = np.zeros(n_groups + 1, dtype=np.intp)
     group_f = np.empty(n_groups)
     group_p = np.empty((n_groups, 2))
+    hull = np.empty(n_cand, dtype=np.intp)  # per group its (power, fuel) chain
+    hull_at = np.zeros(n_groups + 1, dtype=np.intp)
+    hull_end = np.zeros(n_groups, dtype=np.intp)
     skipped = 0
     spared = 0  # members the per-member bound skipped
     general = 0  # landings the general rule took
@@ -259,6 +264,11 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
             c = members[m]
             m_power[m], m_fuel[m] = power[r, c], fuel[r, c]
             m_slot[m, 0], m_slot[m, 1] = engine[r, c], ratio_index[c]
+        for g in range(n_groups):
+            lo = block_lo[group_blocks[g]] if group_blocks[g] < group_blocks[g + 1] else 0
+            hi = block_hi[group_blocks[g + 1] - 1] if group_blocks[g] < group_blocks[g + 1] else 0
+            hull_end[g] = fuel_power_hull(m_power, m_fuel, lo, hi, hull, hull_at[g])
+            hull_at[g + 1] = hull_at[g] + (hi - lo)
         last = last_other = -1
         for node in range(n_nodes):
             s = x[node]
@@ -289,6 +299,15 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     w_r = ratio[r, g % n_ratio]
                     ec = g // n_ratio
                     base = g * n if multi else 0
+                    row = g if multi else 0
+                    kappa, offset = kappa_of[row, node], offset_of[row, node]
+                    if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
+                        # the least member floor of the group (two operations a vertex)
+                        w = (hull_floor(m_power, m_fuel, hull, hull_at[g], hull_end[g], kappa)
+                             + offset) + w_r  # fmt: skip
+                        if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                            skipped += b_last - b_first
+                            continue
                     if best[0, 5] >= 0 and best[1, 5] >= 0:
                         w = (
                             block_floor(
@@ -301,8 +320,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                             skipped += b_last - b_first
                             continue
-                    row = g if multi else 0
-                    kappa, offset = kappa_of[row, node], offset_of[row, node]
                 for b in range(b_first, b_last):
                     if b < 0:
                         lo, hi = n_cand, n_cand + 2

@@ -38,8 +38,10 @@ FLOOR_HELPERS = (
     "offer",
     "window_floor",
     "landing_window",
+    "fuel_power_hull",
+    "hull_floor",
 )
-FLOOR_INLINE = ("member_floor", "offer", "window_floor", "landing_window")
+FLOOR_INLINE = ("member_floor", "offer", "window_floor", "landing_window", "hull_floor")
 
 
 def lower_hulls(values, n, first_in, last_in):
@@ -231,3 +233,48 @@ def landing_window(battery, p_low, p_high):
     if i_low > i_high:
         return np.inf, -np.inf
     return s - i_high * cap - 1e-9, s - i_low * cap + 1e-9
+
+
+def fuel_power_hull(power, fuel, lo, hi, hull, k0):
+    """The lower-left convex chain of the points ``(power[m], fuel[m])``, ``lo <= m < hi``.
+
+    The members come by ascending power; the chain's vertices (member indices)
+    go to ``hull[k0:]``, from the least power to the least fuel, and the end is
+    returned. For ``kappa >= 0`` the least ``fuel + kappa power`` of the members
+    is at one of them (a line of slope ``-kappa`` under every point touches the
+    lower hull where its slope is ``-kappa``, between those two vertices).
+    """
+    k = k0
+    for m in range(lo, hi):
+        p, f = power[m], fuel[m]
+        if k > k0 and power[hull[k - 1]] == p:  # equal power: the lower fuel only
+            if fuel[hull[k - 1]] <= f:
+                continue
+            k -= 1
+        # drop the last vertex while it is on or above the chord to the new point
+        while k - k0 >= 2:
+            a, b = hull[k - 2], hull[k - 1]
+            if (fuel[b] - fuel[a]) * (p - power[a]) >= (f - fuel[a]) * (power[b] - power[a]):
+                k -= 1
+            else:
+                break
+        hull[k] = m
+        k += 1
+    least = k0
+    for i in range(k0, k):
+        if fuel[hull[i]] < fuel[hull[least]]:
+            least = i
+    return least + 1 if k > k0 else k0
+
+
+def hull_floor(power, fuel, hull, a, b, kappa):
+    """``min fuel + kappa power`` over a group's members, from its chain ``hull[a:b]``.
+
+    Less a relative 1e-12: the chain's convexity tests round, so a member the
+    chain dropped may lie under it by round-off. ``+inf`` for an empty chain.
+    """
+    least = np.inf
+    for i in range(a, b):
+        m = hull[i]
+        least = min(least, fuel[m] + kappa * power[m])
+    return least - 1e-12 * (abs(least) + 1.0)
