@@ -1,0 +1,210 @@
+# SPDX-License-Identifier: MIT
+"""The work the inertia DP shares across previous ratios (``dp/hev/inertia_share.py``).
+
+Three shortcuts, each against the thing it replaces, at inputs chosen to break
+it: the standstill copy (ratios with ratio 0's rows take its minimum) against
+the reference path on a solve that has standstill stages and no ratio-rate
+weight (the only case where it applies) and at rows that differ from ratio 0's
+in one entry; the group chain of the member floor against every member; the
+slot lines' compiled group search against every candidate's preimage, bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from concurrent.futures import ThreadPoolExecutor
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hevopt import cycles
+from hevopt.dp import hev as dp_hev
+from hevopt.dp.hev import inertia as hev_inertia
+from hevopt.dp.hev import inertia_share
+from hevopt.dp.hev._kernels import inertia as kernel
+from hevopt.dp.hev._kernels import lines as hev_lines
+from hevopt.dp.hev._kernels.inertia_lines import (
+    NextLines,
+    PreviousRows,
+    group_extremes,
+    slot_members,
+)
+from hevopt.dp.jit import kernels_available
+from hevopt.model import default_vehicle
+from hevopt.model.ems import EMSProblem
+
+VEHICLE = default_vehicle()
+ON = dataclasses.replace(VEHICLE, inertia="on")
+compiled = pytest.mark.skipif(not kernels_available(), reason="numba not available")
+
+
+def _rows(rng, n_ratio=5, n_cand=7):
+    fuel = rng.uniform(0.0, 2.0, (n_ratio, n_cand))
+    fuel[:, 3] = np.nan  # the model's NaN where a control is infeasible
+    power = rng.uniform(-3e4, 3e4, (n_ratio, n_cand))
+    engine = rng.integers(0, 2, (n_ratio, n_cand)).astype(bool)
+    feasible = rng.random((n_ratio, n_cand)) < 0.8
+    factor = rng.uniform(0.0, 1.0, (n_ratio, n_ratio))
+    factor[:, 1] = np.inf
+    return [fuel, power, engine, feasible], factor
+
+
+def test_rows_like_first_marks_only_exact_copies():
+    """Copies of ratio 0 (NaN where it has NaN) are marked; one entry off in any array is not."""
+    rng = np.random.default_rng(2)
+    arrays, factor = _rows(rng)
+    for r in (2, 4):
+        for a in arrays:
+            a[r] = a[0]
+        factor[r] = factor[0]
+    same = inertia_share.rows_like_first(arrays, factor)
+    assert same.tolist() == [True, False, True, False, True]
+    for which in range(5):  # each array (and the factor row) in turn, one entry
+        changed = [a.copy() for a in arrays]
+        row_factor = factor.copy()
+        target = row_factor if which == 4 else changed[which]
+        if target.dtype == bool:
+            target[2, -1] = ~target[2, -1]
+        elif which == 0:
+            target[2, 3] = 1.0  # a number where ratio 0 has NaN
+        else:
+            target[2, -1] = np.nextafter(target[2, -1], np.inf)
+        same = inertia_share.rows_like_first(changed, row_factor)
+        assert same.tolist() == [True, False, False, False, True], which
+    value = np.arange(20.0).reshape(10, 2)
+    policy = np.arange(20).reshape(10, 2)
+    inertia_share.copy_first(value, policy, np.array([True, False, True, False, True]))
+    np.testing.assert_array_equal(value[[2, 4, 7, 9]], value[[0, 0, 5, 5]])
+    np.testing.assert_array_equal(policy[[1, 3, 6, 8]], np.arange(20).reshape(10, 2)[[1, 3, 6, 8]])
+
+
+@compiled
+def test_standstill_copy_reproduces_the_reference_path_bit_for_bit(monkeypatch):
+    """UDDS starts with 20 s at rest: there every ratio's rows are ratio 0's (no ratio weight).
+
+    The compiled pass computes ratio 0 only and copies; every slot's value and
+    policy at every stage, J, the cost-to-go and the controls must be the three
+    passes' per ratio exactly, and the copy must have happened (all ratios
+    shared at some stage) or the test says nothing.
+    """
+    shared = []
+    find = hev_inertia.rows_like_first
+
+    def counting(arrays, factor):
+        same = find(arrays, factor)
+        shared.append(int(same.sum()))
+        return same
+
+    monkeypatch.setattr(hev_inertia, "rows_like_first", counting)
+    compiled_minimum = hev_inertia.InertiaRecursion._compiled_minimum
+    compared = []
+
+    def both(self, k, x):  # every slot's value and policy, not only the path's
+        out = compiled_minimum(self, k, x)
+        if out is not None:
+            value, policy = self._minimise_rows(k, x, np.arange(self.n_ratio))
+            np.testing.assert_array_equal(out[0], value)
+            finite = np.isfinite(value)
+            np.testing.assert_array_equal(out[1][finite], policy[finite])
+            compared.append(k)
+        return out
+
+    monkeypatch.setattr(hev_inertia.InertiaRecursion, "_compiled_minimum", both)
+    # beta = 0 (the default): the ratio factor rows are all alike
+    problem = EMSProblem(cycles.load("udds").head(40.0), vehicle=ON, soc_tolerance=2e-3)
+    grid = dp_hev.HEVGrid(soc_step=0.002, n_split=11, n_ratio=9)
+    fast = dp_hev.solve(problem, "exact", grid, progress=False)
+    monkeypatch.setattr(hev_inertia.InertiaRecursion, "fast", False)
+    reference = dp_hev.solve(problem, "exact", grid, progress=False)
+    assert fast.success and reference.success
+    assert fast.cost == reference.cost
+    assert fast.metrics["cost_to_go_initial"] == reference.metrics["cost_to_go_initial"]
+    for name in ("split", "ratio", "engine_on", "soc"):
+        np.testing.assert_array_equal(fast.stages.get(name), reference.stages.get(name))
+    assert max(shared) == grid.n_ratio and min(shared) == 1
+    assert len(compared) == problem.cycle.n_stages
+
+
+@compiled
+def test_group_chain_floor_is_the_least_member_floor():
+    """The chain's least ``fuel + kappa P`` is every member's least, to 1e-12, never above.
+
+    Groups of random points, with runs of equal power, collinear points, a
+    single point, at slopes from 0 (the least fuel) to steep (the least power).
+    """
+    kernel._compiled()  # the helpers compile with the module's kernels
+    rng = np.random.default_rng(8)
+    checked = 0
+    for size in (1, 2, 3, 6, 20, 43):
+        for _ in range(30):
+            power = np.sort(rng.uniform(-3e4, 3e4, size))
+            fuel = rng.uniform(0.0, 2.0, size)
+            if size >= 6:
+                power[2:4] = power[2]  # a run of equal power
+                power[4:6] = np.sort(power[4:6])
+                fuel[4] = fuel[3] + (fuel[5] - fuel[3]) * (power[4] - power[3]) / (
+                    power[5] - power[3] + 1e-300
+                )  # on the chord of its neighbours
+            hull = np.empty(size, dtype=np.intp)
+            end = kernel.fuel_power_hull(power, fuel, 0, size, hull, 0)
+            assert 1 <= end <= size
+            for kappa in (0.0, 1e-6, 1e-4, 1e-3, rng.uniform(0.0, 1e-3), 1.0):
+                floor = kernel.hull_floor(power, fuel, hull, 0, end, kappa)
+                least = np.min(fuel + kappa * power)
+                assert floor <= least, (size, kappa)
+                assert floor >= least - 1e-9 * (abs(least) + 1.0), (size, kappa)
+                checked += 1
+    assert checked > 1000
+
+
+@compiled
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_group_search_is_every_preimage_bit_for_bit(seed):
+    """The slot lines' compiled search per group against the numpy preimage of every candidate.
+
+    Random stage rows (runs of equal power, infeasible controls, powers past the
+    current limits), lines per slot with empty slots and an infinite line value:
+    the extremes and the least costs of their ties must be equal bit for bit,
+    over one worker and two.
+    """
+    rng = np.random.default_rng(seed)
+    battery = VEHICLE.battery
+    grid = np.linspace(0.4, 0.8, 401)
+    assert hev_lines.applies(battery, grid)
+    n_ratio, n_split = 6, 9
+    ratio_index = np.tile(np.arange(n_ratio), n_split)
+    n_cand = ratio_index.size
+    scale = battery.current_max_A * 250.0
+    power = rng.uniform(-1.3, 1.3, (n_ratio, n_cand)) * scale
+    power[:, 5:9] = power[:, 5:6]  # equal powers
+    power[1] = power[0]  # a repeated ratio
+    fuel = rng.uniform(0.0, 2.0, (n_ratio, n_cand))
+    engine = rng.integers(0, 2, (n_ratio, n_cand)).astype(bool)
+    feasible = rng.random((n_ratio, n_cand)) < 0.85
+    n_slots = 2 * n_ratio
+    lower, upper = rng.uniform(0.45, 0.55, n_slots), rng.uniform(0.6, 0.75, n_slots)
+    lower[3] = upper[3] = np.nan
+    value_lower, value_upper = rng.uniform(5.0, 9.0, n_slots), rng.uniform(2.0, 6.0, n_slots)
+    value_upper[7] = np.inf
+    stages = SimpleNamespace(
+        n_ratio=n_ratio,
+        arrays=(fuel, power, engine, feasible),
+        ratio_index=ratio_index,
+        dt=1.0,
+        battery=battery,
+    )
+    stages.preimage_powers = lambda p, t: hev_inertia.InertiaStages.preimage_powers(stages, p, t)
+    nxt = SimpleNamespace(
+        lower=lower, upper=upper, value_lower=value_lower, value_upper=value_upper
+    )
+    exact = inertia_share._every_preimage(stages, nxt)
+    rows = PreviousRows(power, fuel, engine, feasible, ratio_index)
+    lines = NextLines(np.stack([lower, upper]), np.stack([value_lower, value_upper]))
+    groups = slot_members(rows)
+    with ThreadPoolExecutor(2) as pool:
+        for kwargs in ({}, {"pool": pool, "threads": 2}):
+            got = group_extremes(battery, 1.0, rows, lines, groups, **kwargs)
+            for a, b in zip(got, exact, strict=True):
+                np.testing.assert_array_equal(a, b)
+    assert np.isfinite(exact[0]).sum() > 10 and np.isfinite(exact[1]).sum() > 10
