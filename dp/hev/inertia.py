@@ -33,18 +33,24 @@ minimum of all previous ratios runs in one compiled pass
 ``nodes x controls`` block, groups, blocks and single controls skipped where a
 cost-to-go bound shows they cannot win, repeated controls of a standstill
 dropped, the landings next to a line by the slots' general rule inside the
-pass) and the lines of all previous ratios in one array pass
-(:meth:`InertiaRecursion._slot_lines_all`); both reproduce the three passes and
+pass) and the lines of all previous ratios in one pass
+(:func:`hevopt.dp.hev.inertia_share.slot_lines_all`, a few compiled preimages
+per (previous ratio, next slot) group); both reproduce the three passes and
 the line loop per previous ratio (``InertiaRecursion.fast = False``, the
-reference) bit for bit. Measured on UDDS at the reference grid (41 ratios;
-shared 2-core machine at load 4-9, ``benchmarks/bench_inertia.py
---fast-only``, run alongside the previous compiled pass): 87 s CPU against its
-197 s, the same J to the last digit. What keeps it from seconds: about 130 of
-the 1763 controls per (previous ratio, node) are still evaluated (253 M
-landings on UDDS[:120]), and the group and block tests before them cost about
-as much; the pass still works one previous ratio at a time. UDDS[:400]: 21 s
-CPU (the previous pass 38 s); the coarse grid of ``hevopt compare``: 10 s CPU
-(18 s).
+reference) bit for bit. What the previous ratios share is computed once per
+stage (:mod:`hevopt.dp.hev.inertia_share`): the bounds' tables, the candidates
+by next slot in power order, and at standstill (no inertia torque) with alike
+ratio factors the whole minimum, which one ratio computes for all.
+Measured on UDDS at the reference grid (41 ratios; shared 2-core machine at
+load 6-8, the solve's process CPU, run after the previous version's pass):
+86.5 s CPU against its 110.0 s (model rows 8.1 s, lines 11.1 s, Bellman
+minimum 64.7 s), the same J to the last digit. What keeps it from seconds:
+about 165 of the 1763 controls per (previous ratio, node) are still evaluated,
+and on UDDS[:120] about 137 of them the member floor does not exclude even
+against the final incumbents (its mean gap to the landing is 2 mg, and the
+near-optimal controls lie within 10 mg of the optimum); the lines' search costs
+about 8 preimages per group and side. The coarse grid of ``hevopt compare``:
+12.0 s CPU (14.8 s).
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),

@@ -21,15 +21,16 @@ meet) for a group of candidates (one next slot) or a block of it, by ascending
 battery power; and the member bound ``fuel + kappa P + offset`` of
 :mod:`hevopt.dp.hev._kernels.inertia_floor` (tangents of the next map's lower
 hull and of the convex current, one per next row and node, shared by every
-previous ratio), for a block (its least fuel and least power) and for each
-control, two operations each. A landing next to a line or an infinite node
-takes the slot's general rule inside the pass
-(:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`, ``boundary_line_1d``
-compiled), after the node's other candidates. ``tests/test_dp_inertia.py`` and
-``tests/test_inertia_member_floor.py`` check each bound against the rule it
-bounds at landings chosen to break it, the general rule against
-``boundary_line_1d`` bit for bit, and the solves against the three passes bit
-for bit.
+previous ratio), for a whole group (the least over its members, from their
+lower-left (power, fuel) chain: :func:`hull_floor`), for a block (its least
+fuel and least power) and for each control, two operations each. A landing
+next to a line or an infinite node takes the slot's general rule inside the
+pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
+``boundary_line_1d`` compiled), after the node's other candidates.
+``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py`` and
+``tests/test_inertia_shared.py`` check each bound against the rule it bounds at
+landings chosen to break it, the general rule against ``boundary_line_1d`` bit
+for bit, and the solves against the three passes bit for bit.
 """
 
 from __future__ import annotations
