@@ -159,14 +159,16 @@ def test_group_chain_floor_is_the_least_member_floor():
 
 
 @compiled
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_group_search_is_every_preimage_bit_for_bit(seed):
-    """The slot lines' compiled search per group against the numpy preimage of every candidate.
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_group_search_gives_every_preimage_lines_bit_for_bit(seed):
+    """The slot lines from the compiled group search against every candidate's numpy preimage.
 
-    Random stage rows (runs of equal power, infeasible controls, powers past the
-    current limits), lines per slot with empty slots and an infinite line value:
-    the extremes and the least costs of their ties must be equal bit for bit,
-    over one worker and two.
+    Random stage rows (runs of equal power, a repeated ratio, infeasible
+    controls, powers past the current limits), lines per slot with an empty
+    slot and an infinite line value, forbidden moves (seed 0 none): the lines
+    and line values of every slot must be equal bit for bit, over one worker
+    and two; the groups searched must have the every-preimage extremes, and the
+    search must have skipped some (or the bound is untested).
     """
     rng = np.random.default_rng(seed)
     battery = VEHICLE.battery
@@ -185,26 +187,39 @@ def test_group_search_is_every_preimage_bit_for_bit(seed):
     n_slots = 2 * n_ratio
     lower, upper = rng.uniform(0.45, 0.55, n_slots), rng.uniform(0.6, 0.75, n_slots)
     lower[3] = upper[3] = np.nan
+    if seed == 3:  # common lines: every group's bound is near the others'
+        lower[:], upper[:] = 0.5, 0.7
     value_lower, value_upper = rng.uniform(5.0, 9.0, n_slots), rng.uniform(2.0, 6.0, n_slots)
     value_upper[7] = np.inf
+    penalty = rng.uniform(0.0, 1.0, (n_slots, n_slots))
+    if seed:
+        penalty[rng.random((n_slots, n_slots)) < 0.3] = np.inf
+    rows = PreviousRows(power, fuel, engine, feasible, ratio_index)
     stages = SimpleNamespace(
         n_ratio=n_ratio,
         arrays=(fuel, power, engine, feasible),
         ratio_index=ratio_index,
         dt=1.0,
         battery=battery,
+        member_groups=lambda: slot_members(rows),
     )
     stages.preimage_powers = lambda p, t: hev_inertia.InertiaStages.preimage_powers(stages, p, t)
     nxt = SimpleNamespace(
         lower=lower, upper=upper, value_lower=value_lower, value_upper=value_upper
     )
-    exact = inertia_share._every_preimage(stages, nxt)
-    rows = PreviousRows(power, fuel, engine, feasible, ratio_index)
-    lines = NextLines(np.stack([lower, upper]), np.stack([value_lower, value_upper]))
-    groups = slot_members(rows)
+    exact = inertia_share.slot_lines_all(stages, nxt, penalty, False)
+    assert np.isfinite(exact[0]).sum() >= n_ratio
+    every = inertia_share._every_preimage(stages, nxt)
+    previous = np.stack([np.arange(n_ratio), np.arange(n_ratio) + n_ratio], axis=1)
+    allowed = np.isfinite(penalty[previous])
+    lines = NextLines(np.stack([lower, upper]), np.stack([value_lower, value_upper]), allowed)
     with ThreadPoolExecutor(2) as pool:
-        for kwargs in ({}, {"pool": pool, "threads": 2}):
-            got = group_extremes(battery, 1.0, rows, lines, groups, **kwargs)
+        for parallel in (None, (pool, 2)):
+            got = inertia_share.slot_lines_all(stages, nxt, penalty, True, parallel)
             for a, b in zip(got, exact, strict=True):
                 np.testing.assert_array_equal(a, b)
-    assert np.isfinite(exact[0]).sum() > 10 and np.isfinite(exact[1]).sum() > 10
+        extreme, cost = group_extremes(battery, 1.0, rows, lines, slot_members(rows))
+    searched = np.isfinite(extreme)
+    np.testing.assert_array_equal(extreme[searched], every[0][searched])
+    np.testing.assert_array_equal(cost[searched], every[1][searched])
+    assert (np.isfinite(every[0]) & ~searched).any()

@@ -83,6 +83,11 @@ def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool,
     """
     n_ratio = stages.n_ratio
     n_slots = 2 * n_ratio
+    ratios = np.arange(n_ratio)
+    # previous slot (e, r) of each ratio r: its row of the penalty matrix
+    previous = np.stack([ratios, ratios + n_ratio], axis=1)  # (R, 2)
+    penalty = penalty_matrix[previous]  # (R, 2, next slots)
+    allowed = np.isfinite(penalty)
     if few_preimages:
         fuel, power, engine, feasible = stages.arrays
         rows = PreviousRows(power, fuel, engine, feasible, stages.ratio_index)
@@ -94,6 +99,7 @@ def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool,
                     np.broadcast_to(nxt.value_upper, n_slots),
                 ]
             ),
+            allowed,
         )
         groups = stages.member_groups()
         executor, threads = pool if pool is not None else (None, 1)
@@ -102,11 +108,6 @@ def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool,
         )
     else:
         extremes, group_costs = _every_preimage(stages, nxt)
-    ratios = np.arange(n_ratio)
-    # previous slot (e, r) of each ratio r: its row of the penalty matrix
-    previous = np.stack([ratios, ratios + n_ratio], axis=1)  # (R, 2)
-    penalty = penalty_matrix[previous]  # (R, 2, next slots)
-    allowed = np.isfinite(penalty)
     out = []
     for side, worst in ((0, np.inf), (1, -np.inf)):
         extreme = extremes[side].reshape(n_ratio, 1, n_slots)

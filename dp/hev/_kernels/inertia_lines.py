@@ -1,5 +1,5 @@
 # SPDX-License-Identifier: MIT
-"""The extreme preimages of every (previous ratio, next slot) group of an inertia stage.
+"""The extreme preimages of the (previous ratio, next slot) groups of an inertia stage.
 
 :func:`group_extremes` gives what the array pass of
 :func:`hevopt.dp.hev.inertia_share.slot_lines_all` forms from every
@@ -11,8 +11,13 @@ Each group is one call of the single-line search of
 :mod:`hevopt.dp.hev._kernels.lines` (bisection to the current limit in power
 order, exact preimages in a window around it), which finds the full scan's
 extremes and ties bit for bit where :func:`hevopt.dp.hev._kernels.lines.applies`
-holds; a stage costs about ``4 R x slots`` preimages instead of ``10 R x C``
-battery steps.
+holds. Only the groups that can hold a slot's line are searched: the start
+rises with the power, so the preimage of a group's least (greatest) power
+bounds its extreme on the lower (upper) line, and the groups go by that bound
+until it passes the line found for every previous slot that may move to them;
+the others keep ``+-inf`` (they are neither a line nor within 1e-12 of one, so
+no line or line value changes). A stage then costs about two preimages per
+group and side and a search for a few.
 """
 
 from __future__ import annotations
@@ -27,8 +32,11 @@ from hevopt.dp.jit import KernelRegistry
 
 # the single-line search, compiled in its home module first (its helpers are there)
 line_side = getattr(hev_lines._side, "py_func", hev_lines._side)
+preimage_at = getattr(hev_lines._preimage_at, "py_func", hev_lines._preimage_at)
 
-_REGISTRY = KernelRegistry(globals(), ("line_side",), before=(hev_lines.compile_kernels,))
+_REGISTRY = KernelRegistry(
+    globals(), ("line_side", "preimage_at"), before=(hev_lines.compile_kernels,)
+)
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
 
@@ -44,10 +52,12 @@ class PreviousRows(NamedTuple):
 
 
 class NextLines(NamedTuple):
-    """The next map's lines per slot, ``(2, slots)``: ``[lower, upper]`` and their values."""
+    """The next map's lines per slot, ``(2, slots)``: ``[lower, upper]`` and their values;
+    ``allowed[r, e, q]``: the move from slot ``(e, r)`` to slot ``q`` is allowed."""
 
     line: np.ndarray
     value: np.ndarray
+    allowed: np.ndarray
 
 
 @_kernel
@@ -79,7 +89,7 @@ def _group_extremes(cell, rows, lines, groups, part):
     """``(extreme, cost)[side, r, q]`` for the previous ratios ``r`` in ``part``:
     see :func:`group_extremes`."""
     power, fuel, engine, feasible, ratio_index = rows
-    line, line_value = lines
+    line, line_value, allowed = lines
     start, members = groups
     n_ratio, n_cand = power.shape
     n_slots = line.shape[1]
@@ -89,18 +99,46 @@ def _group_extremes(cell, rows, lines, groups, part):
     p = np.empty(n_cand)
     order = np.arange(n_cand)
     mark = np.zeros(n_cand, dtype=np.bool_)
+    key = np.empty(n_slots)
+    live = np.empty(n_slots, dtype=np.intp)
+    least_key = np.empty(2)
     for r in part:
-        for q in range(n_slots):
-            a, b = start[r, q], start[r, q + 1]
-            if a == b:
-                continue
-            size = b - a
-            for j in range(size):
-                p[j] = power[r, members[r, a + j]]
-            for side in range(2):
+        for side in range(2):
+            # a bound of each group's extreme, as a key that rises away from the line
+            # (the start on the lower line, minus it on the upper): the preimage of
+            # the group's least power (lower line) or greatest (upper line), as the
+            # start rises with the power; 1e-9 covers its round-off many times over
+            n_live = 0
+            for q in range(n_slots):
+                a, b = start[r, q], start[r, q + 1]
                 target, value = line[side, q], line_value[side, q]
-                if not (np.isfinite(target) and np.isfinite(value)):
+                if a == b or not (np.isfinite(target) and np.isfinite(value)):
                     continue
+                extreme_power = (
+                    power[r, members[r, a]] if side == 0 else power[r, members[r, b - 1]]
+                )
+                bound = preimage_at(cell, extreme_power, target)[0]
+                key[n_live] = bound - 1e-9 if side == 0 else -(bound + 1e-9)
+                live[n_live] = q
+                n_live += 1
+            by_key = np.argsort(key[:n_live])
+            least_key[:] = np.inf  # per previous engine state: the line's key so far
+            for t in range(n_live):
+                q, bound = live[by_key[t]], key[by_key[t]]
+                # a group whose bound lies beyond the line found (by more than the
+                # 1e-12 of a tie) for every previous slot that may move to it is
+                # neither that line nor at it: its extreme changes no line or value
+                needed = False
+                for e in range(2):
+                    if allowed[r, e, q] and not bound > least_key[e] + 1e-12:
+                        needed = True
+                if not needed:
+                    continue
+                a, b = start[r, q], start[r, q + 1]
+                size = b - a
+                for j in range(size):
+                    p[j] = power[r, members[r, a + j]]
+                target, value = line[side, q], line_value[side, q]
                 mark[:size] = False
                 s = line_side(cell, p[:size], order[:size], target, side == 0, mark[:size])
                 if np.isnan(s):
@@ -111,6 +149,9 @@ def _group_extremes(cell, rows, lines, groups, part):
                     if mark[j]:
                         least = min(least, fuel[r, members[r, a + j]] + value)
                 cost[side, r, q] = least
+                for e in range(2):
+                    if allowed[r, e, q]:
+                        least_key[e] = min(least_key[e], s if side == 0 else -s)
     return extreme, cost
 
 
@@ -164,13 +205,17 @@ def group_extremes(
         ``(2, R, slots)``: side 0 the lowest start onto the lower line (``+inf``
         without a feasible candidate or line), side 1 the highest onto the upper
         one (``-inf``); ``cost`` the least ``fuel + line value`` of the
-        candidates within 1e-12 of the extreme (``+inf`` without one).
+        candidates within 1e-12 of the extreme (``+inf`` without one). A group
+        beyond every line it may hold (module docstring) is left at ``+-inf``
+        and ``+inf``: the lines and line values formed from these are those of
+        every group's.
     """
     _compiled()
     cell = tuple(battery_step_arguments(battery, dt_s))  # plain: numba's fast typing path
     next_lines = (
         np.ascontiguousarray(lines.line, dtype=float),
         np.ascontiguousarray(lines.value, dtype=float),
+        np.ascontiguousarray(lines.allowed, dtype=np.bool_),
     )
     plain = _plain_rows(rows)
     n_ratio = plain[0].shape[0]
