@@ -201,7 +201,7 @@ def test_group_search_gives_every_preimage_lines_bit_for_bit(seed):
         ratio_index=ratio_index,
         dt=1.0,
         battery=battery,
-        member_groups=lambda: slot_members(rows),
+        member_groups=lambda pool=None, threads=1: slot_members(rows, pool=pool, threads=threads),
     )
     stages.preimage_powers = lambda p, t: hev_inertia.InertiaStages.preimage_powers(stages, p, t)
     nxt = SimpleNamespace(

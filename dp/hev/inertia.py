@@ -238,12 +238,13 @@ class InertiaStages(HEVStages):
         self.arrays = None  # the loaded stage's (fuel, power, engine, feasible), (R, C)
         self._groups = None  # their slot_members, on first use
 
-    def member_groups(self):
-        """The loaded stage's candidates by next slot in power order (compiled, once)."""
+    def member_groups(self, pool=None, threads=1):
+        """The loaded stage's candidates by next slot in power order (compiled, once;
+        ``pool`` and ``threads`` as :func:`slot_members`'s)."""
         if self._groups is None:
             fuel, power, engine, feasible = self.arrays
             rows = PreviousRows(power, fuel, engine, feasible, self.ratio_index)
-            self._groups = slot_members(rows)
+            self._groups = slot_members(rows, pool=pool, threads=threads)
         return self._groups
 
     def _store(self, k: int, previous: np.ndarray) -> None:
@@ -424,7 +425,8 @@ class InertiaRecursion(LimitedRecursion):
             parts = [p for p in (rows[i :: self.threads] for i in range(self.threads)) if p.size]
 
         # the bounds' data once for all parts (it is every previous ratio's)
-        shared = member_floors(stages.battery, x, tables, stages.dt, line), stages.member_groups()
+        groups = stages.member_groups(self.pool, self.threads)
+        shared = member_floors(stages.battery, x, tables, stages.dt, line), groups
 
         def run(part):
             return previous_ratio_minimum(

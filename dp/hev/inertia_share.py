@@ -101,8 +101,8 @@ def slot_lines_all(stages, nxt, penalty_matrix: np.ndarray, few_preimages: bool,
             ),
             allowed,
         )
-        groups = stages.member_groups()
         executor, threads = pool if pool is not None else (None, 1)
+        groups = stages.member_groups(executor, threads)
         extremes, group_costs = group_extremes(
             stages.battery, stages.dt, rows, lines, groups, pool=executor, threads=threads
         )

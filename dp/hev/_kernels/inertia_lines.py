@@ -61,13 +61,14 @@ class NextLines(NamedTuple):
 
 
 @_kernel
-def _slot_members(power, engine, feasible, ratio_index, n_slots):
-    """``(start, members)``: see :func:`slot_members`."""
+def _slot_members(power, engine, feasible, ratio_index, part):
+    """``(start, members)`` for the previous ratios in ``part``: see :func:`slot_members`."""
     n_ratio, n_cand = power.shape
+    n_slots = 2 * n_ratio
     start = np.zeros((n_ratio, n_slots + 1), dtype=np.intp)
     members = np.empty((n_ratio, n_cand), dtype=np.intp)
     fill = np.empty(n_slots, dtype=np.intp)
-    for r in range(n_ratio):
+    for r in part:
         by_power = np.argsort(power[r], kind="mergesort")
         for c in range(n_cand):
             if feasible[r, c]:
@@ -165,18 +166,36 @@ def _plain_rows(rows: PreviousRows):
     )
 
 
-def slot_members(rows: PreviousRows):
+def slot_members(rows: PreviousRows, *, pool=None, threads=1):
     """The candidates feasible after each previous ratio by next slot, in power order.
 
     Returns ``(start, members)``: ``members[r, start[r, q] : start[r, q + 1]]``
     are the candidates feasible after ratio ``r`` that move to slot ``q``
     (engine state ``* R +`` ratio node), by ascending battery power (equal
     powers in candidate order). Computed once per stage for the lines and the
-    Bellman minimum.
+    Bellman minimum; ``pool`` and ``threads`` as :func:`group_extremes`'s.
     """
     _compiled()
     power, _fuel, engine, feasible, ratio_index = _plain_rows(rows)
-    return _slot_members(power, engine, feasible, ratio_index, 2 * power.shape[0])
+
+    def run(part):
+        return _slot_members(power, engine, feasible, ratio_index, part)
+
+    return _over_parts(run, power.shape[0], pool, threads)
+
+
+def _over_parts(run, n_ratio, pool, threads):
+    """``run(part)`` over interleaved parts of the previous ratios, its rows merged."""
+    workers = threads if pool is not None else 1
+    parts = [np.arange(i, n_ratio, workers) for i in range(min(workers, n_ratio))]
+    if len(parts) == 1:
+        return run(parts[0])
+    out = list(pool.map(run, parts))
+    first = out[0]
+    for part, arrays in zip(parts[1:], out[1:], strict=True):
+        for into, a in zip(first, arrays, strict=True):
+            into[..., part, :] = a[..., part, :]
+    return first
 
 
 def group_extremes(
@@ -218,13 +237,8 @@ def group_extremes(
         np.ascontiguousarray(lines.allowed, dtype=np.bool_),
     )
     plain = _plain_rows(rows)
-    n_ratio = plain[0].shape[0]
-    workers = threads if pool is not None else 1
-    parts = [np.arange(i, n_ratio, workers) for i in range(min(workers, n_ratio))]
-    if len(parts) == 1:
-        return _group_extremes(cell, plain, next_lines, groups, parts[0])
-    out = list(pool.map(lambda part: _group_extremes(cell, plain, next_lines, groups, part), parts))
-    extreme, cost = out[0]
-    for part, (e, c) in zip(parts[1:], out[1:], strict=True):
-        extreme[:, part], cost[:, part] = e[:, part], c[:, part]
-    return extreme, cost
+
+    def run(part):
+        return _group_extremes(cell, plain, next_lines, groups, part)
+
+    return _over_parts(run, plain[0].shape[0], pool, threads)
