@@ -12,9 +12,9 @@ identical inputs, identical results, bit for bit).
 
 The boundary lines of every previous ratio come from one pass too
 (:func:`slot_lines_all`): the extreme preimages per (previous ratio, next slot)
-group, from a few preimages each where the compiled search applies
-(:func:`hevopt.dp.hev._kernels.inertia_lines.group_extremes`), else from every
-candidate's.
+group, searched only in the groups that can hold a line where the compiled
+search applies (:func:`hevopt.dp.hev._kernels.inertia_lines.group_extremes`),
+else from every candidate's.
 """
 
 from __future__ import annotations
