@@ -145,8 +145,9 @@ class Comparison:
     ) -> dict[str, Path]:
         """Write ``summary.json``, ``timeseries.csv``, each solution and the figures.
 
-        With ``workers`` that have a pool (those :func:`~hevopt.comparisons.compare.
-        compare` ran in), the figures of :data:`WORKER_FIGURES` are drawn there while
+        With ``workers`` that have a pool (those
+        :func:`~hevopt.comparisons.compare.compare` ran in), the figures of
+        :data:`WORKER_FIGURES` are drawn there while
         this process writes the rest: the same files either way.
 
         Returns
@@ -193,8 +194,11 @@ def draw_figures(
 
 
 def warm_up_figures() -> None:
-    """In a worker that will draw figures: import matplotlib now (:func:`~hevopt.comparisons.
-    figures.warm_up`); module-level and light, so naming it imports no matplotlib here."""
+    """In a worker that will draw figures: import matplotlib now.
+
+    :func:`~hevopt.comparisons.figures.warm_up`, from a function that is
+    module-level and light, so naming it imports no matplotlib here.
+    """
     from hevopt.comparisons.figures import warm_up
 
     warm_up()
