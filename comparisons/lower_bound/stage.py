@@ -162,11 +162,17 @@ class ModeTable:
     def sub_cell_lows(self) -> tuple[np.ndarray, np.ndarray]:
         """The enclosure ends spread onto the sub-cells ``(n, 2 SEGMENTS n_ratio, n_theta)``."""
         n_theta = self.fuel_error_g.shape[2]
+        return tuple(
+            spread_groups(x, self.group_steps, n_theta)
+            for x in (self.fuel_low_g, self.energy_low_J)
+        )
 
-        def spread(x):
-            return np.repeat(np.repeat(x, 2, axis=1), self.group_steps, axis=2)[:, :, :n_theta]
 
-        return spread(self.fuel_low_g), spread(self.energy_low_J)
+def spread_groups(x: np.ndarray, group_steps: int, n_theta: int) -> np.ndarray:
+    """Values per piece and theta group ``(.., pieces, groups)`` onto the sub-cells
+    ``(.., 2 pieces, n_theta)``: a piece is two sub-cell rows, a group ``group_steps``
+    theta steps (the last one possibly fewer)."""
+    return np.repeat(np.repeat(x, 2, axis=1), group_steps, axis=2)[:, :, :n_theta]
 
 
 def ratio_cells(problem: EMSProblem, n_ratio: int) -> np.ndarray:
@@ -431,8 +437,7 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
 
     def spread(x):
         """A piece-and-group array onto the sub-cells."""
-        x = np.broadcast_to(x, np.broadcast(x, r_lo, th_lo).shape)
-        return np.repeat(np.repeat(x, 2, axis=1), group, axis=2)[:, :, :n_theta]
+        return spread_groups(np.broadcast_to(x, np.broadcast(x, r_lo, th_lo).shape), group, n_theta)
 
     # sub-cells proved empty: no torque in the interval, or the engine on in braking
     empty = hull_i["width"].hi < 0

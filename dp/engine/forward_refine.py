@@ -49,6 +49,22 @@ AUTO_POINTS = 8  # refine_controls="auto": 17 points per control and round
 AUTO_MAX_CONTROLS = 2
 
 
+def forward_evaluate(result, model_k, k: int, x, u_block):
+    """The model at a forward step: stage ``k`` at states ``x`` and controls ``u_block``,
+    with the solve's margin tolerance and kernel switch (every forward step's call)."""
+    options = result.options
+    return evaluate_stage(
+        result.space,
+        model_k,
+        k,
+        x,
+        u_block,
+        margin_tol=options.margin_tol,
+        label=result.problem.name,
+        compiled=options.compiled,
+    )
+
+
 def _fixed(result) -> list[bool]:
     """Per control: kept at its grid value (an integer control, or a nearest one)."""
     nearest = set(result.options.nearest_controls)
@@ -98,7 +114,7 @@ def refine_controls(result, k: int, model_k, x, best_u: dict, best_q: float, m: 
     m : int
         Points per side of the local grids.
     """
-    space, options, controls = result.space, result.options, result.controls
+    options, controls = result.options, result.controls
     cubic = options.interpolation == "cubic"
     grids = controls.grids
     centre = [best_u[name] for name in controls.names]
@@ -116,16 +132,7 @@ def refine_controls(result, k: int, model_k, x, best_u: dict, best_q: float, m: 
         mesh = np.meshgrid(*axes, indexing="ij")
         u_block = {name: v.ravel()[None, :] for name, v in zip(controls.names, mesh, strict=True)}
         try:
-            ev = evaluate_stage(
-                space,
-                model_k,
-                k,
-                x,
-                u_block,
-                margin_tol=options.margin_tol,
-                label=result.problem.name,
-                compiled=options.compiled,
-            )
+            ev = forward_evaluate(result, model_k, k, x, u_block)
         except DPModelError:
             break  # the model refuses a control between the nodes: the grid's stands
         landing = landing_values(result.maps[k + 1], ev.next_cont, ev.next_slot, cubic)

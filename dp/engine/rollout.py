@@ -13,8 +13,8 @@ import numpy as np
 
 from hevopt.dp import interp
 from hevopt.dp.engine.costtogo import LevelSetCostToGo, TerminalLevelSet
-from hevopt.dp.engine.evaluation import bellman_minimum, evaluate_stage
-from hevopt.dp.engine.forward_refine import refine_controls, refine_points
+from hevopt.dp.engine.evaluation import bellman_minimum
+from hevopt.dp.engine.forward_refine import forward_evaluate, refine_controls, refine_points
 from hevopt.dp.engine.options import DPModelError
 from hevopt.dp.engine.recursion import BackwardResult
 from hevopt.dp.engine.refine import refine
@@ -69,17 +69,8 @@ def _state_dict(space, xc, slot) -> dict[str, float]:
 
 def _value_step(result: BackwardResult, k: int, model_k, x, state):
     """Re-optimise stage ``k`` at the actual state: ``(ev, index, u)`` or a failure text."""
-    space, options, controls = result.space, result.options, result.controls
-    ev = evaluate_stage(
-        space,
-        model_k,
-        k,
-        x,
-        controls.row(),
-        margin_tol=options.margin_tol,
-        label=result.problem.name,
-        compiled=options.compiled,
-    )
+    options, controls = result.options, result.controls
+    ev = forward_evaluate(result, model_k, k, x, controls.row())
     cubic = options.interpolation == "cubic"
     landing = forward_landing(result.maps[k + 1], ev, cubic, options.compiled)
     best, best_q = bellman_minimum(ev, landing, options.compiled)
@@ -99,7 +90,7 @@ def _value_step(result: BackwardResult, k: int, model_k, x, state):
 
 def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, rollout):
     """Interpolate the stored policy map at the actual state: ``(ev, index, u)`` or a failure."""
-    space, options, controls = result.space, result.options, result.controls
+    options, controls = result.options, result.controls
     points = [np.array(v) for v in xc]
     nearest = frozenset(options.nearest_controls)
     u_map = result.maps[k].control(points, np.array(slot), controls.flat, nearest)
@@ -110,16 +101,7 @@ def _policy_step(result: BackwardResult, k: int, model_k, x, state, xc, slot, ro
         for name, g in zip(controls.names, controls.grids, strict=True)
     }
     u_block = {name: np.full((1, 1), v) for name, v in u.items()}
-    ev = evaluate_stage(
-        space,
-        model_k,
-        k,
-        x,
-        u_block,
-        margin_tol=options.margin_tol,
-        label=result.problem.name,
-        compiled=options.compiled,
-    )
+    ev = forward_evaluate(result, model_k, k, x, u_block)
     index = (0, 0)
     landing = forward_landing(result.maps[k + 1], ev, False, options.compiled)
     if not (ev.feasible[index] and np.isfinite(landing[index])) or _next_to_a_miss(
