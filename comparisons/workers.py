@@ -90,6 +90,8 @@ def terminate_pool(pool: ProcessPoolExecutor) -> None:
         process.join(timeout=1.0)
         if process.is_alive():
             process.kill()
+            # reaped here, so that no caller sees a killed worker among its children
+            process.join(timeout=5.0)
 
 
 class Workers:
