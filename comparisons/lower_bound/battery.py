@@ -135,12 +135,28 @@ def battery_window(battery: Battery) -> BatteryWindow:
     )
 
 
+_FROZEN: dict[tuple[int, float, float], tuple[Battery, Battery]] = {}
+
+
 def frozen_battery(battery: Battery, voltage_V: float, resistance_ohm: float) -> Battery:
     """The pack with its open-circuit voltage and resistance held at given values.
 
     Lets the model's own :func:`~hevopt.model.battery.battery_step` evaluate the
-    equivalent circuit at a corner of the window's ``(V, R)`` box.
+    equivalent circuit at a corner of the window's ``(V, R)`` box. Built and
+    checked once per pack and corner (the bound asks for the same three corners
+    in every enclosure and node chunk).
     """
+    key = (id(battery), float(voltage_V), float(resistance_ohm))
+    known = _FROZEN.get(key)
+    if known is not None and known[0] is battery:
+        return known[1]
+    frozen = _frozen_battery(battery, voltage_V, resistance_ohm)
+    _FROZEN[key] = (battery, frozen)
+    return frozen
+
+
+def _frozen_battery(battery: Battery, voltage_V: float, resistance_ohm: float) -> Battery:
+    """:func:`frozen_battery`, built and checked."""
     n = battery.n_series
     frozen = replace(
         battery,

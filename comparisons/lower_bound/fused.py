@@ -7,9 +7,13 @@ the outward step of each end), each with its temporaries over tables of some
 10^5 to 10^6 entries. Here each operation is one compiled loop over the
 broadcast operands (numba ``njit``, cached on disk like the other kernels) that
 does the same float64 operations in the same order on each element: the same
-numbers, bit for bit. ``tests/test_lower_bound.py`` checks it against the numpy
-path on random intervals with infinite, NaN and zero ends, and the whole bound
-on both paths.
+numbers, bit for bit. The Taylor operations (sum, product, scaling, square, the
+chain rule of a composition) are each one loop too: the interval operations of
+:class:`~hevopt.comparisons.lower_bound.interval.Taylor`'s methods, in their
+order, element by element (nine interval operations and their temporaries in one
+pass for a product). ``tests/test_lower_bound.py`` and
+``tests/test_lower_bound_fused.py`` check them against the numpy path on random
+intervals with infinite, NaN and zero ends, and the whole bound on both paths.
 
 Minima and maxima propagate NaN like ``np.minimum``/``np.maximum`` (a NaN end
 means "unknown"). Where the two paths could differ, the sign of a zero minimum,
@@ -125,6 +129,96 @@ def round_toward(x: np.ndarray, up: bool):
     return out
 
 
+# one element of the interval operations above, for the Taylor operations below: the
+# same expressions, compiled into their callers (numba inlines them)
+def _add1(a0, a1, b0, b1):
+    s, t = a0 + b0, a1 + b1
+    return s - (abs(s) * WIDEN + TINY), t + (abs(t) * WIDEN + TINY)
+
+
+def _mul1(a0, a1, b0, b1):
+    p0, p1, p2, p3 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
+    if math.isnan(p0) or math.isnan(p1) or math.isnan(p2) or math.isnan(p3):
+        return math.nan, math.nan
+    m = min(min(p0, p1), min(p2, p3))
+    n = max(max(p0, p1), max(p2, p3))
+    return m - (abs(m) * WIDEN + TINY), n + (abs(n) * WIDEN + TINY)
+
+
+def _scale1(c, a0, a1):
+    if c == 0:
+        return 0.0, 0.0
+    m, n = (c * a0, c * a1) if c >= 0 else (c * a1, c * a0)
+    return m - (abs(m) * WIDEN + TINY), n + (abs(n) * WIDEN + TINY)
+
+
+def _square1(a0, a1):
+    lo2, hi2 = a0 * a0, a1 * a1
+    unknown = math.isnan(lo2) or math.isnan(hi2)
+    if a0 < 0 and a1 > 0:
+        m = 0.0
+    else:
+        m = math.nan if unknown else min(lo2, hi2)
+    n = math.nan if unknown else max(lo2, hi2)
+    return m - (abs(m) * WIDEN + TINY), n + (abs(n) * WIDEN + TINY)
+
+
+_ELEMENTS = ("_add1", "_mul1", "_scale1", "_square1")
+
+
+# Taylor operations (:class:`~hevopt.comparisons.lower_bound.interval.Taylor`): the
+# interval operations of its methods in their order, one pass instead of one per
+# interval operation. Operands: value, first and second derivative intervals of each
+# argument (six ends); results likewise.
+def _taylor_add_py(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o3, o4, o5):
+    for i in range(o0.size):
+        o0[i], o1[i] = _add1(a0[i], a1[i], b0[i], b1[i])
+        o2[i], o3[i] = _add1(a2[i], a3[i], b2[i], b3[i])
+        o4[i], o5[i] = _add1(a4[i], a5[i], b4[i], b5[i])
+
+
+def _taylor_mul_py(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o3, o4, o5):
+    for i in range(o0.size):
+        o0[i], o1[i] = _mul1(a0[i], a1[i], b0[i], b1[i])  # v w
+        x0, x1 = _mul1(a2[i], a3[i], b0[i], b1[i])  # v' w
+        y0, y1 = _mul1(a0[i], a1[i], b2[i], b3[i])  # v w'
+        o2[i], o3[i] = _add1(x0, x1, y0, y1)
+        c0, c1 = _mul1(a2[i], a3[i], b2[i], b3[i])  # v' w'
+        x0, x1 = _mul1(a4[i], a5[i], b0[i], b1[i])  # v'' w
+        y0, y1 = _add1(c0, c1, c0, c1)
+        x0, x1 = _add1(x0, x1, y0, y1)
+        y0, y1 = _mul1(a0[i], a1[i], b4[i], b5[i])  # v w''
+        o4[i], o5[i] = _add1(x0, x1, y0, y1)
+
+
+def _taylor_scale_py(c, a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
+    for i in range(o0.size):
+        o0[i], o1[i] = _scale1(c[i], a0[i], a1[i])
+        o2[i], o3[i] = _scale1(c[i], a2[i], a3[i])
+        o4[i], o5[i] = _scale1(c[i], a4[i], a5[i])
+
+
+def _taylor_square_py(a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
+    for i in range(o0.size):
+        o0[i], o1[i] = _square1(a0[i], a1[i])
+        x0, x1 = _mul1(a0[i], a1[i], a2[i], a3[i])  # v v'
+        o2[i], o3[i] = _scale1(2.0, x0, x1)
+        x0, x1 = _square1(a2[i], a3[i])  # v'^2
+        y0, y1 = _mul1(a0[i], a1[i], a4[i], a5[i])  # v v''
+        x0, x1 = _add1(x0, x1, y0, y1)
+        o4[i], o5[i] = _scale1(2.0, x0, x1)
+
+
+def _taylor_compose_py(f0, f1, g0, g1, a0, a1, b0, b1, o0, o1, o2, o3):
+    # h(x)' = h'(x) x', h(x)'' = h''(x) x'^2 + h'(x) x'' (f: h', g: h'', a: x', b: x'')
+    for i in range(o0.size):
+        o0[i], o1[i] = _mul1(f0[i], f1[i], a0[i], a1[i])
+        x0, x1 = _square1(a0[i], a1[i])
+        x0, x1 = _mul1(g0[i], g1[i], x0, x1)
+        y0, y1 = _mul1(f0[i], f1[i], b0[i], b1[i])
+        o2[i], o3[i] = _add1(x0, x1, y0, y1)
+
+
 def _kernel(name: str):
     """The numba-compiled loop ``name`` (compiled and cached on first use)."""
     if name not in _COMPILED:
@@ -132,12 +226,20 @@ def _kernel(name: str):
             if name not in _COMPILED:
                 from numba import njit
 
+                # the element operations first: numba resolves a callee's global name
+                # when it compiles the caller
+                for element in _ELEMENTS:
+                    if element not in _COMPILED:
+                        compiled = njit(cache=True, nogil=True, inline="always")(globals()[element])
+                        _COMPILED[element] = globals()[element] = compiled
                 _COMPILED[name] = njit(cache=True, nogil=True)(globals()[f"_{name}_py"])
     return _COMPILED[name]
 
 
-def apply(name: str, *operands):
-    """``(lo, hi)`` of the compiled operation ``name`` on broadcast operands, or None.
+def apply(name: str, *operands, outputs: int = 2):
+    """The ``outputs`` result arrays (``(lo, hi)`` of an interval operation, the six
+    ends of a Taylor one) of the compiled operation ``name`` on broadcast operands,
+    or None.
 
     None where the numpy path runs: numba off, or every operand a scalar.
     """
@@ -157,6 +259,6 @@ def apply(name: str, *operands):
         arrays = np.broadcast_arrays(*arrays)
         shape = arrays[0].shape
         flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
-    lo, hi = np.empty(flat[0].size), np.empty(flat[0].size)
-    _kernel(name)(*flat, lo, hi)
-    return lo.reshape(shape), hi.reshape(shape)
+    results = [np.empty(flat[0].size) for _ in range(outputs)]
+    _kernel(name)(*flat, *results)
+    return tuple(x.reshape(shape) for x in results)

@@ -172,6 +172,15 @@ class Taylor:
         hi = lo if hi is None else hi
         return cls((np.asarray(lo, float), np.asarray(hi, float)), ZERO, ZERO)
 
+    @classmethod
+    def of_ends(cls, ends) -> Taylor:
+        """From the six ends ``(v_lo, v_hi, d_lo, d_hi, dd_lo, dd_hi)``."""
+        return cls(tuple(ends[0:2]), tuple(ends[2:4]), tuple(ends[4:6]))
+
+    def ends(self) -> tuple:
+        """The six ends ``(v_lo, v_hi, d_lo, d_hi, dd_lo, dd_hi)``."""
+        return (*self.v, *self.d, *self.dd)
+
     @property
     def lo(self):
         return self.v[0]
@@ -196,6 +205,9 @@ class Taylor:
     def __add__(self, other):
         if not isinstance(other, Taylor):
             return Taylor(iadd(self.v, point(other)), self.d, self.dd)
+        fused = apply("taylor_add", *self.ends(), *other.ends(), outputs=6)
+        if fused is not None:
+            return Taylor.of_ends(fused)
         return Taylor(iadd(self.v, other.v), iadd(self.d, other.d), iadd(self.dd, other.dd))
 
     __radd__ = __add__
@@ -211,9 +223,16 @@ class Taylor:
 
     def __mul__(self, other):
         if not isinstance(other, Taylor):
-            return Taylor(iscale(self.v, other), iscale(self.d, other), iscale(self.dd, other))
+            c = np.asarray(other, dtype=float)
+            fused = apply("taylor_scale", c, *self.ends(), outputs=6)
+            if fused is not None:
+                return Taylor.of_ends(fused)
+            return Taylor(iscale(self.v, c), iscale(self.d, c), iscale(self.dd, c))
         if other is self:
             return self.square()
+        fused = apply("taylor_mul", *self.ends(), *other.ends(), outputs=6)
+        if fused is not None:
+            return Taylor.of_ends(fused)
         v = imul(self.v, other.v)
         d = iadd(imul(self.d, other.v), imul(self.v, other.d))
         cross = imul(self.d, other.d)
@@ -236,6 +255,9 @@ class Taylor:
         return self.square()
 
     def square(self):
+        fused = apply("taylor_square", *self.ends(), outputs=6)
+        if fused is not None:
+            return Taylor.of_ends(fused)
         v = isq(self.v)
         d = iscale(imul(self.v, self.d), 2.0)
         dd = iscale(iadd(isq(self.d), imul(self.v, self.dd)), 2.0)
@@ -243,6 +265,9 @@ class Taylor:
 
     def _compose(self, f0, f1, f2):
         """``h(self)`` from enclosures ``f0, f1, f2`` of ``h, h', h''`` over ``self.v``."""
+        fused = apply("taylor_compose", *f1, *f2, *self.d, *self.dd, outputs=4)
+        if fused is not None:
+            return Taylor(f0, fused[0:2], fused[2:4])
         d = imul(f1, self.d)
         dd = iadd(imul(f2, isq(self.d)), imul(f1, self.dd))
         return Taylor(f0, d, dd)

@@ -1,0 +1,107 @@
+# SPDX-License-Identifier: MIT
+"""The compiled Taylor operations of the lower bound are the numpy ones, bit for bit.
+
+:mod:`hevopt.comparisons.lower_bound.fused` does each Taylor operation (sum,
+product, scaling, square, the chain rule of ``sqrt``/``tanh``/reciprocal) in one
+compiled pass instead of one pass per interval operation. The proof rests on the
+interval operations (outward rounding after each); these tests check that the
+one-pass versions give the same numbers as the numpy path, on random Taylor
+numbers whose ends include zeros of both signs, subnormals, huge values,
+infinities and NaN (unknown), in the broadcasting patterns the bound uses
+(arrays of two shapes, the scalar zero derivatives of a constant).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hevopt.comparisons.lower_bound import interval as iv
+from hevopt.comparisons.lower_bound import kernels as lower_bound_kernels
+
+SPECIAL = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1e-310, -1e-310, 1e300, -1e300])
+
+
+def _ends(rng, shape):
+    lo = rng.normal(0, 10, shape) * 10.0 ** rng.integers(-5, 5, shape)
+    hi = lo + np.abs(rng.normal(0, 10, shape))
+    for x in (lo, hi):
+        flat = x.reshape(-1)
+        pick = rng.random(flat.size) < 0.15
+        flat[pick] = rng.choice(SPECIAL, pick.sum())
+    return lo, hi
+
+
+def _taylor(rng, shape, constant=False):
+    if constant:
+        return iv.Taylor(_ends(rng, shape))  # zero derivatives: scalars
+    return iv.Taylor(_ends(rng, shape), _ends(rng, shape), _ends(rng, shape))
+
+
+def _cases(rng):
+    a, b = _taylor(rng, (300, 4)), _taylor(rng, (300, 1))
+    k = _taylor(rng, (300, 1), constant=True)
+    c = rng.choice([0.0, -1.5, 2.0, np.inf, -0.0], (300, 1))
+    return {
+        "a + b": lambda: a + b,
+        "a - b": lambda: a - b,
+        "a + k": lambda: a + k,
+        "k + k": lambda: k + k,
+        "a * b": lambda: a * b,
+        "k * a": lambda: k * a,
+        "k * k": lambda: k * k,
+        "a * a": lambda: a * a,
+        "b ** 2": lambda: b**2,
+        "k ** 2": lambda: k**2,
+        "a * 2.5": lambda: a * 2.5,
+        "a * -0.0": lambda: a * -0.0,
+        "a * c": lambda: a * c,
+        "k * c": lambda: k * c,
+        "a / b": lambda: a / b,
+        "sqrt(a)": lambda: np.sqrt(a),
+        "tanh(b)": lambda: np.tanh(b),
+        "1 / k": lambda: 1.0 / k,
+    }
+
+
+def _ends_of(t):
+    return [np.asarray(x, float) for x in (*t.v, *t.d, *t.dd)]
+
+
+def test_compiled_taylor_operations_are_the_numpy_ones(monkeypatch):
+    """Every Taylor operation: the same six ends on both paths (NaN where NaN)."""
+    if not lower_bound_kernels.available():
+        pytest.skip("numba not installed")
+    cases = _cases(np.random.default_rng(41))
+    with np.errstate(all="ignore"):  # inf - inf, 0 * inf: NaN, "unknown", on purpose
+        fused = {name: _ends_of(op()) for name, op in cases.items()}
+        monkeypatch.setattr(lower_bound_kernels, "available", lambda: False)
+        reference = {name: _ends_of(op()) for name, op in cases.items()}
+    for name in cases:
+        for end, (got, want) in enumerate(zip(fused[name], reference[name], strict=True)):
+            got, want = np.broadcast_arrays(got, want)
+            np.testing.assert_array_equal(got, want, err_msg=f"{name}, end {end}")
+
+
+def test_compiled_taylor_operations_enclose_the_function():
+    """Adversarial: the fused product and square still enclose the true value and
+    derivatives of ``f(x) g(x)`` and ``f(x)^2`` for polynomials on random boxes."""
+    if not lower_bound_kernels.available():
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(43)
+    lo = rng.normal(0, 3, (500, 1))
+    hi = lo + rng.random((500, 1))
+    x = iv.Taylor.variable(lo, hi)
+    f = x * x * 0.5 - x * 3.0 + 1.0  # f = x^2/2 - 3x + 1
+    g = x * (x + 2.0)  # g = x^2 + 2x
+    h, s = f * g, f.square()
+    t = lo + (hi - lo) * rng.random((500, 7))  # points in each box
+    fv, fd, fdd = 0.5 * t * t - 3 * t + 1, t - 3, 1.0
+    gv, gd, gdd = t * t + 2 * t, 2 * t + 2, 2.0
+    exact = {
+        "f g": (h, fv * gv, fd * gv + fv * gd, fdd * gv + 2 * fd * gd + fv * gdd),
+        "f^2": (s, fv * fv, 2 * fv * fd, 2 * (fd * fd + fv * fdd)),
+    }
+    for name, (taylor, v, d, dd) in exact.items():
+        for (end_lo, end_hi), value in ((taylor.v, v), (taylor.d, d), (taylor.dd, dd)):
+            assert np.all(end_lo <= value) and np.all(value <= end_hi), name
