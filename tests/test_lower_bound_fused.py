@@ -42,6 +42,12 @@ def _cases(rng):
     a, b = _taylor(rng, (300, 4)), _taylor(rng, (300, 1))
     k = _taylor(rng, (300, 1), constant=True)
     c = rng.choice([0.0, -1.5, 2.0, np.inf, -0.0], (300, 1))
+    # an undecided branch between zeros of both signs and NaN: np.minimum's choices
+    zeros = np.array([0.0, -0.0, np.nan, 1.0])
+    x0, y0 = np.meshgrid(zeros, zeros)
+    z_a = iv.Taylor((x0, x0), (y0, x0), (x0, y0))
+    z_b = iv.Taylor((y0, y0), (x0, y0), (y0, x0))
+    undecided = iv.Taylor.constant(-1.0, 1.0)
     return {
         "a + b": lambda: a + b,
         "a - b": lambda: a - b,
@@ -61,11 +67,19 @@ def _cases(rng):
         "sqrt(a)": lambda: np.sqrt(a),
         "tanh(b)": lambda: np.tanh(b),
         "1 / k": lambda: 1.0 / k,
+        "choose(b, a, k)": lambda: iv.choose(b, a, k),
+        "choose(k, k, b)": lambda: iv.choose(k, k, b),
+        "maximum(a, b)": lambda: iv.maximum(a, b),
+        "minimum(k, a)": lambda: iv.minimum(k, a),
+        "choose(undecided, zeros)": lambda: iv.choose(undecided, z_a, z_b),
     }
 
 
 def _ends_of(t):
-    return [np.asarray(x, float) for x in (*t.v, *t.d, *t.dd)]
+    # the sign bit too (a zero's sign decides 1 / 0 downstream), not a NaN's: any NaN
+    # means "unknown"
+    ends = [np.asarray(x, float) for x in (*t.v, *t.d, *t.dd)]
+    return ends + [np.signbit(x) & ~np.isnan(x) for x in ends]
 
 
 def test_compiled_taylor_operations_are_the_numpy_ones(monkeypatch):

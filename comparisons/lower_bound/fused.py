@@ -163,7 +163,26 @@ def _square1(a0, a1):
     return m - (abs(m) * WIDEN + TINY), n + (abs(n) * WIDEN + TINY)
 
 
-_ELEMENTS = ("_add1", "_mul1", "_scale1", "_square1")
+def _pick1(positive, negative, x0, x1, y0, y1):
+    # np.where(positive, x, np.where(negative, y, hull)) with np.minimum / np.maximum's
+    # hull: NaN if either is, else the second operand where they are equal (so also
+    # the sign of a zero)
+    if positive:
+        return x0, x1
+    if negative:
+        return y0, y1
+    if math.isnan(x0) or math.isnan(y0):
+        lo = math.nan
+    else:
+        lo = x0 if x0 < y0 else y0
+    if math.isnan(x1) or math.isnan(y1):
+        hi = math.nan
+    else:
+        hi = x1 if x1 > y1 else y1
+    return lo, hi
+
+
+_ELEMENTS = ("_add1", "_mul1", "_scale1", "_square1", "_pick1")
 
 
 # Taylor operations (:class:`~hevopt.comparisons.lower_bound.interval.Taylor`): the
@@ -217,6 +236,17 @@ def _taylor_compose_py(f0, f1, g0, g1, a0, a1, b0, b1, o0, o1, o2, o3):
         x0, x1 = _mul1(g0[i], g1[i], x0, x1)
         y0, y1 = _mul1(f0[i], f1[i], b0[i], b1[i])
         o2[i], o3[i] = _add1(x0, x1, y0, y1)
+
+
+def _taylor_choose_py(
+    lo, hi, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o3, o4, o5
+):
+    # a where the decider [lo, hi] is >= 0, b where < 0, their hull where undecided
+    for i in range(o0.size):
+        positive, negative = lo[i] >= 0, hi[i] < 0
+        o0[i], o1[i] = _pick1(positive, negative, a0[i], a1[i], b0[i], b1[i])
+        o2[i], o3[i] = _pick1(positive, negative, a2[i], a3[i], b2[i], b3[i])
+        o4[i], o5[i] = _pick1(positive, negative, a4[i], a5[i], b4[i], b5[i])
 
 
 def _kernel(name: str):

@@ -342,6 +342,9 @@ def choose(decider: Taylor, when_nonnegative, otherwise) -> Taylor:
     is a kink); the derivative intervals are left finite for that reason only.
     """
     a, b = _as(when_nonnegative), _as(otherwise)
+    fused = apply("taylor_choose", *decider.v, *a.ends(), *b.ends(), outputs=6)
+    if fused is not None:
+        return Taylor.of_ends(fused)
     pos, neg = decider.lo >= 0, decider.hi < 0
 
     def pick(x, y):
