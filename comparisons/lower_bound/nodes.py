@@ -23,6 +23,8 @@ rounding of the stored tables is here too (:func:`round_down`, :func:`round_up`)
 
 from __future__ import annotations
 
+from dataclasses import fields, replace
+
 import numpy as np
 
 from hevopt.comparisons.lower_bound.battery import energy_drawn_lower_J
@@ -31,7 +33,12 @@ from hevopt.comparisons.lower_bound.fused import round_toward
 from hevopt.comparisons.lower_bound.interval import Taylor
 from hevopt.model import admissible
 from hevopt.model.admissible import engine_may_run
-from hevopt.model.powertrain import input_shaft_demand, power_flows, powertrain_stage
+from hevopt.model.powertrain import (
+    ShaftDemand,
+    input_shaft_demand,
+    power_flows,
+    powertrain_stage,
+)
 from hevopt.model.rules import is_traction
 
 MARGIN_CHECK_TOL = 1e-6
@@ -106,13 +113,13 @@ def node_costs(problem, window, stages, ratio, engine_on: bool, n_theta: int, ke
         [np.tile(np.linspace(0.0, 1.0, steps), k_full.size), np.zeros(k_one.size)]
     )
     fuel, energy = np.empty(k.size), np.empty(k.size)
+    at_ratio = (demand, low, high, (n, n_rows))
     for start in range(0, k.size, NODE_CHUNK):
         # in chunks: the model's expressions make a dozen temporaries per node, which
         # stay in the cache at this size (elementwise: the same numbers as one pass)
         part = slice(start, start + NODE_CHUNK)
-        fuel[part], energy[part] = _chunk_costs(
-            problem, window, stages, engine_on, k[part], ratio[k[part], r[part]], theta[part]
-        )
+        nodes = (k[part], r[part], theta[part])
+        fuel[part], energy[part] = _chunk_costs(problem, window, stages, engine_on, nodes, at_ratio)
     tables = []
     for values in (fuel, energy):
         full = np.zeros((n, n_rows, steps))
@@ -123,12 +130,16 @@ def node_costs(problem, window, stages, ratio, engine_on: bool, n_theta: int, ke
     return tables[0], tables[1]
 
 
-def _chunk_costs(problem, window, stages, engine_on, k, ratio, theta):
-    """``(fuel_g, energy_J)`` at the nodes of stages ``k``, ratios and ``theta`` (flat), checked."""
+def _chunk_costs(problem, window, stages, engine_on, nodes, at_ratio):
+    """``(fuel_g, energy_J)`` at the nodes ``(k, r, theta)`` (flat: stage, ratio node,
+    torque fraction), checked. ``at_ratio``: the shaft demand and the torque interval
+    ``(demand, low, high, (n, R))`` at every (stage, ratio node), the model's numbers there
+    (the same elementwise expressions as at each node: taken, not evaluated again for
+    each of its theta steps)."""
     v, a, still, traction, mode_ok = stages
-    vehicle = problem.vehicle
-    demand = input_shaft_demand(vehicle, v[k, 0], a[k, 0], ratio)
-    low, high, _ = torque_interval(vehicle, demand, engine_on, still[k, 0], traction=traction[k, 0])
+    k, r, theta = nodes
+    *values, shape = at_ratio
+    demand, low, high = (_at_nodes(x, k, r, shape) for x in values)
     result, fuel, energy, _ = stage_costs(problem, window, demand, low, high, theta, engine_on)
     t_in = np.broadcast_to(np.asarray(demand.input_torque_Nm, float), k.shape)
     node_ok = mode_ok[k, 0] & (high - low >= 0)
@@ -137,6 +148,18 @@ def _chunk_costs(problem, window, stages, engine_on, k, ratio, theta):
     # the stages whose class is not proved constant admit friction in traction
     check_model_margins(result, node_ok, {"friction_in_traction": ~traction[k, 0]})
     return (np.broadcast_to(np.asarray(x, float), k.shape) for x in (fuel, energy))
+
+
+def _at_nodes(x, k, r, shape):
+    """Entries ``[k, r]`` of a ``(stage, ratio node)`` array broadcast to ``shape``, or
+    of each array field of a :class:`~hevopt.model.powertrain.ShaftDemand` (scalars
+    stay scalars)."""
+    if isinstance(x, ShaftDemand):
+        gathered = {f.name: _at_nodes(getattr(x, f.name), k, r, shape) for f in fields(x)}
+        return replace(x, **gathered)
+    if np.ndim(x) == 0:
+        return x
+    return np.broadcast_to(x, shape)[k, r]  # (n, 1) stage columns and (n, R) tables alike
 
 
 def check_model_margins(result, where: np.ndarray, exempt=None) -> None:
