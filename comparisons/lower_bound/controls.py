@@ -211,24 +211,30 @@ def kinks(vehicle, v, a, ends, engine_on: bool, traction, iterations: int = 31):
     """
     left, right = ends[:, :-1], ends[:, 1:]
     _, still = _standstill(vehicle, v, a)
+    per_stage = [np.broadcast_to(x, v.shape) for x in (v, a, still, traction)]
 
-    def functions(ratio):
-        demand = input_shaft_demand(vehicle, v, a, ratio)
-        found = torque_interval(vehicle, demand, engine_on, still, traction=traction)[2]
+    def functions(ratio, stage=None):
+        """The switching functions at ``ratio`` (n, m), or at flat points of stages ``stage``."""
+        v_, a_, still_, traction_ = per_stage if stage is None else (x[stage, 0] for x in per_stage)
+        demand = input_shaft_demand(vehicle, v_, a_, ratio)
+        found = torque_interval(vehicle, demand, engine_on, still_, traction=traction_)[2]
         return [np.broadcast_to(np.asarray(f, float), ratio.shape) for f in found]
 
     f_left = np.stack(functions(left))  # (J, n, m)
     f_right = np.stack(functions(right))
     change = (np.sign(f_left) * np.sign(f_right) < 0) & (right > left)
-    lo = np.broadcast_to(left, f_left.shape).copy()
-    hi = np.broadcast_to(right, f_left.shape).copy()
-    for _ in range(iterations):
+    # bisection where a function changes sign only (the other roots are not used): its
+    # points gathered, each function at its own points (elementwise: the same numbers)
+    j, k, c = np.nonzero(change)
+    lo, hi, sign_left = left[k, c], right[k, c], np.sign(f_left[j, k, c])
+    point = np.arange(j.size)
+    for _ in range(iterations if j.size else 0):
         mid = 0.5 * (lo + hi)
-        # every function at every function's midpoints in one evaluation, each one's own kept
-        own = np.stack([f[j] for j, f in enumerate(functions(mid))])
-        same = np.sign(own) == np.sign(f_left)
+        own = np.stack(functions(mid, k))[j, point]
+        same = np.sign(own) == sign_left
         lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
-    roots = np.where(change, 0.5 * (lo + hi), np.nan)
+    roots = np.full(f_left.shape, np.nan)
+    roots[j, k, c] = 0.5 * (lo + hi)
     roots = np.sort(roots, axis=0)  # NaN last
     n_breaks = SEGMENTS - 1
     chosen = roots[:n_breaks] if len(roots) >= n_breaks else roots
