@@ -9,11 +9,13 @@ ratio range gets ``+inf`` whatever its nodes hold), and on a ratio node whose
 torque interval is a single point (``hi - lo == 0``, as the engine-off set
 ``T_m = T_in`` of a traction stage is) once, at ``theta = 0``: every ``theta``
 is then the same control (``lo + theta 0 = lo`` exactly), so the model gives
-the same numbers. The nodes are gathered into one flat array and the model's
-elementwise expressions evaluated there, in chunks of :data:`NODE_CHUNK` nodes
-(their temporaries stay in the cache: about four times faster than one pass
-over a block's million nodes), so each node value is the number the full grid
-would hold. Nodes not read are 0.
+the same numbers. The shaft demand and the torque interval are evaluated once
+per (stage, ratio node), the rest of the model at the nodes gathered into one
+flat array (each taking its pair's demand and interval), in chunks of about
+:data:`NODE_CHUNK` nodes (their temporaries stay in the cache: about four times
+faster than one pass over a block's million nodes). The expressions are
+elementwise, so each node value is the number the full grid would hold. Nodes
+not read are 0.
 
 Every evaluated node is checked against the model's margins that do not depend
 on the SOC and the rules of :data:`hevopt.model.admissible.RULES`: the
@@ -104,42 +106,40 @@ def node_costs(problem, window, stages, ratio, engine_on: bool, n_theta: int, ke
         low, high, _ = torque_interval(vehicle, demand, engine_on, still, traction=traction)
     width = np.broadcast_to(high - low, (n, n_rows))
     single = read & (width == 0)
-    k_full, r_full = np.nonzero(read & ~single)
-    k_one, r_one = np.nonzero(single)
     steps = n_theta + 1
-    k = np.concatenate([np.repeat(k_full, steps), k_one])
-    r = np.concatenate([np.repeat(r_full, steps), r_one])
-    theta = np.concatenate(
-        [np.tile(np.linspace(0.0, 1.0, steps), k_full.size), np.zeros(k_one.size)]
+    parts = (  # (stage, ratio node) pairs and the theta steps each one takes
+        (*np.nonzero(read & ~single), np.linspace(0.0, 1.0, steps)),
+        (*np.nonzero(single), np.zeros(1)),
     )
-    fuel, energy = np.empty(k.size), np.empty(k.size)
-    at_ratio = (demand, low, high, (n, n_rows))
-    for start in range(0, k.size, NODE_CHUNK):
-        # in chunks: the model's expressions make a dozen temporaries per node, which
-        # stay in the cache at this size (elementwise: the same numbers as one pass)
-        part = slice(start, start + NODE_CHUNK)
-        nodes = (k[part], r[part], theta[part])
-        fuel[part], energy[part] = _chunk_costs(problem, window, stages, engine_on, nodes, at_ratio)
-    tables = []
-    for values in (fuel, energy):
-        full = np.zeros((n, n_rows, steps))
-        split = k_full.size * steps
-        full[k_full, r_full] = values[:split].reshape(k_full.size, steps)
-        full[k_one, r_one] = values[split:, None]
-        tables.append(full)
+    tables = [np.zeros((n, n_rows, steps)), np.zeros((n, n_rows, steps))]
+    for k, r, thetas in parts:
+        # the demand and the torque interval of each pair, the model's numbers there (the
+        # same elementwise expressions as at each of its nodes: taken, not evaluated again
+        # for each theta step)
+        at_pair = [_at_pairs(x, k, r, (n, n_rows)) for x in (demand, low, high)]
+        values = np.empty((2, k.size, thetas.size))
+        per_chunk = max(1, NODE_CHUNK // thetas.size)
+        for start in range(0, k.size, per_chunk):
+            # in chunks: the model's expressions make a dozen temporaries per node, which
+            # stay in the cache at this size (elementwise: the same numbers as one pass)
+            part = slice(start, start + per_chunk)
+            count = k[part].size
+            nodes = (np.repeat(k[part], thetas.size), np.tile(thetas, count))
+            at_nodes = [_each_node(x, part, thetas.size) for x in at_pair]
+            costs = _chunk_costs(problem, window, stages, engine_on, nodes, at_nodes)
+            for out, x in zip(values, costs, strict=True):
+                out[part] = x.reshape(count, thetas.size)
+        for table, x in zip(tables, values, strict=True):
+            table[k, r] = x  # one theta: every step of a single-point interval
     return tables[0], tables[1]
 
 
-def _chunk_costs(problem, window, stages, engine_on, nodes, at_ratio):
-    """``(fuel_g, energy_J)`` at the nodes ``(k, r, theta)`` (flat: stage, ratio node,
-    torque fraction), checked. ``at_ratio``: the shaft demand and the torque interval
-    ``(demand, low, high, (n, R))`` at every (stage, ratio node), the model's numbers there
-    (the same elementwise expressions as at each node: taken, not evaluated again for
-    each of its theta steps)."""
+def _chunk_costs(problem, window, stages, engine_on, nodes, at_nodes):
+    """``(fuel_g, energy_J)`` at the nodes ``(k, theta)`` (flat: stage, torque fraction)
+    with the shaft demand and torque interval ``(demand, low, high)`` there, checked."""
     v, a, still, traction, mode_ok = stages
-    k, r, theta = nodes
-    *values, shape = at_ratio
-    demand, low, high = (_at_nodes(x, k, r, shape) for x in values)
+    k, theta = nodes
+    demand, low, high = at_nodes
     result, fuel, energy, _ = stage_costs(problem, window, demand, low, high, theta, engine_on)
     t_in = np.broadcast_to(np.asarray(demand.input_torque_Nm, float), k.shape)
     node_ok = mode_ok[k, 0] & (high - low >= 0)
@@ -150,16 +150,33 @@ def _chunk_costs(problem, window, stages, engine_on, nodes, at_ratio):
     return (np.broadcast_to(np.asarray(x, float), k.shape) for x in (fuel, energy))
 
 
-def _at_nodes(x, k, r, shape):
+def _at_pairs(x, k, r, shape):
     """Entries ``[k, r]`` of a ``(stage, ratio node)`` array broadcast to ``shape``, or
     of each array field of a :class:`~hevopt.model.powertrain.ShaftDemand` (scalars
     stay scalars)."""
     if isinstance(x, ShaftDemand):
-        gathered = {f.name: _at_nodes(getattr(x, f.name), k, r, shape) for f in fields(x)}
-        return replace(x, **gathered)
+        return _each_field(x, _at_pairs, k, r, shape)
     if np.ndim(x) == 0:
         return x
-    return np.broadcast_to(x, shape)[k, r]  # (n, 1) stage columns and (n, R) tables alike
+    x = np.broadcast_to(x, shape)
+    if x.strides[1] == 0:  # a stage column (n, 1)
+        return x[:, 0][k]
+    return x[k, r]
+
+
+def _each_node(x, part, steps):
+    """The pairs ``part`` of a pair array (or of each field), each repeated ``steps`` times."""
+    if isinstance(x, ShaftDemand):
+        return _each_field(x, _each_node, part, steps)
+    if np.ndim(x) == 0:
+        return x
+    return np.repeat(x[part], steps)
+
+
+def _each_field(demand: ShaftDemand, function, *args) -> ShaftDemand:
+    """The demand with ``function(field, *args)`` in every field."""
+    values = {f.name: function(getattr(demand, f.name), *args) for f in fields(demand)}
+    return replace(demand, **values)
 
 
 def check_model_margins(result, where: np.ndarray, exempt=None) -> None:
