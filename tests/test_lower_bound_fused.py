@@ -119,3 +119,54 @@ def test_compiled_taylor_operations_enclose_the_function():
     for name, (taylor, v, d, dd) in exact.items():
         for (end_lo, end_hi), value in ((taylor.v, v), (taylor.d, d), (taylor.dd, dd)):
             assert np.all(end_lo <= value) and np.all(value <= end_hi), name
+
+
+def test_compiled_sub_cell_errors_are_the_numpy_ones(monkeypatch):
+    """The sub-cells' error terms (group term plus the corners' rounding allowance, +inf
+    where unknown) in one pass: the numpy path's numbers, with NaN, infinite and
+    negative nodes and group terms, and a last theta group shorter than the others."""
+    from hevopt.comparisons.lower_bound import stage
+
+    if not lower_bound_kernels.available():
+        pytest.skip("numba not installed")
+    rng = np.random.default_rng(47)
+    m, n_theta, group = 200, 10, 4  # groups of 4, 4 and 2 theta steps
+    special = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e300])
+    nodes = rng.normal(0, 100, (m, 3, n_theta + 1))
+    nodes[rng.random(nodes.shape) < 0.05] = rng.choice(special, 1)[0]
+    group_error = np.abs(rng.normal(0, 1, (m, 1, 3)))
+    group_error[rng.random(group_error.shape) < 0.1] = rng.choice(special, 1)[0]
+    compiled = stage._sub_cell_errors(group_error, nodes, group)
+    monkeypatch.setattr(lower_bound_kernels, "available", lambda: False)
+    reference = stage._sub_cell_errors(group_error, nodes, group)
+    assert compiled.shape == reference.shape == (m, 2, n_theta)
+    np.testing.assert_array_equal(compiled, reference)
+    assert not np.isnan(compiled).any()
+
+
+def test_mode_tables_are_the_same_on_both_paths(monkeypatch):
+    """Every stored table of a block (nodes, error terms, enclosure ends, kept cells,
+    proved share), engine on and off, is the same on the compiled and the numpy path."""
+    from hevopt import cycles
+    from hevopt.comparisons.lower_bound.battery import battery_window
+    from hevopt.comparisons.lower_bound.stage import mode_tables
+    from hevopt.model.ems import EMSProblem
+
+    if not lower_bound_kernels.available():
+        pytest.skip("numba not installed")
+    problem = EMSProblem(cycles.load("wltc").head(80))
+    window = battery_window(problem.vehicle.battery)
+    stages = np.arange(0, 80, 2)
+
+    def tables():
+        return [mode_tables(problem, window, stages, on, 8, 8) for on in (True, False)]
+
+    compiled = tables()
+    monkeypatch.setattr(lower_bound_kernels, "available", lambda: False)
+    reference = tables()
+    for got, want in zip(compiled, reference, strict=True):
+        for name in ("fuel_g", "energy_J", "fuel_error_g", "energy_error_J"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+        for name in ("fuel_low_g", "energy_low_J", "kept"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+        assert got.proved_share == want.proved_share

@@ -115,6 +115,44 @@ def _cell_bounds_py(tables, kept, mu, rigorous, layout, out):
             out[k, c] = best
 
 
+def _sub_cell_errors_py(group_error, nodes, steps_per_group, rounding_rel, out):
+    # out[i, s, t] = group_error[i, t // steps_per_group] + rounding_rel * corner, corner the
+    # largest |node| of sub-cell (s, t) (rows first, then theta, as numpy's maxima), NaN
+    # propagated (as np.maximum) and then +inf: the stage module's error terms
+    m, rows, cols = out.shape
+    for i in range(m):
+        for s in range(rows):
+            for t in range(cols):
+                a, b = abs(nodes[i, s, t]), abs(nodes[i, s + 1, t])
+                c, d = abs(nodes[i, s, t + 1]), abs(nodes[i, s + 1, t + 1])
+                if a != a or b != b or c != c or d != d:
+                    out[i, s, t] = np.inf
+                    continue
+                left = a if a > b else b
+                right = c if c > d else d
+                corner = left if left > right else right
+                error = group_error[i, t // steps_per_group] + rounding_rel * corner
+                out[i, s, t] = np.inf if error != error else error
+
+
+def sub_cell_errors(group_error, nodes, steps_per_group: int, rounding_rel: float):
+    """The error terms of the sub-cells ``(m, 2, n_theta)`` from their pieces' and theta
+    groups' ``(m, groups)`` and the pieces' nodes ``(m, 3, n_theta + 1)``, or None
+    (numba off: the stage module's numpy path, the same operations)."""
+    if not available():
+        return None
+    m, rows, cols = nodes.shape
+    out = np.empty((m, rows - 1, cols - 1))
+    _kernel("_sub_cell_errors")(
+        np.ascontiguousarray(group_error, dtype=float),
+        np.ascontiguousarray(nodes, dtype=float),
+        int(steps_per_group),
+        float(rounding_rel),
+        out,
+    )
+    return out
+
+
 def _recursion_py(g_off, g_on, between, first, event, e0):
     # forward recursion over (engine state, ratio cell): value[e, r]
     n, cells = g_off.shape

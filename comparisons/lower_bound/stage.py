@@ -101,6 +101,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hevopt.comparisons.lower_bound import kernels
 from hevopt.comparisons.lower_bound.battery import BatteryWindow
 from hevopt.comparisons.lower_bound.controls import (
     SEGMENTS,
@@ -432,7 +433,6 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
     h_i = 0.5 * (r_hi - r_lo)  # the sub-cells' width (both halves of a piece)
     h_t = 1.0 / n_theta
     fuel = node_values[0]
-    sub_shape = (fuel.shape[0], fuel.shape[1] - 1, n_theta)
     groups_shape = (fuel.shape[0], 1, th_lo.shape[2])  # a piece's enclosure per group
 
     def spread(x):
@@ -455,21 +455,33 @@ def _errors(enclosures: _Enclosures, node_values, n_theta, group):
             # the two slivers of width delta at the piece ends, whatever switches they
             # hold: 2 delta max|g'| each (Peano kernel, integrated by parts)
             kink = 4.0 * offset * np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1]))
-            corner = np.maximum(np.abs(nodes[:, :-1]), np.abs(nodes[:, 1:]))
-            corner = np.maximum(corner[:, :, :-1], corner[:, :, 1:])
             # where the second-order proof fails: first order from the nearest corner
             # (every point is within half a width of one), Lipschitz constants from the
             # slope enclosures, which hold across kinks (the function is continuous)
             slope_i = np.maximum(np.abs(hi_.d[0]), np.abs(hi_.d[1]))
             slope_t = np.maximum(np.abs(gt.d[0]), np.abs(gt.d[1]))
             first_order = 0.5 * (h_i * slope_i + h_t * slope_t)
-            error = spread(np.where(ok, curvature + kink, first_order))
-            error = error + MODEL_ROUNDING_REL * corner
+            error = np.where(ok, curvature + kink, first_order)
+            errors.append(_sub_cell_errors(np.broadcast_to(error, groups_shape), nodes, group))
             low_end = np.maximum(hi_.lo, gt.lo)
             low_end = low_end - MODEL_ROUNDING_REL * np.abs(low_end)
             low_end = np.where(np.isnan(low_end), -np.inf, low_end)
             if key == "fuel":
                 low_end = np.where(empty, np.inf, low_end)
-            errors.append(np.broadcast_to(np.where(np.isnan(error), np.inf, error), sub_shape))
             lows.append(np.broadcast_to(low_end, groups_shape))
     return errors, lows, spread(proved)
+
+
+def _sub_cell_errors(group_error, nodes, group):
+    """The sub-cells' error terms ``(m, 2, n_theta)``: their piece's and theta group's
+    ``(m, 1, groups)`` plus the rounding allowance of their corners (the nodes ``(m,
+    3, n_theta + 1)``), +inf where unknown (NaN). Compiled in one pass where numba
+    is (:func:`~hevopt.comparisons.lower_bound.kernels.sub_cell_errors`, the same
+    operations)."""
+    compiled = kernels.sub_cell_errors(group_error[:, 0], nodes, group, MODEL_ROUNDING_REL)
+    if compiled is not None:
+        return compiled
+    corner = np.maximum(np.abs(nodes[:, :-1]), np.abs(nodes[:, 1:]))
+    corner = np.maximum(corner[:, :, :-1], corner[:, :, 1:])
+    error = spread_groups(group_error, group, nodes.shape[2] - 1) + MODEL_ROUNDING_REL * corner
+    return np.where(np.isnan(error), np.inf, error)
