@@ -131,6 +131,10 @@ def round_toward(x: np.ndarray, up: bool):
 
 # one element of the interval operations above, for the Taylor operations below: the
 # same expressions, compiled into their callers (numba inlines them)
+def _clean1(a, b):
+    return a - (abs(a) * WIDEN + TINY), b + (abs(b) * WIDEN + TINY)
+
+
 def _add1(a0, a1, b0, b1):
     s, t = a0 + b0, a1 + b1
     return s - (abs(s) * WIDEN + TINY), t + (abs(t) * WIDEN + TINY)
@@ -182,7 +186,7 @@ def _pick1(positive, negative, x0, x1, y0, y1):
     return lo, hi
 
 
-_ELEMENTS = ("_add1", "_mul1", "_scale1", "_square1", "_pick1")
+_ELEMENTS = ("_clean1", "_add1", "_mul1", "_scale1", "_square1", "_pick1")
 
 
 # Taylor operations (:class:`~hevopt.comparisons.lower_bound.interval.Taylor`): the
@@ -238,6 +242,30 @@ def _taylor_compose_py(f0, f1, g0, g1, a0, a1, b0, b1, o0, o1, o2, o3):
         o2[i], o3[i] = _add1(x0, x1, y0, y1)
 
 
+def _taylor_sqrt_py(a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
+    # Taylor.sqrt: the root of the value's ends, h' = 1 / (2 sqrt) and h'' = -1 / (4 x
+    # sqrt) at the ends where the value is positive (unbounded elsewhere), each rounded
+    # outwards, then the chain rule (as _taylor_compose_py)
+    for i in range(o0.size):
+        lo, hi = a0[i], a1[i]
+        # np.sqrt(np.maximum(x, 0.0)): NaN stays NaN, a zero of either sign gives +0
+        r_lo = math.sqrt(lo if lo > 0.0 or lo != lo else 0.0)
+        r_hi = math.sqrt(hi if hi > 0.0 or hi != hi else 0.0)
+        o0[i], o1[i] = _clean1(r_lo, r_hi)
+        if lo > 0:
+            f0, f1 = 0.5 / r_hi, 0.5 / r_lo
+            g0, g1 = -0.25 / (lo * r_lo), -0.25 / (hi * r_hi)
+        else:
+            f0, f1, g0, g1 = -math.inf, math.inf, -math.inf, math.inf
+        f0, f1 = _clean1(f0, f1)
+        g0, g1 = _clean1(g0, g1)
+        o2[i], o3[i] = _mul1(f0, f1, a2[i], a3[i])
+        x0, x1 = _square1(a2[i], a3[i])
+        x0, x1 = _mul1(g0, g1, x0, x1)
+        y0, y1 = _mul1(f0, f1, a4[i], a5[i])
+        o4[i], o5[i] = _add1(x0, x1, y0, y1)
+
+
 def _taylor_choose_py(
     lo, hi, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o3, o4, o5
 ):
@@ -262,8 +290,12 @@ def _kernel(name: str):
                     if element not in _COMPILED:
                         compiled = njit(cache=True, nogil=True, inline="always")(globals()[element])
                         _COMPILED[element] = globals()[element] = compiled
-                _COMPILED[name] = njit(cache=True, nogil=True)(globals()[f"_{name}_py"])
+                options = _OPTIONS.get(name, {})
+                _COMPILED[name] = njit(cache=True, nogil=True, **options)(globals()[f"_{name}_py"])
     return _COMPILED[name]
+
+
+_OPTIONS = {"taylor_sqrt": {"error_model": "numpy"}}  # x / 0 is +-inf (unselected), no raise
 
 
 def apply(name: str, *operands, outputs: int = 2):

@@ -283,6 +283,9 @@ class Taylor:
         return self._compose(_clean(*f0), _clean(*f1), _clean(*f2))
 
     def sqrt(self):
+        fused = apply("taylor_sqrt", *self.ends(), outputs=6)
+        if fused is not None:
+            return Taylor.of_ends(fused)
         lo, hi = self.v
         positive = lo > 0
         with np.errstate(divide="ignore", invalid="ignore"):
