@@ -7,8 +7,10 @@ the outward step of each end), each with its temporaries over tables of some
 10^5 to 10^6 entries. Here each operation is one compiled loop over the
 broadcast operands (numba ``njit``, cached on disk like the other kernels) that
 does the same float64 operations in the same order on each element: the same
-numbers, bit for bit. The Taylor operations (sum, product, scaling, square, the
-chain rule of a composition) are each one loop too: the interval operations of
+numbers, bit for bit. The Taylor operations (sum, product, scaling, square,
+square root, the chain rule of a composition, the branch choice of
+:func:`~hevopt.comparisons.lower_bound.interval.choose`) are each one loop too:
+the interval operations of
 :class:`~hevopt.comparisons.lower_bound.interval.Taylor`'s methods, in their
 order, element by element (nine interval operations and their temporaries in one
 pass for a product). ``tests/test_lower_bound.py`` and
