@@ -6,7 +6,8 @@ wrapping hevopt's functions from the outside (hevopt itself is not changed): the
 imports, the problem, the DP (tables, backward, forward), the NLP (build,
 derivatives, Ipopt set-up and each solve), the replays, the outputs (JSON and
 CSV files; the figures drawn here are part of ``write``), and in the worker its
-start-up, the bound, the figures' warm-up, the grid-study DP and its figures;
+start-up, the bound, the figures' warm-up, the grid-study DP, the polish's NLP
+built ahead and solved there (``job:twin-build``, ``job:twin-solve``) and its figures;
 last the exit (from the command's return to the end of the process). Each line
 gives the process (``main`` or ``w1``...), the wall start and end (s since the
 interpreter started), the wall span and the CPU time of the span in that
@@ -52,7 +53,13 @@ WRAPPED = [
     ("hevopt.comparisons.cli", "problem_from_args", "problem"),
 ]
 LAZY = {"hevopt.comparisons.figures"}  # imported by the command when it draws
-WORKER_JOBS = [("solve_bound", "job:bound"), ("solve_level", "job:grid-level")]
+# (module, function, span name): jobs a worker runs, wrapped where they are submitted
+WORKER_JOBS = [
+    ("hevopt.comparisons.compare", "solve_bound", "job:bound"),
+    ("hevopt.comparisons.compare", "solve_level", "job:grid-level"),
+    ("hevopt.ocp.hev.twins", "prebuild", "job:twin-build"),
+    ("hevopt.ocp.hev.twins", "solve_prebuilt", "job:twin-solve"),
+]
 
 
 def _log(name: str, t0: float, t1: float, cpu_s: float) -> None:
@@ -93,10 +100,14 @@ def _instrument(worker: bool = True) -> None:
             owner = getattr(owner, cls)
         if hasattr(owner, last):  # a phase hevopt no longer has is left out
             setattr(owner, last, _timed(name, getattr(owner, last)))
-    compare = importlib.import_module("hevopt.comparisons.compare")
-    for attribute, _ in WORKER_JOBS:
-        setattr(compare, f"_profiled_{attribute}", getattr(compare, attribute))
-        setattr(compare, attribute, globals()[f"job_{attribute}"])
+    for module_name, attribute, _ in WORKER_JOBS:
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError:  # an older hevopt (the profile compares trees)
+            continue
+        if hasattr(module, attribute):  # a job hevopt no longer has is left out
+            setattr(module, f"_profiled_{attribute}", getattr(module, attribute))
+            setattr(module, attribute, globals()[f"job_{attribute}"])
     workers = importlib.import_module("hevopt.comparisons.workers")
     workers._profiled_init = workers.worker_init
     workers.worker_init = worker_init
@@ -111,19 +122,29 @@ def worker_init(parent_pid: int) -> None:
     workers._profiled_init(parent_pid)
 
 
-def _job(attribute: str, name: str, *args, **kwargs):
-    _instrument()
-    from hevopt.comparisons import compare
+def _job(attribute: str, *args, **kwargs):
+    import importlib
 
-    return _timed(name, getattr(compare, f"_profiled_{attribute}"))(*args, **kwargs)
+    _instrument()
+    module_name, _, name = next(job for job in WORKER_JOBS if job[1] == attribute)
+    module = importlib.import_module(module_name)
+    return _timed(name, getattr(module, f"_profiled_{attribute}"))(*args, **kwargs)
 
 
 def job_solve_bound(*args, **kwargs):
-    return _job("solve_bound", "job:bound", *args, **kwargs)
+    return _job("solve_bound", *args, **kwargs)
 
 
 def job_solve_level(*args, **kwargs):
-    return _job("solve_level", "job:grid-level", *args, **kwargs)
+    return _job("solve_level", *args, **kwargs)
+
+
+def job_prebuild(*args, **kwargs):
+    return _job("prebuild", *args, **kwargs)
+
+
+def job_solve_prebuilt(*args, **kwargs):
+    return _job("solve_prebuilt", *args, **kwargs)
 
 
 def child(argv: list[str]) -> int:

@@ -22,6 +22,11 @@ beside the grid study when there is one) and reports the bracket
 ``(UB - LB) / UB`` the certified gap, and the check ``above_lower_bound`` that
 no feasible answer lies below ``LB``.
 
+With one worker, that worker builds the polish's fixed-schedule NLP on the DP's
+schedule once its jobs are done, while this process runs the smoothed NLP; the
+polish solves there if its NLP is that one (:mod:`hevopt.ocp.hev.twins`: the
+same numbers, bit for bit), else here as always.
+
 Grid error
 ----------
 The DP is always re-solved on the grid :func:`coarsened` by two (cheap: about a
@@ -35,6 +40,7 @@ replayed J and the certified bound bracket the error whatever the estimate (see
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import time
@@ -46,13 +52,14 @@ from hevopt.comparisons.comparison import Comparison, bracket_note, maps_note
 from hevopt.comparisons.lower_bound import LowerBound, lower_bound
 from hevopt.comparisons.replay import replay
 from hevopt.comparisons.tables import format_table, solution_record, write_timeseries
-from hevopt.comparisons.workers import Backlog, Workers
+from hevopt.comparisons.workers import Backlog, Workers, standby_starter
 from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import HEVGrid
 from hevopt.model.ems import EMSProblem
 from hevopt.model.evaluate import soc_fuel_equivalent_g
 from hevopt.model.maps import vehicle_fit_reports, vehicle_maps_differ_between_backends
 from hevopt.ocp import hev as nlp_hev
+from hevopt.ocp.hev import twins
 from hevopt.solution import Solution
 
 __all__ = [
@@ -318,10 +325,15 @@ def _solve_all(
         first = [bound_future, *futures] if bound else futures
         workers.prepare()  # behind the first jobs, before the queued ones
         backlog = Backlog(pool, first, queued) if queued else None
+    ahead = None
+    if n_workers == 1:  # the worker, free after its jobs, builds the polish's NLP ahead
+        start = standby_starter(pool, [f for f in (bound_future, *futures) if f], backlog)
+        ahead = functools.partial(_ahead, problem, pair, start, pool.submit)
     try:
         # beside a busy worker a second DP thread only takes the bound's core (the
         # tables still take a thread of their own: a share of that core for 0.5 s)
-        dp, nlp_solution = _solve_pair(problem, pair, settings, threads=1 if n_workers else None)
+        threads = 1 if n_workers else None
+        dp, nlp_solution = _solve_pair(problem, pair, settings, threads, ahead)
 
         claimed = set(backlog.claim()) if backlog is not None else set(range(len(aux)))
         levels = [_level(1.0, pair.grid, dp)] + [f.result() for f in futures]
@@ -355,13 +367,30 @@ def solve_bound(
         return None, str(error)
 
 
+def _ahead(problem: EMSProblem, pair: _Pair, start, submit, dp_raw: Solution):
+    """The worker builds the polish's NLP on the DP's schedule while this one runs the smoothed.
+
+    :func:`hevopt.ocp.hev.twins.announce_fixed`: the twin is used only if the
+    polish's NLP is that one, so the numbers are those of a solve here.
+    """
+    if not (pair.nlp and dp_raw.success):
+        return None
+    return twins.announce_fixed(problem, dp_raw, pair.relaxation, pair.nlp_options, start, submit)
+
+
 def _solve_pair(
-    problem: EMSProblem, pair: _Pair, settings: dict[str, Any], threads: int | None = None
+    problem: EMSProblem,
+    pair: _Pair,
+    settings: dict[str, Any],
+    threads: int | None = None,
+    ahead=None,
 ) -> tuple[Solution, Solution | None]:
     """DP on ``pair.grid`` (with ``threads``), then the NLP warm-started from it; both replayed.
 
     One backward thread (beside a busy worker) still computes the tables in a thread
-    of its own. Records in ``settings`` whether the NLP ran and from which warm start.
+    of its own. ``ahead(dp_raw)``, if given, starts work for the NLP in a worker
+    (:func:`_ahead`). Records in ``settings`` whether the NLP ran and from which
+    warm start.
     """
     progress = pair.progress
     dp_raw = dp_hev.solve(
@@ -380,9 +409,14 @@ def _solve_pair(
         return dp, None
     warm = dp_raw if dp_raw.success else "heuristic"
     settings["nlp_warm_start"] = "dp" if dp_raw.success else "heuristic"
-    nlp_raw = solve_nlp(
-        problem, warm, relaxation=pair.relaxation, options=pair.nlp_options, progress=progress
-    )
+    twin = ahead(dp_raw) if ahead is not None else None
+    try:
+        nlp_raw = solve_nlp(
+            problem, warm, relaxation=pair.relaxation, options=pair.nlp_options, progress=progress
+        )
+    finally:
+        if twin is not None:
+            twins.forget(twin)
     return dp, _replay_or_failed(problem, nlp_raw)
 
 

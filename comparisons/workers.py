@@ -202,3 +202,76 @@ class Backlog:
         """The result of job ``k`` that a worker ran (it raises what the job raised)."""
         self._feeder.join()
         return self._futures[k].result()
+
+    def wait_done(self) -> None:
+        """Block until every job is done or claimed (what a worker ran has ended)."""
+        self._feeder.join()
+        with self._lock:
+            futures = list(self._futures.values())
+        wait(futures)
+
+
+class Standby:
+    """A job that a worker runs once it is free, unless this process withdraws it first.
+
+    For work done ahead on a guess (:mod:`hevopt.ocp.hev.twins`): it must never
+    delay the jobs the worker has, so it is submitted only when ``wait_free``
+    returns (every earlier job done), from a thread of its own.
+
+    Parameters
+    ----------
+    pool : ProcessPoolExecutor
+    wait_free : callable
+        Blocks until the worker has nothing else to do.
+    function, *args
+        A module-level function and its arguments (pickled to the worker).
+    """
+
+    def __init__(self, pool: ProcessPoolExecutor, wait_free: Callable[[], None], function, *args):
+        self._pool = pool
+        self._wait_free = wait_free
+        self._job = (function, args)
+        self._future: Future | None = None
+        self._withdrawn = False
+        self._lock = threading.Lock()
+        threading.Thread(target=self._submit, name="hevopt-standby", daemon=True).start()
+
+    def _submit(self) -> None:
+        self._wait_free()
+        with self._lock:
+            if self._withdrawn:
+                return
+            function, args = self._job
+            try:
+                self._future = self._pool.submit(function, *args)
+            except RuntimeError:  # the pool was shut down or broke: nothing is done ahead
+                self._future = None
+
+    def withdraw(self) -> Future | None:
+        """No submission from now on: the job's future if a worker has started it, else ``None``.
+
+        A job still waiting in the pool's queue is cancelled (``None``).
+        """
+        with self._lock:
+            self._withdrawn = True
+            future = self._future
+        if future is not None and future.cancel():
+            return None
+        return future
+
+
+def standby_starter(pool: ProcessPoolExecutor, jobs: list[Future], backlog: Backlog | None = None):
+    """``start(function, *args)``: a :class:`Standby` job behind ``jobs`` and ``backlog``.
+
+    ``start`` returns the job's :meth:`Standby.withdraw`.
+    """
+
+    def wait_free() -> None:
+        wait(jobs)
+        if backlog is not None:
+            backlog.wait_done()
+
+    def start(function, *args) -> Callable[[], Future | None]:
+        return Standby(pool, wait_free, function, *args).withdraw
+
+    return start

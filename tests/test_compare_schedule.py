@@ -7,9 +7,13 @@ free itself. The tests try to make a job run twice or not at all (claim while th
 worker is busy, claim after it has taken one), and check that ``compare`` gives
 the same figures to the last digit with one process and with two, the NLP
 included (every file but the PNGs compared: CSVs byte for byte, JSONs but for
-their wall times). Last, that
+their wall times). That
 :func:`~hevopt.comparisons.workers.keep_freed_memory` spares the page faults of
 an array freed and allocated again (counted by the kernel, in a fresh process).
+Last, the NLP built ahead by a worker (:mod:`hevopt.ocp.hev.twins`): used for
+the same NLP only (one stage's schedule changed: never called), solved as here
+when the worker cannot answer, and the :class:`~hevopt.comparisons.workers.Standby`
+job that carries it never submitted once withdrawn, cancelled while queued.
 """
 
 from __future__ import annotations
@@ -20,15 +24,21 @@ import platform
 import resource
 import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 
+import numpy as np
 import pytest
 
 from hevopt import cycles
 from hevopt.comparisons import compare as cmp
-from hevopt.comparisons.workers import Backlog, terminate_pool, worker_pool
+from hevopt.comparisons.workers import Backlog, Standby, terminate_pool, worker_pool
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
+from hevopt.ocp import hev as nlp_hev
+from hevopt.ocp.hev import twins
+from hevopt.ocp.hev.start import heuristic_start
 
 JOBS = [(os.getpid, ())] * 3  # stdlib functions: a spawned worker unpickles them as they are
 
@@ -149,3 +159,113 @@ def test_keep_freed_memory_pages_reused_arrays_in_once():
     # glibc's default hands the freed top of the heap back and pages it in again
     assert default_faults > 5 * STAGE_PAGES, default_faults
     assert faults < STAGE_PAGES, faults  # paged in once (at most), then reused
+
+
+# ---------------------------------------------------------------- work done ahead
+
+
+def _done(function, *args) -> Future:
+    """A future already done: the job run here (a worker stand-in)."""
+    future: Future = Future()
+    future.set_result(function(*args))
+    return future
+
+
+@pytest.fixture(scope="module")
+def short_problem() -> EMSProblem:
+    cycle = cycles.load("udds").head(60.0)
+    return EMSProblem(cycle, alpha_g=DEFAULT_ALPHA_G, beta_g_s2=DEFAULT_BETA_G_S2)
+
+
+def _fixed(problem, guess):
+    return nlp_hev.solve(problem, relaxation="fixed", warm_start=guess)
+
+
+def _same_answer(one, two) -> None:
+    assert float(one.cost) == float(two.cost)
+    assert one.iterations == two.iterations
+    for key in ("engine_torque_Nm", "em_torque_Nm", "ratio"):
+        assert np.array_equal(one.stages[key], two.stages[key]), key
+
+
+def _with_twin(problem, announced, guess, fail_solve=False):
+    """The fixed NLP from ``guess``, a twin of ``announced``'s built by a stand-in worker.
+
+    Returns the solution and the names of the jobs the worker was sent.
+    """
+    sent: list[str] = []
+
+    def submit(function, *args):
+        sent.append(function.__name__)
+        if fail_solve and function is twins.solve_prebuilt:
+            raise RuntimeError("cannot schedule new futures after shutdown")
+        return _done(function, *args)
+
+    def start(function, *args):
+        future = submit(function, *args)
+        return lambda: future
+
+    twin = twins.announce_fixed(problem, announced, "fixed", None, start, submit)
+    try:
+        return _fixed(problem, guess), sent
+    finally:
+        twins.forget(twin)
+
+
+@pytest.fixture(scope="module")
+def fixed_alone(short_problem):
+    guess = heuristic_start(short_problem)
+    return guess, _fixed(short_problem, guess)
+
+
+def test_twin_of_the_same_nlp_solves_it_as_this_process(short_problem, fixed_alone):
+    guess, alone = fixed_alone
+    remote, sent = _with_twin(short_problem, guess, guess)
+    assert sent == ["prebuild", "solve_prebuilt"]  # built ahead, solved there, once
+    _same_answer(remote, alone)
+
+
+def test_twin_of_another_schedule_is_never_used(short_problem, fixed_alone):
+    guess, alone = fixed_alone
+    torque = np.array(guess["engine_torque_Nm"])
+    running = np.flatnonzero(torque > 0)
+    assert running.size
+    torque[running[0]] = 0.0  # one stage less with the engine on: another NLP
+    here, sent = _with_twin(short_problem, {**guess, "engine_torque_Nm": torque}, guess)
+    assert sent == ["prebuild"]  # built on the guess, never called
+    _same_answer(here, alone)
+
+
+def test_twin_whose_worker_cannot_answer_is_solved_here(short_problem, fixed_alone):
+    guess, alone = fixed_alone
+    here, sent = _with_twin(short_problem, guess, guess, fail_solve=True)
+    assert sent == ["prebuild", "solve_prebuilt"]  # tried there, refused, solved here
+    _same_answer(here, alone)
+
+
+def test_standby_waits_for_the_worker_and_is_withdrawn_once():
+    free = threading.Event()
+    with ThreadPoolExecutor(1) as pool:
+        # withdrawn before the worker is free: never submitted
+        standby = Standby(pool, free.wait, os.getpid)
+        assert standby.withdraw() is None
+        free.set()
+        time.sleep(0.05)
+        assert standby.withdraw() is None
+        # free at once: submitted; withdrawn after it started, its future is kept
+        standby = Standby(pool, lambda: None, time.sleep, 0.3)
+        deadline = time.monotonic() + 10.0
+        while standby._future is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.05)
+        future = standby.withdraw()
+        assert future is not None and future.result() is None
+        # queued behind a busy worker: cancelled, nothing runs
+        busy = pool.submit(time.sleep, 0.3)
+        ran: list[int] = []
+        standby = Standby(pool, lambda: None, ran.append, 1)
+        while standby._future is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert standby.withdraw() is None
+        busy.result()
+    assert ran == []

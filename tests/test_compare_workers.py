@@ -9,7 +9,9 @@ alone; try to lose figures by killing the worker before the outputs are written;
 check that a ``compare`` without workers of the caller's leaves no process behind;
 that the DP beside a busy worker (one backward thread, its stage tables in a
 thread of their own) finds the optimum of the DP without that thread, bit for
-bit; and that ``hevopt``'s main, called with arguments (tests, embedding), leaves the
+bit; that the NLP a worker built ahead (its twin) and solved with this
+process's arguments gives the iterate this process finds alone, bit for bit; and
+that ``hevopt``'s main, called with arguments (tests, embedding), leaves the
 garbage collector as it found it (only the process's own command line freezes it
 on the way out).
 """
@@ -32,6 +34,9 @@ from hevopt.comparisons.figures import FIGURES, comparison_figures
 from hevopt.comparisons.workers import Workers
 from hevopt.dp import hev as dp_hev
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
+from hevopt.ocp import hev as nlp_hev
+from hevopt.ocp.hev import twins
+from hevopt.ocp.hev.start import heuristic_start
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +83,36 @@ def test_write_with_workers_writes_the_files_written_alone(kept, tmp_path):
     assert {f"figure:{name}" for name in FIGURES} <= shared.keys()
     assert set(WORKER_FIGURES) < set(FIGURES)  # some drawn there, some here
     _same_files(shared, alone)
+
+
+def test_nlp_solved_in_the_workers_twin_is_the_nlp_solved_here(kept, problem):
+    # the polish's NLP built in the worker (its twin) and solved there with this
+    # process's arguments: the same iterate as here, bit for bit
+    _, workers = kept
+    pool = workers.active
+    guess = heuristic_start(problem)
+    here = nlp_hev.solve(problem, relaxation="fixed", warm_start=guess)
+    sent = []
+
+    def submit(function, *args):
+        sent.append(function.__name__)
+        return pool.submit(function, *args)
+
+    def start(function, *args):
+        future = submit(function, *args)
+        future.result()  # built before it is needed: the twin is used for sure
+        return lambda: future
+
+    twin = twins.announce_fixed(problem, guess, "fixed", None, start, submit)
+    try:
+        there = nlp_hev.solve(problem, relaxation="fixed", warm_start=guess)
+    finally:
+        twins.forget(twin)
+    assert sent == ["prebuild", "solve_prebuilt"]
+    assert float(there.cost) == float(here.cost) and there.iterations == here.iterations
+    for key in ("engine_torque_Nm", "em_torque_Nm", "ratio", "fuel_rate_gps"):
+        assert np.array_equal(there.stages[key], here.stages[key]), key
+    assert np.array_equal(there.nodes["soc_nlp"], here.nodes["soc_nlp"])
 
 
 def test_write_after_the_worker_died_draws_every_figure_here(problem, tmp_path):

@@ -58,6 +58,7 @@ from hevopt.ocp.hev.symbolic_model import (
     holds_when_off,
     with_inertia,
 )
+from hevopt.ocp.hev.twins import RemoteSolver, RemoteTwin, claim, transcription_key
 from hevopt.ocp.ipopt import IpoptOptions
 from hevopt.ocp.layout import Layout
 from hevopt.ocp.nlp_blocks import FreeVariables, Rows, SolverCache, clipped_start, solver_args
@@ -97,6 +98,12 @@ class HEVTranscription:
     dropped_rows : dict
         Per row block, how many stage rows were constant (checked and dropped).
     build_time_s : float
+    key : tuple
+        What the NLP is a function of besides the problem
+        (:func:`~hevopt.ocp.hev.twins.transcription_key`).
+    twin : RemoteTwin or None
+        A worker's copy of this NLP (:mod:`hevopt.ocp.hev.twins`): its derivatives
+        are not built here and its solvers call the worker's.
     """
 
     problem: EMSProblem
@@ -116,6 +123,8 @@ class HEVTranscription:
     dropped_rows: dict[str, int]
     build_time_s: float
     _functions: dict[str, ca.Function] = field(repr=False)
+    key: tuple = field(default=(), repr=False)
+    twin: RemoteTwin | None = field(default=None, repr=False)
     solvers: SolverCache = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -174,11 +183,28 @@ class HEVTranscription:
         return x0
 
     def derivatives(self) -> dict[str, ca.Function]:
-        """``grad_f``, ``jac_g`` and ``hess_lag``, built once and shared by every solver."""
+        """``grad_f``, ``jac_g`` and ``hess_lag``, built once and shared by every solver.
+
+        Empty with a :attr:`twin`: the worker holds them (a solver built here after
+        all, :meth:`solver`'s fallback, builds them then).
+        """
+        if self.twin is not None:
+            return {}
         return self.solvers.derivatives()
 
-    def solver(self, options: IpoptOptions | None = None) -> ca.Function:
-        """An Ipopt ``nlpsol`` for this NLP, cached per option set."""
+    def solver(self, options: IpoptOptions | None = None) -> ca.Function | RemoteSolver:
+        """An Ipopt ``nlpsol`` for this NLP, cached per option set.
+
+        With a :attr:`twin`, a :class:`~hevopt.ocp.hev.twins.RemoteSolver` that
+        calls the worker's (the same iterate; built here if the worker cannot answer).
+        """
+        if self.twin is not None:
+            local = lambda: self._local_solver(options)  # noqa: E731
+            return RemoteSolver(self.twin, options, local, self.n_variables)
+        return self.solvers.solver(options)
+
+    def _local_solver(self, options: IpoptOptions | None) -> ca.Function:
+        self.twin = None  # the worker failed once: every later solver is this process's
         return self.solvers.solver(options)
 
     def solver_args(self, x0: np.ndarray, eps_Nm: float | None = None, **warm) -> dict[str, Any]:
@@ -466,4 +492,7 @@ def transcribe(
     ratio_range = (lower["ratio"], upper["ratio"])
     fuel_rate = _stage_rows(plan, variables.blocks, sigma, rows, ratio_range)
     symbols = NLPSymbols(variables, parameters, p, sigma, fuel_rate, rows)
-    return assemble(HEVTranscription, plan, symbols, start)
+    tr = assemble(HEVTranscription, plan, symbols, start)
+    tr.key = transcription_key(relaxation, plan.schedule, classes)
+    tr.twin = claim(problem, tr.key)  # a worker's copy announced ahead, if any
+    return tr
