@@ -156,8 +156,23 @@ def child(argv: list[str]) -> int:
     _instrument(worker=False)  # imports the wrapped modules now: timed apart
     _log("the profile's imports", t_cli, time.time(), time.process_time() - c_cli)
     sys.argv = ["hevopt", *argv]  # main() without arguments: as the installed command
-    code = _timed("command", hevopt.cli.main)()
-    _log("command returned", time.time(), time.time(), time.process_time())
+    t_command, c_command = time.time(), time.process_time()
+
+    def returned() -> None:
+        _log("command", t_command, time.time(), time.process_time() - c_command)
+        _log("command returned", time.time(), time.time(), time.process_time())
+
+    end_now = getattr(hevopt.cli, "_end_now", None)
+    if end_now is not None:  # the installed script ends the process itself: so does this
+        sys.modules["__main__"].main = hevopt.cli.main
+
+        def logged_end(code: int) -> None:
+            returned()
+            end_now(code)
+
+        hevopt.cli._end_now = logged_end
+    code = hevopt.cli.main()
+    returned()
     return code
 
 

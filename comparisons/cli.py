@@ -139,8 +139,10 @@ def run_compare(args: argparse.Namespace) -> int:
     problem = with_limit_arguments(problem_from_args(args), args)
     _check_grids(problem, GRIDS[grid_name], args.refine)
     # the workers outlive the solves: one draws figures while this process draws others
+    # (each imports matplotlib while it would wait: the worker after the bound, this
+    # process while the worker solves the polish)
     prepare = None if args.no_figures else warm_up_figures
-    with Workers(prepare) as workers, output_directory(args.out) as tmp:
+    with Workers(prepare, prepare) as workers, output_directory(args.out) as tmp:
         result = compare(
             problem,
             grid=GRIDS[grid_name],

@@ -328,7 +328,7 @@ def _solve_all(
     ahead = None
     if n_workers == 1:  # the worker, free after its jobs, builds the polish's NLP ahead
         start = standby_starter(pool, [f for f in (bound_future, *futures) if f], backlog)
-        ahead = functools.partial(_ahead, problem, pair, start, pool.submit)
+        ahead = functools.partial(_ahead, problem, pair, start, pool.submit, workers.idle)
     try:
         # beside a busy worker a second DP thread only takes the bound's core (the
         # tables still take a thread of their own: a share of that core for 0.5 s)
@@ -367,15 +367,17 @@ def solve_bound(
         return None, str(error)
 
 
-def _ahead(problem: EMSProblem, pair: _Pair, start, submit, dp_raw: Solution):
+def _ahead(problem: EMSProblem, pair: _Pair, start, submit, idle, dp_raw: Solution):
     """The worker builds the polish's NLP on the DP's schedule while this one runs the smoothed.
 
     :func:`hevopt.ocp.hev.twins.announce_fixed`: the twin is used only if the
-    polish's NLP is that one, so the numbers are those of a solve here.
+    polish's NLP is that one, so the numbers are those of a solve here; while
+    the worker solves it, this process runs ``idle`` (:meth:`Workers.idle`).
     """
     if not (pair.nlp and dp_raw.success):
         return None
-    return twins.announce_fixed(problem, dp_raw, pair.relaxation, pair.nlp_options, start, submit)
+    relaxation, options = pair.relaxation, pair.nlp_options
+    return twins.announce_fixed(problem, dp_raw, relaxation, options, start, submit, idle)
 
 
 def _solve_pair(

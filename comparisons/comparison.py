@@ -175,10 +175,12 @@ class Comparison:
         return files
 
 
-WORKER_FIGURES = ("ratio", "split", "fuel", "jerk")
+WORKER_FIGURES = ("ratio", "split", "fuel")
 """The figures :meth:`Comparison.write` leaves to a worker: about 1 s of drawing on
-UDDS, where this process first imports matplotlib (0.4 s) and draws the other two
-(the worker imported it while idle, :func:`hevopt.comparisons.figures.warm_up`)."""
+UDDS, as much as this process's other three and its files (the worker imported
+matplotlib while idle, :func:`hevopt.comparisons.figures.warm_up`; ``hevopt
+compare`` has this process import it while the worker solves the polish,
+:meth:`~hevopt.comparisons.workers.Workers.idle`)."""
 
 
 def draw_figures(

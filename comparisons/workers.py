@@ -106,11 +106,19 @@ class Workers:
         A module-level function without arguments that one worker runs behind the
         jobs queued when :meth:`prepare` is called (e.g. importing what a later job
         needs while the worker would be idle otherwise).
+    prepare_here : callable, optional
+        The same for this process: run once, the first time it would only wait
+        for a worker (:meth:`idle`).
     """
 
-    def __init__(self, prepare: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        prepare: Callable[[], None] | None = None,
+        prepare_here: Callable[[], None] | None = None,
+    ) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._prepare = prepare
+        self._prepare_here = prepare_here
 
     def pool(self, jobs: int) -> ProcessPoolExecutor:
         """The pool, made with ``jobs`` processes on the first call."""
@@ -127,6 +135,12 @@ class Workers:
         """Queue :attr:`prepare` behind the jobs submitted so far (no-op without a pool)."""
         if self._pool is not None and self._prepare is not None:
             self._pool.submit(self._prepare)
+
+    def idle(self) -> None:
+        """This process waits for a worker: run :attr:`prepare_here` now (the first time only)."""
+        task, self._prepare_here = self._prepare_here, None
+        if task is not None:
+            task()
 
     def close(self) -> None:
         """Stop the pool now (:func:`terminate_pool`); a later :meth:`pool` makes a new one."""

@@ -111,6 +111,29 @@ def _release_semaphores() -> None:
                 pass
 
 
+def _is_the_script() -> bool:
+    """Whether this process is hevopt's command line (the installed script, ``-m hevopt.cli``)."""
+    return getattr(sys.modules.get("__main__"), "main", None) is main
+
+
+def _end_now(code: int) -> None:
+    """As the installed script, once the command is done: end the process at once.
+
+    Every output is written and closed; what is left is the interpreter's teardown,
+    which frees every object of numba, casadi, matplotlib and the solves one by one
+    (0.25-0.4 s after a compare). Output flushed and the workers' semaphores
+    released (what that teardown would do), then ``os._exit``; if the output cannot
+    be flushed (a closed pipe) the ordinary exit reports it.
+    """
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        return
+    _release_semaphores()
+    os._exit(code)
+
+
 def _remove_temporaries() -> bool:
     """Remove half-written outputs; False while outputs are being moved into place."""
     outputs = sys.modules.get("hevopt.outputs")
@@ -152,8 +175,10 @@ def main(argv: list[str] | None = None) -> int:
 
     Called without ``argv`` (the installed script), Ctrl-C ends the process at
     once (:func:`_exit_on_interrupt`) and the collector is frozen once the command
-    is done (the process is ending); called with ``argv`` (tests, embedding) it
-    raises no further than here: ``KeyboardInterrupt`` gives exit code 130.
+    is done (the process is ending); as the process's own script
+    (:func:`_is_the_script`) it then ends the process itself (:func:`_end_now`)
+    instead of returning. Called with ``argv`` (tests, embedding) it raises no
+    further than here: ``KeyboardInterrupt`` gives exit code 130.
     """
     from hevopt.model.validation import ValidationError
 
@@ -182,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             # casadi, matplotlib and the solves once more (0.5-1 s after a compare);
             # objects still alive are not garbage, and every file is closed by now
             gc.freeze()
+            if _is_the_script():
+                _end_now(code)
         return code
     except _UsageError as error:
         print(_one_line(error), file=sys.stderr)

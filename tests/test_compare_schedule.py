@@ -34,7 +34,7 @@ import pytest
 
 from hevopt import cycles
 from hevopt.comparisons import compare as cmp
-from hevopt.comparisons.workers import Backlog, Standby, terminate_pool, worker_pool
+from hevopt.comparisons.workers import Backlog, Standby, Workers, terminate_pool, worker_pool
 from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
 from hevopt.ocp import hev as nlp_hev
 from hevopt.ocp.hev import twins
@@ -191,7 +191,8 @@ def _same_answer(one, two) -> None:
 def _with_twin(problem, announced, guess, fail_solve=False):
     """The fixed NLP from ``guess``, a twin of ``announced``'s built by a stand-in worker.
 
-    Returns the solution and the names of the jobs the worker was sent.
+    Returns the solution and the names of the jobs the worker was sent (``idle``
+    when this process ran its idle task while the worker solved).
     """
     sent: list[str] = []
 
@@ -205,7 +206,10 @@ def _with_twin(problem, announced, guess, fail_solve=False):
         future = submit(function, *args)
         return lambda: future
 
-    twin = twins.announce_fixed(problem, announced, "fixed", None, start, submit)
+    def idle():
+        sent.append("idle")
+
+    twin = twins.announce_fixed(problem, announced, "fixed", None, start, submit, idle)
     try:
         return _fixed(problem, guess), sent
     finally:
@@ -221,7 +225,8 @@ def fixed_alone(short_problem):
 def test_twin_of_the_same_nlp_solves_it_as_this_process(short_problem, fixed_alone):
     guess, alone = fixed_alone
     remote, sent = _with_twin(short_problem, guess, guess)
-    assert sent == ["prebuild", "solve_prebuilt"]  # built ahead, solved there, once
+    # built ahead, solved there, once; this process idle meanwhile, once
+    assert sent == ["prebuild", "solve_prebuilt", "idle"]
     _same_answer(remote, alone)
 
 
@@ -241,6 +246,14 @@ def test_twin_whose_worker_cannot_answer_is_solved_here(short_problem, fixed_alo
     here, sent = _with_twin(short_problem, guess, guess, fail_solve=True)
     assert sent == ["prebuild", "solve_prebuilt"]  # tried there, refused, solved here
     _same_answer(here, alone)
+
+
+def test_workers_idle_task_runs_once_and_without_a_pool():
+    ran: list[int] = []
+    workers = Workers(prepare_here=lambda: ran.append(1))
+    workers.idle()
+    workers.idle()
+    assert ran == [1] and workers.active is None
 
 
 def test_standby_waits_for_the_worker_and_is_withdrawn_once():

@@ -181,3 +181,23 @@ def test_main_with_arguments_leaves_the_collector_unfrozen(monkeypatch):
     finally:
         gc.unfreeze()
         signal.signal(signal.SIGINT, interrupt)
+
+
+END_SCRIPT = """
+import atexit, sys
+from hevopt.cli import main  # as the installed script: hevopt's main is __main__'s
+atexit.register(print, "teardown ran")
+sys.argv = ["hevopt", "cycles", "--json"]
+sys.exit(main())
+"""
+
+
+def test_the_script_ends_the_process_itself_once_its_output_is_flushed():
+    import json
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", END_SCRIPT], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "teardown ran" not in out.stdout  # os._exit: no interpreter teardown
+    assert {c["name"] for c in json.loads(out.stdout)} >= {"udds", "hwfet"}  # all flushed
+    assert out.stderr == ""  # no leaked-semaphore warning either

@@ -141,6 +141,9 @@ class Twin:
         :func:`prebuild` (``None`` when it never started: then nothing is sent).
     submit : callable
         ``submit(function, *args) -> Future``: runs a job in the worker.
+    idle : callable, optional
+        Run here while this process waits for the worker's solve (work it would do
+        later anyway, such as an import).
     """
 
     problem: EMSProblem
@@ -149,6 +152,7 @@ class Twin:
     start_ratio: Any
     withdraw: Callable[[], Future | None]
     submit: Callable[..., Future]
+    idle: Callable[[], None] | None = None
     _key: tuple | None = field(default=None, repr=False)
 
     def key(self) -> tuple:
@@ -168,6 +172,7 @@ def announce_fixed(
     options: IpoptOptions | None,
     start: Callable[..., Callable[[], Future | None]],
     submit: Callable[..., Future],
+    idle: Callable[[], None] | None = None,
 ) -> Twin | None:
     """Announce the fixed-schedule NLP of a solve from ``warm_start``, on its schedule.
 
@@ -175,8 +180,8 @@ def announce_fixed(
     ``"fixed"`` relaxation; a polish after the smoothed NLP usually ends on the
     DP's own schedule and classes). ``start(function, *args)`` starts the worker's
     :func:`prebuild` and returns the withdraw call of :class:`Twin`; ``submit``
-    as :class:`Twin`'s. ``None`` (nothing started) for a relaxation without that
-    NLP or a warm start the solve would refuse.
+    and ``idle`` as :class:`Twin`'s. ``None`` (nothing started) for a relaxation
+    without that NLP or a warm start the solve would refuse.
     """
     from hevopt.model import rules
     from hevopt.ocp.hev.start import guess_from
@@ -193,7 +198,7 @@ def announce_fixed(
     # the polish's options (and the "fixed" relaxation's from a solution)
     polish = first_options(with_model_tolerances(options or IpoptOptions()), True, fixed=True)
     withdraw = start(prebuild, problem, "fixed", schedule, ratio, (polish,))
-    return expect(Twin(problem, "fixed", schedule, ratio, withdraw, submit))
+    return expect(Twin(problem, "fixed", schedule, ratio, withdraw, submit, idle))
 
 
 def expect(twin: Twin) -> Twin:
@@ -223,7 +228,7 @@ def claim(problem: EMSProblem, key: tuple) -> RemoteTwin | None:
         future = twin.withdraw()
         if future is None:
             return None
-        return RemoteTwin(future, twin.submit, key)
+        return RemoteTwin(future, twin.submit, key, twin.idle)
     return None
 
 
@@ -234,12 +239,21 @@ class RemoteTwin:
     built: Future
     submit: Callable[..., Future]
     key: tuple
+    idle: Callable[[], None] | None = None
 
     def solve(self, options: IpoptOptions | None, args: dict[str, np.ndarray]):
-        """``(result, error, stats)`` of one call in the worker (:func:`solve_prebuilt`)."""
+        """``(result, error, stats)`` of one call in the worker (:func:`solve_prebuilt`).
+
+        Queued behind the worker's :func:`prebuild` if that still runs; :attr:`idle`
+        runs here meanwhile.
+        """
+        solved = self.submit(solve_prebuilt, self.key, options, args)
+        if self.idle is not None:
+            idle, self.idle = self.idle, None
+            idle()
         if self.built.result() != self.key:  # the worker built another: never used
             raise LookupError("the worker's twin has another key")
-        return self.submit(solve_prebuilt, self.key, options, args).result()
+        return solved.result()
 
 
 class RemoteSolver:
