@@ -8,8 +8,10 @@ included), with default settings unless told otherwise; the median over
 from the files it writes: the compared DP (tables, backward pass), the NLP
 (build, derivatives, Ipopt setup and solves), the grid study's DPs and the bound
 (wall time of each, in the process that ran it). On 2 cores the bound runs in a
-worker, then the coarser DP, beside the DP and the NLP in the main process; the
-worker then draws four of the six figures while the main process draws two.
+worker, then the coarser DP, beside the DP and the NLP in the main process; then
+the worker builds the polish's NLP on the DP's schedule and solves it there when
+the polish's NLP is that one (``hevopt.ocp.hev.twins``); last it draws three of
+the six figures while the main process draws the other three.
 ``benchmarks/profile_compare.py`` shows the critical path (phases per process).
 Target (issue 28): at most 15 s on 2 quiet cores for UDDS at the default grid
 (the bound included).

@@ -8,8 +8,8 @@ symbolic_model.StageClasses`). A worker that built it from the same four
 (:func:`prebuild`: the transcription, its derivatives, the Ipopt solver) holds a
 twin of the one this process builds later: called with this process's arguments
 it returns the same iterate, bit for bit (the same code and libraries on the same
-numbers), so this process skips the derivatives and the solver set-up (about 1.2 s
-on UDDS) and sends its Ipopt call there (:class:`RemoteSolver`).
+numbers), so this process skips the derivatives and the solver set-up (1.2-1.5 s
+of CPU on UDDS) and sends its Ipopt call there (:class:`RemoteSolver`).
 
 The caller guesses the twin's schedule and start ratio before it knows them
 (``compare`` takes the DP's, the polish's usual outcome) and announces it
@@ -221,7 +221,10 @@ def claim(problem: EMSProblem, key: tuple) -> RemoteTwin | None:
     with _LOCK:
         found = [t for t in _EXPECTED if t.problem is problem and t.relaxation == key[0]]
     for twin in found:
-        if twin.key() != key:
+        try:
+            if twin.key() != key:
+                continue
+        except ValueError:  # a guess the transcription would refuse: no twin of anything
             continue
         with _LOCK:
             _EXPECTED.remove(twin)
