@@ -246,6 +246,7 @@ class Standby:
         self._wait_free = wait_free
         self._job = (function, args)
         self._future: Future | None = None
+        self.submitted_at: float | None = None  # time.monotonic() of the submission
         self._withdrawn = False
         self._lock = threading.Lock()
         threading.Thread(target=self._submit, name="hevopt-standby", daemon=True).start()
@@ -260,6 +261,8 @@ class Standby:
                 self._future = self._pool.submit(function, *args)
             except RuntimeError:  # the pool was shut down or broke: nothing is done ahead
                 self._future = None
+            else:
+                self.submitted_at = time.monotonic()
 
     def withdraw(self) -> Future | None:
         """No submission from now on: the job's future if a worker has started it, else ``None``.
@@ -277,7 +280,7 @@ class Standby:
 def standby_starter(pool: ProcessPoolExecutor, jobs: list[Future], backlog: Backlog | None = None):
     """``start(function, *args)``: a :class:`Standby` job behind ``jobs`` and ``backlog``.
 
-    ``start`` returns the job's :meth:`Standby.withdraw`.
+    ``start`` returns the :class:`Standby`.
     """
 
     def wait_free() -> None:
@@ -285,7 +288,7 @@ def standby_starter(pool: ProcessPoolExecutor, jobs: list[Future], backlog: Back
         if backlog is not None:
             backlog.wait_done()
 
-    def start(function, *args) -> Callable[[], Future | None]:
-        return Standby(pool, wait_free, function, *args).withdraw
+    def start(function, *args) -> Standby:
+        return Standby(pool, wait_free, function, *args)
 
     return start

@@ -12,8 +12,9 @@ their wall times). That
 an array freed and allocated again (counted by the kernel, in a fresh process).
 Last, the NLP built ahead by a worker (:mod:`hevopt.ocp.hev.twins`): used for
 the same NLP only (one stage's schedule changed: never called), solved as here
-when the worker cannot answer, and the :class:`~hevopt.comparisons.workers.Standby`
-job that carries it never submitted once withdrawn, cancelled while queued.
+when the worker cannot answer or has only just started building it, and the
+:class:`~hevopt.comparisons.workers.Standby` job that carries it never submitted
+once withdrawn, cancelled while queued.
 """
 
 from __future__ import annotations
@@ -203,8 +204,7 @@ def _with_twin(problem, announced, guess, fail_solve=False):
         return _done(function, *args)
 
     def start(function, *args):
-        future = submit(function, *args)
-        return lambda: future
+        return twins.StartedJob(submit(function, *args))
 
     def idle():
         sent.append("idle")
@@ -245,6 +245,29 @@ def test_twin_whose_worker_cannot_answer_is_solved_here(short_problem, fixed_alo
     guess, alone = fixed_alone
     here, sent = _with_twin(short_problem, guess, guess, fail_solve=True)
     assert sent == ["prebuild", "solve_prebuilt"]  # tried there, refused, solved here
+    _same_answer(here, alone)
+
+
+def test_twin_just_started_in_the_worker_is_left_to_it(short_problem, fixed_alone):
+    # still being built for less than HEAD_START builds here: building here is sooner
+    guess, alone = fixed_alone
+    sent: list[str] = []
+    building: Future = Future()  # never done: the worker's build still runs
+
+    def start(function, *args):
+        sent.append(function.__name__)
+        return twins.StartedJob(building)
+
+    def submit(function, *args):
+        sent.append(function.__name__)
+        return _done(function, *args)
+
+    twin = twins.announce_fixed(short_problem, guess, "fixed", None, start, submit)
+    try:
+        here = _fixed(short_problem, guess)
+    finally:
+        twins.forget(twin)
+    assert sent == ["prebuild"]  # nothing sent to a twin not built yet
     _same_answer(here, alone)
 
 

@@ -101,7 +101,7 @@ def test_nlp_solved_in_the_workers_twin_is_the_nlp_solved_here(kept, problem):
     def start(function, *args):
         future = submit(function, *args)
         future.result()  # built before it is needed: the twin is used for sure
-        return lambda: future
+        return twins.StartedJob(future)
 
     twin = twins.announce_fixed(problem, guess, "fixed", None, start, submit)
     try:

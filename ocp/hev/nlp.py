@@ -36,6 +36,7 @@ per stage, with the event size an NLP slack ``t_k >= +-(sigma_k - sigma_k-1)``
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -199,7 +200,7 @@ class HEVTranscription:
         calls the worker's (the same iterate; built here if the worker cannot answer).
         """
         if self.twin is not None:
-            local = lambda: self._local_solver(options)  # noqa: E731
+            local = functools.partial(self._local_solver, options)
             return RemoteSolver(self.twin, options, local, self.n_variables)
         return self.solvers.solver(options)
 
@@ -494,5 +495,5 @@ def transcribe(
     symbols = NLPSymbols(variables, parameters, p, sigma, fuel_rate, rows)
     tr = assemble(HEVTranscription, plan, symbols, start)
     tr.key = transcription_key(relaxation, plan.schedule, classes)
-    tr.twin = claim(problem, tr.key)  # a worker's copy announced ahead, if any
+    tr.twin = claim(problem, tr.key, tr.build_time_s)  # a worker's copy built ahead, if any
     return tr

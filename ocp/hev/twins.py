@@ -22,6 +22,7 @@ worker's time: the transcription then builds and solves here as always.
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ from hevopt.ocp.ipopt import IpoptOptions
 __all__ = [
     "RemoteSolver",
     "RemoteTwin",
+    "StartedJob",
     "Twin",
     "announce_fixed",
     "claim",
@@ -136,9 +138,11 @@ class Twin:
     relaxation : str
     schedule, start_ratio : array_like
         As the worker's :func:`prebuild` call gets them.
-    withdraw : callable
-        Called once when a transcription claims the twin: returns the future of
-        :func:`prebuild` (``None`` when it never started: then nothing is sent).
+    job : Standby
+        The worker's :func:`prebuild` (:class:`~hevopt.comparisons.workers.Standby`
+        or alike): ``job.withdraw()`` returns its future (``None`` when it never
+        started: then nothing is sent) and ``job.submitted_at`` when it started
+        (``time.monotonic()``).
     submit : callable
         ``submit(function, *args) -> Future``: runs a job in the worker.
     idle : callable, optional
@@ -150,7 +154,7 @@ class Twin:
     relaxation: str
     schedule: Any
     start_ratio: Any
-    withdraw: Callable[[], Future | None]
+    job: Any
     submit: Callable[..., Future]
     idle: Callable[[], None] | None = None
     _key: tuple | None = field(default=None, repr=False)
@@ -170,7 +174,7 @@ def announce_fixed(
     warm_start,
     relaxation: str,
     options: IpoptOptions | None,
-    start: Callable[..., Callable[[], Future | None]],
+    start: Callable[..., Any],
     submit: Callable[..., Future],
     idle: Callable[[], None] | None = None,
 ) -> Twin | None:
@@ -179,8 +183,8 @@ def announce_fixed(
     The guess: the schedule and ratio of the warm start itself (those of the
     ``"fixed"`` relaxation; a polish after the smoothed NLP usually ends on the
     DP's own schedule and classes). ``start(function, *args)`` starts the worker's
-    :func:`prebuild` and returns the withdraw call of :class:`Twin`; ``submit``
-    and ``idle`` as :class:`Twin`'s. ``None`` (nothing started) for a relaxation
+    :func:`prebuild` and returns the :class:`Twin`'s ``job``; ``submit`` and
+    ``idle`` as :class:`Twin`'s. ``None`` (nothing started) for a relaxation
     without that NLP or a warm start the solve would refuse.
     """
     from hevopt.model import rules
@@ -197,8 +201,19 @@ def announce_fixed(
     ratio = guess["ratio"]
     # the polish's options (and the "fixed" relaxation's from a solution)
     polish = first_options(with_model_tolerances(options or IpoptOptions()), True, fixed=True)
-    withdraw = start(prebuild, problem, "fixed", schedule, ratio, (polish,))
-    return expect(Twin(problem, "fixed", schedule, ratio, withdraw, submit, idle))
+    job = start(prebuild, problem, "fixed", schedule, ratio, (polish,))
+    return expect(Twin(problem, "fixed", schedule, ratio, job, submit, idle))
+
+
+@dataclass(eq=False)
+class StartedJob:
+    """A twin's ``job`` that the caller started itself: its future, started now."""
+
+    future: Future
+    submitted_at: float = field(default_factory=time.monotonic)
+
+    def withdraw(self) -> Future | None:
+        return self.future
 
 
 def expect(twin: Twin) -> Twin:
@@ -213,11 +228,22 @@ def forget(twin: Twin) -> None:
     with _LOCK:
         if twin in _EXPECTED:
             _EXPECTED.remove(twin)
-    twin.withdraw()
+    twin.job.withdraw()
 
 
-def claim(problem: EMSProblem, key: tuple) -> RemoteTwin | None:
-    """The announced twin of this transcription, if one was built; it is then no one else's."""
+HEAD_START = 2.0
+"""A twin still being built is waited for once it has run this many times the
+transcription's own build here (past its transcription, the worker is ahead of
+this process building the derivatives and the solver itself)."""
+
+
+def claim(problem: EMSProblem, key: tuple, build_time_s: float = 0.0) -> RemoteTwin | None:
+    """The announced twin of this transcription, if it is built or far enough along.
+
+    The twin is then no one else's. One still being built for less than
+    :data:`HEAD_START` times ``build_time_s`` (this process's build of the same
+    transcription) is left to the worker and not used: building here is sooner.
+    """
     with _LOCK:
         found = [t for t in _EXPECTED if t.problem is problem and t.relaxation == key[0]]
     for twin in found:
@@ -228,8 +254,13 @@ def claim(problem: EMSProblem, key: tuple) -> RemoteTwin | None:
             continue
         with _LOCK:
             _EXPECTED.remove(twin)
-        future = twin.withdraw()
+        future = twin.job.withdraw()
         if future is None:
+            return None
+        started = twin.job.submitted_at
+        if not future.done() and (
+            started is None or time.monotonic() - started < HEAD_START * build_time_s
+        ):
             return None
         return RemoteTwin(future, twin.submit, key, twin.idle)
     return None
