@@ -108,11 +108,19 @@ class Workers:
         A module-level function without arguments that one worker runs behind the
         jobs queued when :meth:`prepare` is called (e.g. importing what a later job
         needs while the worker would be idle otherwise).
+    prepare_here : callable, optional
+        The same for this process: run once, the first time it would only wait
+        for a worker (:meth:`idle`).
     """
 
-    def __init__(self, prepare: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        prepare: Callable[[], None] | None = None,
+        prepare_here: Callable[[], None] | None = None,
+    ) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._prepare = prepare
+        self._prepare_here = prepare_here
 
     def pool(self, jobs: int) -> ProcessPoolExecutor:
         """The pool, made with ``jobs`` processes on the first call."""
@@ -129,6 +137,12 @@ class Workers:
         """Queue :attr:`prepare` behind the jobs submitted so far (no-op without a pool)."""
         if self._pool is not None and self._prepare is not None:
             self._pool.submit(self._prepare)
+
+    def idle(self) -> None:
+        """This process waits for a worker: run :attr:`prepare_here` now (the first time only)."""
+        task, self._prepare_here = self._prepare_here, None
+        if task is not None:
+            task()
 
     def close(self) -> None:
         """Stop the pool now (:func:`terminate_pool`); a later :meth:`pool` makes a new one."""
@@ -204,3 +218,79 @@ class Backlog:
         """The result of job ``k`` that a worker ran (it raises what the job raised)."""
         self._feeder.join()
         return self._futures[k].result()
+
+    def wait_done(self) -> None:
+        """Block until every job is done or claimed (what a worker ran has ended)."""
+        self._feeder.join()
+        with self._lock:
+            futures = list(self._futures.values())
+        wait(futures)
+
+
+class Standby:
+    """A job that a worker runs once it is free, unless this process withdraws it first.
+
+    For work done ahead on a guess (:mod:`hevopt.ocp.hev.twins`): it must never
+    delay the jobs the worker has, so it is submitted only when ``wait_free``
+    returns (every earlier job done), from a thread of its own.
+
+    Parameters
+    ----------
+    pool : ProcessPoolExecutor
+    wait_free : callable
+        Blocks until the worker has nothing else to do.
+    function, *args
+        A module-level function and its arguments (pickled to the worker).
+    """
+
+    def __init__(self, pool: ProcessPoolExecutor, wait_free: Callable[[], None], function, *args):
+        self._pool = pool
+        self._wait_free = wait_free
+        self._job = (function, args)
+        self._future: Future | None = None
+        self.submitted_at: float | None = None  # time.monotonic() of the submission
+        self._withdrawn = False
+        self._lock = threading.Lock()
+        threading.Thread(target=self._submit, name="hevopt-standby", daemon=True).start()
+
+    def _submit(self) -> None:
+        self._wait_free()
+        with self._lock:
+            if self._withdrawn:
+                return
+            function, args = self._job
+            try:
+                self._future = self._pool.submit(function, *args)
+            except RuntimeError:  # the pool was shut down or broke: nothing is done ahead
+                self._future = None
+            else:
+                self.submitted_at = time.monotonic()
+
+    def withdraw(self) -> Future | None:
+        """No submission from now on: the job's future if a worker has started it, else ``None``.
+
+        A job still waiting in the pool's queue is cancelled (``None``).
+        """
+        with self._lock:
+            self._withdrawn = True
+            future = self._future
+        if future is not None and future.cancel():
+            return None
+        return future
+
+
+def standby_starter(pool: ProcessPoolExecutor, jobs: list[Future], backlog: Backlog | None = None):
+    """``start(function, *args)``: a :class:`Standby` job behind ``jobs`` and ``backlog``.
+
+    ``start`` returns the :class:`Standby`.
+    """
+
+    def wait_free() -> None:
+        wait(jobs)
+        if backlog is not None:
+            backlog.wait_done()
+
+    def start(function, *args) -> Standby:
+        return Standby(pool, wait_free, function, *args)
+
+    return start
