@@ -49,8 +49,8 @@ from typing import Any, NamedTuple
 
 from hevopt.comparisons import checks as ck
 from hevopt.comparisons.comparison import Comparison, bracket_note, maps_note
+from hevopt.comparisons.grid_levels import level_of, replay_or_failed, solve_level
 from hevopt.comparisons.lower_bound import LowerBound, lower_bound
-from hevopt.comparisons.replay import replay
 from hevopt.comparisons.tables import format_table, solution_record, write_timeseries
 from hevopt.comparisons.workers import Backlog, Workers, standby_starter
 from hevopt.dp import hev as dp_hev
@@ -336,7 +336,7 @@ def _solve_all(
         dp, nlp_solution = _solve_pair(problem, pair, settings, threads, ahead)
 
         claimed = set(backlog.claim()) if backlog is not None else set(range(len(aux)))
-        levels = [_level(1.0, pair.grid, dp)] + [f.result() for f in futures]
+        levels = [level_of(1.0, pair.grid, dp)] + [f.result() for f in futures]
         for k, (h, g) in enumerate(aux[len(remote) :]):
             if k in claimed:  # a second thread only while no worker is busy
                 threads = 1 if backlog is not None and backlog.busy() else None
@@ -403,7 +403,7 @@ def _solve_pair(
         threads=threads,
         tables_thread=True if threads == 1 else None,
     )
-    dp = _replay_or_failed(problem, dp_raw)
+    dp = replay_or_failed(problem, dp_raw)
     # the grid as the DP ran it (no split candidates with inertia, hevopt.dp.hev.solve)
     settings["grid"] = dp_raw.settings.get("grid", settings["grid"])
     if not pair.nlp:
@@ -419,7 +419,7 @@ def _solve_pair(
     finally:
         if twin is not None:
             twins.forget(twin)
-    return dp, _replay_or_failed(problem, nlp_raw)
+    return dp, replay_or_failed(problem, nlp_raw)
 
 
 def _gap_allowance(problem: EMSProblem, grid: HEVGrid) -> tuple[float, str]:
@@ -474,46 +474,6 @@ def default_jobs() -> int:
     return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
-def solve_level(
-    problem: EMSProblem,
-    formulation: str,
-    grid: HEVGrid,
-    spacing: float,
-    progress: bool = False,
-    threads: int | None = None,
-) -> ck.GridLevel:
-    """DP optimum on one grid of the grid study, replayed (module-level: runs in workers).
-
-    Replayed like the compared DP: the study's costs are all the exact model's, and a
-    feasible one is an upper bound of the optimum (:func:`~hevopt.comparisons.checks.
-    grid_study`). ``threads`` as :func:`hevopt.dp.hev.solve`'s (the same optimum for any).
-    """
-    solution = dp_hev.solve(problem, formulation, grid, progress=progress, threads=threads)
-    return _level(spacing, grid, _replay_or_failed(problem, solution))
-
-
 def _level_args(problem: EMSProblem, pair: _Pair, spacing: float, grid: HEVGrid) -> tuple:
     """:func:`solve_level`'s arguments in a worker: no progress bar, one thread."""
     return (problem, pair.formulation, grid, spacing, False, 1)
-
-
-def _replay_or_failed(problem: EMSProblem, solution: Solution) -> Solution:
-    """Replay a solution; one without controls (a failed solve) is kept as it is."""
-    try:
-        return replay(problem, solution)
-    except ValueError:
-        return solution
-
-
-def _level(spacing: float, grid: HEVGrid, solution: Solution) -> ck.GridLevel:
-    m = solution.metrics
-    return ck.GridLevel(
-        spacing=spacing,
-        grid=solution.settings.get("grid", asdict(grid)),  # as the DP ran it
-        cost=float(solution.cost),
-        success=bool(solution.success),
-        solve_time_s=float(m.get("solve_time_s", solution.timings_s.get("total", math.nan))),
-        fuel_g=float(m.get("fuel_g", math.nan)),
-        engine_events=m.get("engine_events"),
-        ratio_rate_ms=float(m.get("ratio_rate_ms", math.nan)),
-    )

@@ -26,9 +26,10 @@ from hevopt import cycles
 from hevopt.comparisons.compare import bracket_note
 from hevopt.comparisons.lower_bound import lower_bound, unsupported_reason
 from hevopt.comparisons.lower_bound.battery import battery_window, energy_drawn_lower_J
+from hevopt.comparisons.lower_bound.bspline_box import SplineBoxes
 from hevopt.comparisons.lower_bound.cells import cell_bounds
 from hevopt.comparisons.lower_bound.controls import SEGMENTS, torque_interval
-from hevopt.comparisons.lower_bound.interval import SplineBoxes, Taylor
+from hevopt.comparisons.lower_bound.interval import Taylor
 from hevopt.comparisons.lower_bound.stage import mode_tables, ratio_cells
 from hevopt.model.admissible import RULES
 from hevopt.model.components import CVT, RPM, Battery, default_vehicle

@@ -38,7 +38,7 @@ polynomial on an interval are at its ends or at real roots of its derivative
 parametric resistance is a parabola (ends and its vertex). For a tabulated
 curve, the convex hull of its B-spline's coefficients on the window encloses
 it and the hull of its derivative's coefficients encloses the slope
-(:class:`~hevopt.comparisons.lower_bound.interval.SplineBoxes`); the model's
+(:class:`~hevopt.comparisons.lower_bound.bspline_box.SplineBoxes`); the model's
 values at the window's ends are added, which covers the table's extension
 outside its grid (linear or constant, so monotone between the edge and the
 window's end). Each end is moved outwards by four units in the last place.
@@ -50,7 +50,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from hevopt.comparisons.lower_bound.interval import SplineBoxes, Taylor, choose
+from hevopt.comparisons.lower_bound.bspline_box import SplineBoxes
+from hevopt.comparisons.lower_bound.interval import Taylor, choose
 from hevopt.model.components import Battery
 from hevopt.model.powertrain import battery_step
 

@@ -20,9 +20,9 @@ import numpy as np
 
 from hevopt.comparisons.lower_bound import kernels
 from hevopt.comparisons.lower_bound.battery import battery_window, terminal_energy_lower_J
+from hevopt.comparisons.lower_bound.bspline_box import spline_boxes
 from hevopt.comparisons.lower_bound.cells import cell_bounds
 from hevopt.comparisons.lower_bound.dual_search import Search, best_multiplier
-from hevopt.comparisons.lower_bound.interval import spline_boxes
 from hevopt.comparisons.lower_bound.stage import (
     THETA_GROUPS,
     ModeTable,

@@ -194,15 +194,19 @@ _ELEMENTS = ("_clean1", "_add1", "_mul1", "_scale1", "_square1", "_pick1")
 # Taylor operations (:class:`~hevopt.comparisons.lower_bound.interval.Taylor`): the
 # interval operations of its methods in their order, one pass instead of one per
 # interval operation. Operands: value, first and second derivative intervals of each
-# argument (six ends); results likewise.
-def _taylor_add_py(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o3, o4, o5):
+# argument (six ends), as one tuple ``x``; the results' ends likewise, as ``out``.
+def _taylor_add_py(x, out):
+    a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5 = x
+    o0, o1, o2, o3, o4, o5 = out
     for i in range(o0.size):
         o0[i], o1[i] = _add1(a0[i], a1[i], b0[i], b1[i])
         o2[i], o3[i] = _add1(a2[i], a3[i], b2[i], b3[i])
         o4[i], o5[i] = _add1(a4[i], a5[i], b4[i], b5[i])
 
 
-def _taylor_mul_py(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o3, o4, o5):
+def _taylor_mul_py(x, out):
+    a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5 = x
+    o0, o1, o2, o3, o4, o5 = out
     for i in range(o0.size):
         o0[i], o1[i] = _mul1(a0[i], a1[i], b0[i], b1[i])  # v w
         x0, x1 = _mul1(a2[i], a3[i], b0[i], b1[i])  # v' w
@@ -216,14 +220,18 @@ def _taylor_mul_py(a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o
         o4[i], o5[i] = _add1(x0, x1, y0, y1)
 
 
-def _taylor_scale_py(c, a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
+def _taylor_scale_py(x, out):
+    c, a0, a1, a2, a3, a4, a5 = x
+    o0, o1, o2, o3, o4, o5 = out
     for i in range(o0.size):
         o0[i], o1[i] = _scale1(c[i], a0[i], a1[i])
         o2[i], o3[i] = _scale1(c[i], a2[i], a3[i])
         o4[i], o5[i] = _scale1(c[i], a4[i], a5[i])
 
 
-def _taylor_square_py(a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
+def _taylor_square_py(x, out):
+    a0, a1, a2, a3, a4, a5 = x
+    o0, o1, o2, o3, o4, o5 = out
     for i in range(o0.size):
         o0[i], o1[i] = _square1(a0[i], a1[i])
         x0, x1 = _mul1(a0[i], a1[i], a2[i], a3[i])  # v v'
@@ -234,7 +242,9 @@ def _taylor_square_py(a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
         o4[i], o5[i] = _scale1(2.0, x0, x1)
 
 
-def _taylor_compose_py(f0, f1, g0, g1, a0, a1, b0, b1, o0, o1, o2, o3):
+def _taylor_compose_py(x, out):
+    f0, f1, g0, g1, a0, a1, b0, b1 = x
+    o0, o1, o2, o3 = out
     # h(x)' = h'(x) x', h(x)'' = h''(x) x'^2 + h'(x) x'' (f: h', g: h'', a: x', b: x'')
     for i in range(o0.size):
         o0[i], o1[i] = _mul1(f0[i], f1[i], a0[i], a1[i])
@@ -244,7 +254,9 @@ def _taylor_compose_py(f0, f1, g0, g1, a0, a1, b0, b1, o0, o1, o2, o3):
         o2[i], o3[i] = _add1(x0, x1, y0, y1)
 
 
-def _taylor_sqrt_py(a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
+def _taylor_sqrt_py(x, out):
+    a0, a1, a2, a3, a4, a5 = x
+    o0, o1, o2, o3, o4, o5 = out
     # Taylor.sqrt: the root of the value's ends, h' = 1 / (2 sqrt) and h'' = -1 / (4 x
     # sqrt) at the ends where the value is positive (unbounded elsewhere), each rounded
     # outwards, then the chain rule (as _taylor_compose_py)
@@ -268,9 +280,9 @@ def _taylor_sqrt_py(a0, a1, a2, a3, a4, a5, o0, o1, o2, o3, o4, o5):
         o4[i], o5[i] = _add1(x0, x1, y0, y1)
 
 
-def _taylor_choose_py(
-    lo, hi, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, o0, o1, o2, o3, o4, o5
-):
+def _taylor_choose_py(x, out):
+    lo, hi, a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5 = x
+    o0, o1, o2, o3, o4, o5 = out
     # a where the decider [lo, hi] is >= 0, b where < 0, their hull where undecided
     for i in range(o0.size):
         positive, negative = lo[i] >= 0, hi[i] < 0
@@ -324,5 +336,9 @@ def apply(name: str, *operands, outputs: int = 2):
         shape = arrays[0].shape
         flat = [np.ascontiguousarray(a).reshape(-1) for a in arrays]
     results = [np.empty(flat[0].size) for _ in range(outputs)]
-    _kernel(name)(*flat, *results)
+    if name.startswith("taylor_"):
+        # a Taylor operation takes its operands' ends and its results' as two tuples
+        _kernel(name)(tuple(flat), tuple(results))
+    else:
+        _kernel(name)(*flat, *results)
     return tuple(x.reshape(shape) for x in results)
