@@ -28,13 +28,10 @@ import numpy as np
 from hevopt.dp.engine._kernels import cached
 from hevopt.dp.jit import KernelRegistry
 
-# the plain Python source of the stage body (its compiled twin may exist already)
-_rows_body = getattr(cached._rows_body, "py_func", cached._rows_body)
-
 CALLS: Counter = Counter()
 
-_INLINE = {"_rows_body", "_run_body", "_linear_run_body", "_box_usable"}
-_REGISTRY = KernelRegistry(globals(), ["_rows_body"], inline=_INLINE, before=(cached._compiled,))
+_INLINE = {"_run_body", "_box_usable"}
+_REGISTRY = KernelRegistry(globals(), inline=_INLINE, before=(cached._compiled,))
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
 
@@ -137,11 +134,14 @@ def _stencil_codes(usable, sizes, strides, spans, codes, m):
 
 
 @_kernel
-def _run_body(landings, tables, out, m):
-    # inlined with a constant m, like cached._rows_body (whose body it calls per stage)
+def _run_body(landings, tables, out, m, rows):
+    # inlined with a constant m; ``rows`` is the per-stage path's compiled kernel of cached
+    # (its very code and signature: one compilation serves both paths, and a call per
+    # stage costs nothing beside the stage's rows)
     n_stages, n = out.values.shape
     usable, codes = tables.usable.copy(), tables.codes.copy()
     lmin = np.empty(n)
+    first_row = np.int64(0)
     for s in range(n_stages):
         if s == 0:
             values, level = tables.values, tables.level
@@ -169,7 +169,8 @@ def _run_body(landings, tables, out, m):
             codes,
         )
         row_l = out.level[s] if tables.mode == 1 else lmin
-        _rows_body(landing, table, 0, n, (out.best, out.values[s], row_l), m)
+        # rows 0..n-1 with a typed (not literal) first row: the per-stage path's signature
+        rows(landing, table, first_row, n, (out.best, out.values[s], row_l))
         row = out.policy_row[s]
         if row >= 0:
             for r in range(n):
@@ -180,38 +181,28 @@ def _run_body(landings, tables, out, m):
 
 
 @_kernel
-def _linear_run_body(landings, tables, out, m):
-    # _run_body with the cubic off as a constant (cached._linear_body: its branches fold away)
-    t = tables
-    linear = RunTables(
-        t.values, t.level, t.usable, t.codes, t.sizes, t.strides, t.tol, t.mode, False, t.spans
-    )
-    _run_body(landings, linear, out, m)
-
-
-@_kernel
 def _linear_run_1(landings, tables, out):
-    _linear_run_body(landings, tables, out, 1)
+    _run_body(landings, tables, out, 1, cached._linear_rows_1)
 
 
 @_kernel
 def _linear_run_2(landings, tables, out):
-    _linear_run_body(landings, tables, out, 2)
+    _run_body(landings, tables, out, 2, cached._linear_rows_2)
 
 
 @_kernel
 def _linear_run_n(landings, tables, out):
-    _linear_run_body(landings, tables, out, landings.frac[0].shape[0])
+    _run_body(landings, tables, out, landings.frac[0].shape[0], cached._linear_rows_n)
 
 
 @_kernel
 def _run_1(landings, tables, out):
-    _run_body(landings, tables, out, 1)
+    _run_body(landings, tables, out, 1, cached._cached_rows_1)
 
 
 @_kernel
 def _run_2(landings, tables, out):
-    _run_body(landings, tables, out, 2)
+    _run_body(landings, tables, out, 2, cached._cached_rows_2)
 
 
 def run_stages(landings: RunLandings, tables: RunTables, out: RunOutput) -> None:
