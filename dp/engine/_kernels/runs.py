@@ -7,9 +7,10 @@ a plain or level-set stage is nothing but the pass of
 next stage's cost-to-go: the loop over the stages of the run is compiled here
 too (:mod:`hevopt.dp.engine.runs`), so that a run costs one call instead of
 the Python of one stage per stage (about 100 us each, against 20 us of
-arithmetic on a 201 x 21 grid). Each stage's rows go through the very body of
-``cached_rows`` (``_rows_body``, compiled from the same Python source and
-inlined), its minimum becomes the next stage's table as the per-stage path's
+arithmetic on a 201 x 21 grid). Each stage's rows go through the very kernel
+of ``cached_rows`` (called, not inlined: one compilation serves both paths,
+about ten seconds less of a fresh environment's compile per run kernel), its
+minimum becomes the next stage's table as the per-stage path's
 map would give it (``values`` the minimum, ``level`` the level minimum), so
 the cost-to-go, level set and policy are the same bit for bit
 (``tests/test_dp_engine_runs.py``).
