@@ -324,6 +324,7 @@ class InertiaRecursion(LimitedRecursion):
         self.skipped_groups = 0  # (previous ratio, node) blocks of controls the bound skipped
         self.evaluated = 0  # (previous ratio, node, control) landings the compiled pass evaluated
         self.spared = 0  # (previous ratio, node, control) landings the per-member bound skipped
+        self.tied = 0  # (previous ratio, node) blocks of controls the ties' bound skipped
         self._few_preimages = None  # the lines' compiled search applies (on first use)
 
     def _line_ctg(self, values, lower, upper, value_lower, value_upper, policy=None):
@@ -437,6 +438,7 @@ class InertiaRecursion(LimitedRecursion):
         self.skipped_groups += sum(o[2] for o in out)
         self.evaluated += sum(o[3] for o in out)
         self.spared += sum(o[4] for o in out)
+        self.tied += sum(o[6] for o in out)
         value, policy = out[0][:2]
         for part, (v, p, *_) in zip(parts[1:], out[1:], strict=True):
             slots = np.concatenate([part, part + self.n_ratio])

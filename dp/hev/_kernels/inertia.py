@@ -23,14 +23,20 @@ battery power; and the member bound ``fuel + kappa P + offset`` of
 hull and of the convex current, one per next row and node, shared by every
 previous ratio), for a whole group (the least over its members, from their
 lower-left (power, fuel) chain: :func:`hull_floor`), for a block (its least
-fuel and least power) and for each control, two operations each. A landing
+fuel and least power) and for each control, two operations each. Both are
+strict (a tie must be evaluated), and where the cost-to-go is 0 (high SOC near
+the end of a cycle) many controls total exactly 0: the ties' bound
+(:func:`tie_loses`) skips a group whose key, formed from its least fuel, loses
+to both incumbents part by part, where its landing values are ``>= 0`` in
+floating point (:func:`nonnegative_window`). A landing
 next to a line or an infinite node takes the slot's general rule inside the
 pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
 ``boundary_line_1d`` compiled), after the node's other candidates.
-``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py`` and
-``tests/test_inertia_shared.py`` check each bound against the rule it bounds at
-landings chosen to break it, the general rule against ``boundary_line_1d`` bit
-for bit, and the solves against the three passes bit for bit.
+``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py``,
+``tests/test_inertia_shared.py`` and ``tests/test_inertia_ties.py`` check each
+bound against the rule it bounds at landings chosen to break it, the general
+rule against ``boundary_line_1d`` bit for bit, and the solves against the three
+passes bit for bit.
 """
 
 from __future__ import annotations
@@ -49,7 +55,8 @@ from hevopt.dp.hev._kernels.inertia_floor import (
     member_floor,
     offer,
     range_minima,
-    window_floor,
+    tie_loses,
+    window_low,
 )
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
@@ -107,6 +114,55 @@ def block_floor(window, battery, block):
     return f_low + window_floor(minima, base, cells, y_low, y_high)
 
 
+@_kernel(inline="always")
+def window_floor(minima, base, cells, y_low, y_high):
+    """A lower bound of every interior landing in ``[y_low, y_high]``, or ``-inf``.
+
+    ``minima``, ``cells`` as :func:`window_low`'s.
+
+    The interior rule interpolates between the two finite nodes of a cell strictly
+    between the lines, so its value is at least the least node of the cells the
+    window meets (:func:`window_low`), less round-off (the relative 1e-8 covers the
+    interpolation and a landing up to the landing tolerance past the last node).
+    ``-inf`` where the window meets a cell the interior rule does not take (a line,
+    an infinite node): those landings go to the general rule, which this bound does
+    not cover.
+    """
+    low = window_low(minima, base, cells, y_low, y_high)
+    if low == -np.inf:
+        return -np.inf
+    return low - 1e-8 * (abs(low) + 1.0)
+
+
+@_kernel(inline="always")
+def nonnegative_window(window, battery, powers):
+    """Is every interior landing value of a power in ``[p_low, p_high]`` at least 0, exactly?
+
+    ``window = (minima, base, cells)`` and ``battery`` as
+    :func:`hevopt.dp.hev._kernels.inertia.block_floor`'s, ``powers = (p_low, p_high)``.
+
+    True where the landings of those powers (:func:`landing_window`) stay on the
+    grid (``0 <= (y - origin) inv_step <= n - 1``, the interior rule's own
+    position, so its cell fraction ``t`` lies in ``[0, 1]``) and every node of the
+    cells they meet is finite, interior and ``>= 0`` (:func:`window_low`). Then
+    the interior rule ``va + t (vb - va)`` is ``>= 0`` in floating point, not only
+    in exact arithmetic: ``vb >= va`` adds a product ``>= 0`` to ``va``; ``vb <
+    va`` gives ``fl(vb - va) >= -va`` (``-va`` is a float and rounding is
+    monotone), so ``fl(t fl(vb - va)) >= -va`` and the sum is ``>= 0``. A
+    candidate's ``fuel + landing`` is then at least its fuel, exactly (the ties'
+    bound :func:`tie_loses`). Also true where no power of the range draws a
+    current within the limits (no landing is accepted).
+    """
+    minima, base, cells = window
+    n, origin, inv_step, first_in, last_in = cells
+    y_low, y_high = landing_window(battery, powers[0], powers[1])
+    if y_low > y_high:
+        return True
+    if not ((y_low - origin) * inv_step >= 0.0 and (y_high - origin) * inv_step <= n - 1):
+        return False
+    return window_low(minima, base, cells, y_low, y_high) >= 0.0
+
+
 @_kernel
 def _member_floors(params, x, tables, numbers, line, minima):
     """``(kappa, offset)[row, node]``: :func:`member_floor` of every next row at every node.
@@ -154,7 +210,8 @@ def _member_floors(params, x, tables, numbers, line, minima):
 @_kernel
 def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rules):
     """``value[e * R + r, node]``, ``policy[...]``, blocks skipped, candidates evaluated,
-    candidates the member bound skipped and landings the general rule took.
+    candidates the member bound skipped, landings the general rule took and blocks the
+    ties' bound skipped (:func:`tie_loses`, whole groups).
 
     ``tables = (power, fuel, engine, feasible, ratio_index)``: ``(R, C)`` stage
     rows per previous ratio and each control's ratio; ``factors = (ratio, event)``:
@@ -212,6 +269,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     block_hi = np.empty(n_cand, dtype=np.intp)
     group_blocks = np.zeros(n_groups + 1, dtype=np.intp)
     group_f = np.empty(n_groups)
+    group_c = np.empty(n_groups, dtype=np.intp)
     group_p = np.empty((n_groups, 2))
     hull = np.empty(n_cand, dtype=np.intp)  # per group its (power, fuel) chain
     hull_at = np.zeros(n_groups + 1, dtype=np.intp)
@@ -220,6 +278,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     spared = 0  # members the per-member bound skipped
     general = 0  # landings the general rule took
     evaluated = 0
+    tied = 0  # blocks the ties' bound skipped (whole groups)
     for rr in range(rows.size):
         r = rows[rr]
         # the candidates after r by next slot, by ascending power within each
@@ -246,7 +305,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         continue
                 members[kept] = c
                 kept += 1
-            g_f, g_low, g_high = np.inf, np.inf, -np.inf
+            g_f, g_low, g_high, g_c = np.inf, np.inf, -np.inf, n_cand
             for lo in range(first, kept, BLOCK):
                 hi = min(lo + BLOCK, kept)
                 block_lo[n_blocks], block_hi[n_blocks] = lo, hi
@@ -256,10 +315,11 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     f = min(f, fuel[r, c])
                     p_low = min(p_low, power[r, c])
                     p_high = max(p_high, power[r, c])
+                    g_c = min(g_c, c)
                 f_min[n_blocks], p_min[n_blocks], p_max[n_blocks] = f, p_low, p_high
                 g_f, g_low, g_high = min(g_f, f), min(g_low, p_low), max(g_high, p_high)
                 n_blocks += 1
-            group_f[g], group_p[g, 0], group_p[g, 1] = g_f, g_low, g_high
+            group_f[g], group_p[g, 0], group_p[g, 1], group_c[g] = g_f, g_low, g_high, g_c
         group_blocks[n_groups] = n_blocks
         for m in range(kept):
             c = members[m]
@@ -320,6 +380,16 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         )
                         if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                             skipped += b_last - b_first
+                            continue
+                    # ties (which the strict bounds above keep): every total of the group
+                    # is at least its least fuel's where its landing values are >= 0, and
+                    # the key of that loses to both incumbents (in the block and control
+                    # loops the test costs more than it spares)
+                    if tie_loses(best, event, (group_f[g], w_r, ec, g % n_ratio, group_c[g])):
+                        battery = (s, v, res, cap, limits)
+                        powers = (group_p[g, 0], group_p[g, 1])
+                        if nonnegative_window((minima, base, cells), battery, powers):
+                            tied += b_last - b_first
                             continue
                 for b in range(b_first, b_last):
                     if b < 0:
@@ -402,7 +472,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     policy[e * n_ratio + r, node] = int(best[e, 5])
             if best[0, 5] >= 0 and best[1, 5] >= 0:
                 last, last_other = int(best[0, 5]), int(best[1, 5])
-    return value, policy, skipped, evaluated, spared, general
+    return value, policy, skipped, evaluated, spared, general, tied
 
 
 def _plain(battery, x, tables, dt_s):
@@ -438,7 +508,8 @@ def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_l
     """Compiled :func:`_previous_ratio_minimum`: ``(value, policy, counts...)``.
 
     The counts: blocks skipped, landings evaluated, controls the member bound
-    skipped, landings the general rule took.
+    skipped, landings the general rule took, and blocks the ties' bound skipped
+    (whole groups).
 
     ``tables = (power_W, fuel_g, engine_on, feasible, ratio_index)`` of shape
     ``(R, C)`` (all previous ratios; ``rows`` those to minimise over),
