@@ -69,7 +69,7 @@ from hevopt.dp.hev._kernels import lines as hev_lines
 from hevopt.dp.hev._kernels.inertia import member_floors, previous_ratio_minimum
 from hevopt.dp.hev._kernels.inertia_lines import PreviousRows, slot_members
 from hevopt.dp.hev.grid import HEVGrid, StageTables, all_hold
-from hevopt.dp.hev.inertia_share import copy_first, rows_like_first, slot_lines_all
+from hevopt.dp.hev.inertia_share import RowsAhead, copy_first, rows_like_first, slot_lines_all
 from hevopt.dp.hev.limits import LimitedRecursion
 from hevopt.dp.hev.slot_lines import SlotLineCostToGo
 from hevopt.dp.hev.stages import HEVStages
@@ -247,8 +247,13 @@ class InertiaStages(HEVStages):
             self._groups = slot_members(rows, pool=pool, threads=threads)
         return self._groups
 
-    def _store(self, k: int, previous: np.ndarray) -> None:
-        rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
+    def all_rows(self, k: int) -> StageRows:
+        """:func:`stage_rows` of stage ``k`` after every previous ratio."""
+        return stage_rows(self.problem, self.controls, self.ratios, k, np.arange(self.n_ratio))
+
+    def _store(self, k: int, previous: np.ndarray, rows: StageRows | None = None) -> None:
+        if rows is None:
+            rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
         slot = rows.engine_on.astype(np.intp) * self.n_ratio + self.ratio_index[None, :]
         if np.size(previous) == self.n_ratio:
             self.arrays = rows.fuel_g, rows.power_W, rows.engine_on, rows.feasible
@@ -262,12 +267,13 @@ class InertiaStages(HEVStages):
                 "slot": slot[j],
             }
 
-    def load_stage(self, k: int) -> None:
-        """Evaluate stage ``k`` after every previous ratio (backward), dropping the last stage."""
+    def load_stage(self, k: int, rows: StageRows | None = None) -> None:
+        """Evaluate stage ``k`` after every previous ratio (backward), dropping the last stage;
+        ``rows`` its :meth:`all_rows` if computed already."""
         if self._loaded is not None:
             for r in range(self.n_ratio):
                 self._rows.pop((self._loaded, r), None)
-        self._store(k, np.arange(self.n_ratio))
+        self._store(k, np.arange(self.n_ratio), rows)
         self._loaded = k
 
     def begin_forward(self, slot0: int) -> None:
@@ -326,6 +332,8 @@ class InertiaRecursion(LimitedRecursion):
         self.spared = 0  # (previous ratio, node, control) landings the per-member bound skipped
         self.tied = 0  # (previous ratio, node) blocks of controls the ties' bound skipped
         self._few_preimages = None  # the lines' compiled search applies (on first use)
+        # with threads: stage k - 1's model rows while stage k runs (the same rows)
+        self._rows_ahead = RowsAhead(stages.all_rows, self.pool is not None)
 
     def _line_ctg(self, values, lower, upper, value_lower, value_upper, policy=None):
         lines = np.full(self.n_slots, lower), np.full(self.n_slots, upper)
@@ -336,7 +344,7 @@ class InertiaRecursion(LimitedRecursion):
         return ctg
 
     def _backward_stage(self, k: int) -> None:
-        self.stages.load_stage(k)
+        self.stages.load_stage(k, self._rows_ahead.rows(k))
         self.stages.previous[k] = ANY
         super()._backward_stage(k)
 
@@ -427,7 +435,8 @@ class InertiaRecursion(LimitedRecursion):
 
         # the bounds' data once for all parts (it is every previous ratio's)
         groups = stages.member_groups(self.pool, self.threads)
-        shared = member_floors(stages.battery, x, tables, stages.dt, line), groups
+        floors = member_floors(stages.battery, x, tables, stages.dt, line, self.pool, self.threads)
+        shared = floors, groups
 
         def run(part):
             return previous_ratio_minimum(

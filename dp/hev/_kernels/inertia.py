@@ -164,8 +164,8 @@ def nonnegative_window(window, battery, powers):
 
 
 @_kernel
-def _member_floors(params, x, tables, numbers, line, minima):
-    """``(kappa, offset)[row, node]``: :func:`member_floor` of every next row at every node.
+def _member_floors(params, x, tables, numbers, line, minima, part):
+    """``(kappa, offset)[row, node]``: :func:`member_floor` of the next rows ``part`` at every node.
 
     One tangent per (row, node), shared by every previous ratio: the current's at
     the middle of the stage's feasible powers, the hull's at that power's landing.
@@ -198,7 +198,7 @@ def _member_floors(params, x, tables, numbers, line, minima):
         y_lo, y_hi = landing_window((s, v, res, cap, limits), p_low, p_high)
         if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
             continue
-        for row in range(rows):
+        for row in part:
             if window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
                 continue
             kappa[row, node], offset[row, node], at[row] = member_floor(
@@ -491,17 +491,32 @@ def _plain(battery, x, tables, dt_s):
     return battery.scalar_parameters(), np.ascontiguousarray(x, dtype=float), plain, numbers
 
 
-def member_floors(battery, x, tables, dt_s, line):
+def member_floors(battery, x, tables, dt_s, line, pool=None, threads=1):
     """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
 
     :func:`range_minima` of the next map's values and :func:`_member_floors` of
     the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
-    arguments as :func:`previous_ratio_minimum`'s.
+    arguments as :func:`previous_ratio_minimum`'s. With ``pool`` (an executor of
+    ``threads`` workers) the next rows go in interleaved parts, each row's
+    numbers its own (the tangent search of a row starts from its last node's).
     """
     _compiled()
     params, x, plain, numbers = _plain(battery, x, tables, dt_s)
     minima = range_minima(line[0])
-    return (minima, *_member_floors(params, x, plain, numbers, line, minima))
+    rows = line[0].size // line[1]
+    workers = threads if pool is not None else 1
+    parts = [np.arange(i, rows, workers) for i in range(min(workers, rows))]
+
+    def run(part):
+        return _member_floors(params, x, plain, numbers, line, minima, part)
+
+    if len(parts) == 1:
+        return (minima, *run(parts[0]))
+    out = list(pool.map(run, parts))
+    kappa, offset = out[0]
+    for part, (k, o) in zip(parts[1:], out[1:], strict=True):
+        kappa[part], offset[part] = k[part], o[part]
+    return minima, kappa, offset
 
 
 def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines, *, shared):
