@@ -28,7 +28,12 @@ strict (a tie must be evaluated), and where the cost-to-go is 0 (high SOC near
 the end of a cycle) many controls total exactly 0: the ties' bound
 (:func:`tie_loses`) skips a group whose key, formed from its least fuel, loses
 to both incumbents part by part, where its landing values are ``>= 0`` in
-floating point (:func:`nonnegative_window`). A landing
+floating point (:func:`nonnegative_window`). Just below that, where the
+cost-to-go falls by many decades a node, the window bound (the least node) and
+the member bound (a tangent) are far under the totals, which differ by less
+than their absolute margins: :func:`falling_floor` bounds a group whose window
+meets only nonincreasing nodes by the interior rule at the window's top, less a
+few units of the first node. A landing
 next to a line or an infinite node takes the slot's general rule inside the
 pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
 ``boundary_line_1d`` compiled), after the node's other candidates.
@@ -163,6 +168,62 @@ def nonnegative_window(window, battery, powers):
     return window_low(minima, base, cells, y_low, y_high) >= 0.0
 
 
+@_kernel(inline="always")
+def falling_floor(falling, cells, battery, block):
+    """A lower bound of ``fuel + landing`` where the next row falls over the block's window,
+    or ``-inf``; ``+inf`` where no power of the block draws a current within the limits.
+
+    ``falling = (values, falls, base)``: the next map's values, :func:`falling_runs`
+    of them and the row's start; ``cells``, ``battery`` and ``block = (f_low, p_low,
+    p_high)`` as :func:`block_floor`'s. Where the nodes of the cells the landings
+    meet (:func:`landing_window`) are finite, interior and nonincreasing, and the
+    landings stay on the grid, the interior rule at the window's top ``y_high``
+    (the same operations) is at most every landing's value in its cell (``t``
+    rises with ``y`` and ``va + t (vb - va)`` falls with ``t`` in floating point)
+    and at most ``vb`` of every lower cell, whose values are at least ``vb - 2.01 u
+    va`` (``u = 2**-53``: ``fl(va + fl(vb - va))`` may cancel); ``va`` is at most
+    the window's first node. Where the cost-to-go falls by many decades a node
+    (high SOC near the end of a cycle) this is the tight bound: the window bound
+    takes the least node, the member bound a tangent.
+    """
+    values, falls, base = falling
+    n, origin, inv_step, first_in, last_in = cells
+    f_low, p_low, p_high = block
+    y_low, y_high = landing_window(battery, p_low, p_high)
+    if y_low > y_high:
+        return np.inf
+    pos_low = (y_low - origin) * inv_step
+    pos_high = (y_high - origin) * inv_step
+    if not (pos_low >= 0.0 and pos_high <= n - 1):
+        return -np.inf
+    j_low, j_high = min(int(pos_low), n - 2), min(int(pos_high), n - 2)
+    if j_low < first_in or j_high >= last_in or falls[base + j_low] < j_high + 1:
+        return -np.inf
+    t = pos_high - j_high
+    va, vb = values[base + j_high], values[base + j_high + 1]
+    top = va + t * (vb - va)
+    # 1e-15 (4.5 u) of the first node covers the cancellation and this bound's own two sums
+    return f_low + (top - 1e-15 * values[base + j_low])
+
+
+@_kernel
+def falling_runs(values, n):
+    """``falls[row * n + j]``: the last node of the run of finite nonincreasing nodes from
+    node ``j`` of each row (``j - 1`` at a non-finite node), for :func:`falling_floor`."""
+    falls = np.empty(values.size, dtype=np.intp)
+    for row in range(values.size // n):
+        base = row * n
+        for j in range(n - 1, -1, -1):
+            v = values[base + j]
+            if not np.isfinite(v):
+                falls[base + j] = j - 1
+            elif j < n - 1 and np.isfinite(values[base + j + 1]) and values[base + j + 1] <= v:
+                falls[base + j] = falls[base + j + 1]
+            else:
+                falls[base + j] = j
+    return falls
+
+
 @_kernel
 def _member_floors(params, x, tables, numbers, line, minima, part):
     """``(kappa, offset)[row, node]``: :func:`member_floor` of the next rows ``part`` at every node.
@@ -226,7 +287,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
 
     ``rules = (slot_lines, floors, groups)``: ``slot_lines = (grid, lower, upper,
     value_lower, value_upper, last_at_or_below, first_at_or_above)`` per slot,
-    ``floors = (minima, kappa, offset)`` (:func:`member_floors`, of every
+    ``floors = (minima, kappa, offset, falls)`` (:func:`member_floors`, of every
     previous ratio's rows, so each part of ``rows`` reads the same) and
     ``groups`` the candidates by next slot in power order
     (:func:`hevopt.dp.hev._kernels.inertia_lines.slot_members`); a landing
@@ -241,7 +302,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     dt = numbers[0]
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
-    slot_lines, (minima, kappa_of, offset_of), (group_start, group_members) = rules
+    slot_lines, (minima, kappa_of, offset_of, falls), (group_start, group_members) = rules
     grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
     # the landings of a node the general rule takes, finished together after its groups
@@ -381,6 +442,18 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                             skipped += b_last - b_first
                             continue
+                        w = (
+                            falling_floor(
+                                (values, falls, base),
+                                cells,
+                                (s, v, res, cap, limits),
+                                (group_f[g], group_p[g, 0], group_p[g, 1]),
+                            )
+                            + w_r
+                        )
+                        if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                            skipped += b_last - b_first
+                            continue
                     # ties (which the strict bounds above keep): every total of the group
                     # is at least its least fuel's where its landing values are >= 0, and
                     # the key of that loses to both incumbents (in the block and control
@@ -492,9 +565,11 @@ def _plain(battery, x, tables, dt_s):
 
 
 def member_floors(battery, x, tables, dt_s, line, pool=None, threads=1):
-    """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
+    """``(minima, kappa, offset, falls)``: the bounds' data of a stage, shared by every
+    previous ratio.
 
-    :func:`range_minima` of the next map's values and :func:`_member_floors` of
+    :func:`range_minima` and :func:`falling_runs` of the next map's values and
+    :func:`_member_floors` of
     the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
     arguments as :func:`previous_ratio_minimum`'s. With ``pool`` (an executor of
     ``threads`` workers) the next rows go in interleaved parts, each row's
@@ -510,13 +585,14 @@ def member_floors(battery, x, tables, dt_s, line, pool=None, threads=1):
     def run(part):
         return _member_floors(params, x, plain, numbers, line, minima, part)
 
+    falls = falling_runs(line[0], line[1])
     if len(parts) == 1:
-        return (minima, *run(parts[0]))
+        return (minima, *run(parts[0]), falls)
     out = list(pool.map(run, parts))
     kappa, offset = out[0]
     for part, (k, o) in zip(parts[1:], out[1:], strict=True):
         kappa[part], offset[part] = k[part], o[part]
-    return minima, kappa, offset
+    return minima, kappa, offset, falls
 
 
 def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines, *, shared):
