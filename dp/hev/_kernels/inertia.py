@@ -431,26 +431,12 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                             skipped += b_last - b_first
                             continue
                     if best[0, 5] >= 0 and best[1, 5] >= 0:
-                        w = (
-                            block_floor(
-                                (minima, base, cells),
-                                (s, v, res, cap, limits),
-                                (group_f[g], group_p[g, 0], group_p[g, 1]),
-                            )
-                            + w_r
-                        )
-                        if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
-                            skipped += b_last - b_first
-                            continue
-                        w = (
-                            falling_floor(
-                                (values, falls, base),
-                                cells,
-                                (s, v, res, cap, limits),
-                                (group_f[g], group_p[g, 0], group_p[g, 1]),
-                            )
-                            + w_r
-                        )
+                        # the window bound, then the falling one (the same block and battery)
+                        battery = (s, v, res, cap, limits)
+                        block = (group_f[g], group_p[g, 0], group_p[g, 1])
+                        w = block_floor((minima, base, cells), battery, block) + w_r
+                        if not (w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]):
+                            w = falling_floor((values, falls, base), cells, battery, block) + w_r
                         if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                             skipped += b_last - b_first
                             continue
