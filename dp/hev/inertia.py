@@ -83,6 +83,8 @@ from hevopt.model.powertrain import (
     split_torques,
 )
 
+PARTS_PER_THREAD = 3  # previous-ratio parts of a stage's Bellman minimum per worker
+
 INERTIA_FORMULATIONS = ("exact",)
 """The DP formulations that model the input-side inertia (their state has ``i_k-1``)."""
 
@@ -430,8 +432,10 @@ class InertiaRecursion(LimitedRecursion):
         rows = np.flatnonzero(~same | (np.arange(self.n_ratio) == 0))
         parts = [rows]
         if self.pool is not None and x.size * feasible[rows].sum() >= 4 * PARALLEL_MIN_ELEMENTS:
-            # interleaved: neighbouring ratios cost alike, so the parts take as long
-            parts = [p for p in (rows[i :: self.threads] for i in range(self.threads)) if p.size]
+            # interleaved: neighbouring ratios cost alike; a few parts per worker, taken as
+            # the workers free up, so that one slow part leaves no worker idle long
+            n_parts = PARTS_PER_THREAD * self.threads
+            parts = [p for p in (rows[i::n_parts] for i in range(n_parts)) if p.size]
 
         # the bounds' data once for all parts (it is every previous ratio's)
         groups = stages.member_groups(self.pool, self.threads)
