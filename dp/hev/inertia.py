@@ -41,16 +41,17 @@ reference) bit for bit. What the previous ratios share is computed once per
 stage (:mod:`hevopt.dp.hev.inertia_share`): the bounds' tables, the candidates
 by next slot in power order, and at standstill (no inertia torque) with alike
 ratio factors the whole minimum, which one ratio computes for all.
-Measured on UDDS at the reference grid (41 ratios; 2-core machine at load
-1.5-2, the solve of ``benchmarks/bench_inertia.py``, run next to the previous
-version): 81 s CPU and 51 s wall against its 116 s and 81 s, the same J to
-the last digit; of the wall, model rows 6.1 s, slot groups 2.7 s, lines 1.9 s,
-Bellman minimum 38.5 s (65 s CPU on the two workers; its member floors 3.0 s
-before them). What keeps it from seconds: about 165 of the 1763 controls per
-(previous ratio, node) are still evaluated, and on UDDS[:120] about 137 of them
-the member floor does not exclude even against the final incumbents (its mean
-gap to the landing is 2 mg, and the near-optimal controls lie within 10 mg of
-the optimum). The coarse grid of ``hevopt compare``: 9.6 s CPU (13.5 s).
+Stage ``k - 1``'s model rows are computed in a thread of their own while
+stage ``k`` runs, the member floors and the minimum in parts on the workers.
+Measured on UDDS at the reference grid (41 ratios, the solve of
+``benchmarks/bench_inertia.py``; a 2-core machine shared by other jobs at load
+7-12, so times are CPU and paired with the previous version): the compiled
+pass evaluates 20.3 landings per (previous ratio, node) against 55.5 (of the
+1763 controls), its CPU on 20 stages spread over the cycle is 0.69 of the
+previous version's, the same J to the last digit. Most of the rest is the
+bounds' tests, not landings: of a stage far from the end about 17 landings
+are evaluated per pair, near the end (where the cost-to-go falls to 0 at high
+SOC, the ties' and the falling bound's case) about 33.
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
