@@ -67,8 +67,9 @@ def main(argv=None) -> int:
     vehicle = dataclasses.replace(default_vehicle(), inertia="on")
     problem = EMSProblem(cycle, vehicle=vehicle)
     grid = COARSE if args.coarse else dp_hev.HEVGrid()
-    # compile (numba cache) outside the timings
-    _solve(EMSProblem(cycles.load(args.cycle).head(10.0), vehicle=vehicle), grid, True)
+    # compile (numba cache) outside the timings, on a slice that drives: a standstill
+    # one (UDDS's first 20 s) leaves the kernels' threaded parts to compile in the timing
+    _solve(EMSProblem(cycles.load(args.cycle).head(40.0), vehicle=vehicle), grid, True)
     paths = [("compiled", True)] + ([] if args.fast_only else [("reference", False)])
     print(f"{cycle.name}, {cycle.n_stages} stages, grid {grid}, inertia on")
     costs = {}
