@@ -180,11 +180,11 @@ def falling_floor(falling, cells, battery, block):
     landings stay on the grid, the interior rule at the window's top ``y_high``
     (the same operations) is at most every landing's value in its cell (``t``
     rises with ``y`` and ``va + t (vb - va)`` falls with ``t`` in floating point)
-    and at most ``vb`` of every lower cell, whose values are at least ``vb - 2.01 u
-    va`` (``u = 2**-53``: ``fl(va + fl(vb - va))`` may cancel); ``va`` is at most
-    the window's first node. Where the cost-to-go falls by many decades a node
-    (high SOC near the end of a cycle) this is the tight bound: the window bound
-    takes the least node, the member bound a tangent.
+    and at most ``vb`` of every lower cell, whose values are at least ``vb - 3 u
+    M`` (``u = 2**-53``: ``fl(va + fl(vb - va))`` may cancel; ``M`` the largest
+    magnitude of the run's nodes, at one of its ends). Where the cost-to-go falls
+    by many decades a node (high SOC near the end of a cycle) this is the tight
+    bound: the window bound takes the least node, the member bound a tangent.
     """
     values, falls, base = falling
     n, origin, inv_step, first_in, last_in = cells
@@ -202,8 +202,10 @@ def falling_floor(falling, cells, battery, block):
     t = pos_high - j_high
     va, vb = values[base + j_high], values[base + j_high + 1]
     top = va + t * (vb - va)
-    # 1e-15 (4.5 u) of the first node covers the cancellation and this bound's own two sums
-    return f_low + (top - 1e-15 * values[base + j_low])
+    # 1e-15 (4.5 u) of the run's largest magnitude (at one of its ends) covers the
+    # cancellation and this bound's own two sums
+    scale = max(abs(values[base + j_low]), abs(values[base + j_high + 1]))
+    return f_low + (top - 1e-15 * scale)
 
 
 @_kernel
