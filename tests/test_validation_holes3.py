@@ -21,7 +21,7 @@ import pytest
 from test_lower_bound_proof import _island  # the island map: an NLP that hit the hole
 
 from hevopt import cycles, system_memory
-from hevopt.comparisons.replay import ControlsFileError, replay_csv
+from hevopt.comparisons.replay import ControlsFileError, replay, replay_csv
 from hevopt.model import admissible, rules
 from hevopt.model.components import default_vehicle
 from hevopt.model.ems import EMSProblem
@@ -262,7 +262,7 @@ def test_short_preview_grid_check_fails_with_its_reason_and_its_remedy(preview):
     check = ck.grid_convergence(study)
     assert not check.passed and check.note.startswith("proved:"), check.note
     assert check.value > ck.GRID_TOLERANCE_REL and "--grid default" in check.note
-    default = cmp.replay(problem, cmp.dp_hev.solve(problem, "exact", cmp.GRIDS["default"]))
+    default = replay(problem, cmp.dp_hev.solve(problem, "exact", cmp.GRIDS["default"]))
     assert default.success, default.message
     assert default.cost - result.nlp.cost <= ck.GRID_TOLERANCE_REL * default.cost
 
