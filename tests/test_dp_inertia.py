@@ -410,15 +410,14 @@ def test_kernel_general_landing_is_the_general_rule_bit_for_bit():
     """
     from hevopt.dp.engine._kernels import lines as line_kernels
     from hevopt.dp.engine.costtogo import LineCostToGo
+    from hevopt.dp.hev._kernels import inertia as kernel
 
     rng = np.random.default_rng(11)
     grid, values, lower, upper, value_lower, value_upper = _line_map(rng)
     tol = 1e-12
     rule = LineCostToGo(values, grid, lower, upper, value_lower, value_upper, tol)
     # the kernel's per-slot lines, as the compiled pass forms them
-    from hevopt.dp.hev._kernels.inertia_calls import slot_rules
-
-    rules = slot_rules(grid, lower, upper, value_lower, value_upper)
+    rules = kernel._slot_rules(grid, lower, upper, value_lower, value_upper)
     inv_step = 1.0 / ((grid[-1] - grid[0]) / (grid.size - 1))
     checked = 0
     for q in range(values.shape[0]):

@@ -29,7 +29,7 @@ node), and the recursion stays Bellman's:
 The cost is ``R`` times the landings of the exact DP without the inertia
 (:func:`inertia_cost`, in the solution's ``settings["inertia"]``). The Bellman
 minimum of all previous ratios runs in one compiled pass
-(:func:`hevopt.dp.hev._kernels.inertia_calls.previous_ratio_minimum`: no
+(:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`: no
 ``nodes x controls`` block, groups, blocks and single controls skipped where a
 cost-to-go bound shows they cannot win, repeated controls of a standstill
 dropped, the landings next to a line by the slots' general rule inside the
@@ -67,7 +67,7 @@ import numpy as np
 
 from hevopt.dp.engine.options import DPInfeasibleError
 from hevopt.dp.hev._kernels import lines as hev_lines
-from hevopt.dp.hev._kernels.inertia_calls import member_floors, previous_ratio_minimum
+from hevopt.dp.hev._kernels.inertia import member_floors, previous_ratio_minimum
 from hevopt.dp.hev._kernels.inertia_lines import PreviousRows, slot_members
 from hevopt.dp.hev.grid import HEVGrid, StageTables, all_hold
 from hevopt.dp.hev.inertia_share import RowsAhead, copy_first, rows_like_first, slot_lines_all
@@ -399,7 +399,7 @@ class InertiaRecursion(LimitedRecursion):
         """Bellman minimum at nodes ``x``: ``(value[slot, node], policy[slot, node])``.
 
         One compiled pass over every previous ratio where it applies
-        (:func:`hevopt.dp.hev._kernels.inertia_calls.previous_ratio_minimum`, the same
+        (:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`, the same
         numbers as the three passes of :meth:`_minimise_rows`, the landings next to a
         line or an infinite node by the slots' general rule inside it); without
         numba or with battery tables, :meth:`_minimise_rows`.

@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: MIT
 """A per-control lower bound of ``fuel + landing`` for the inertia's compiled pass.
 
-:func:`hevopt.dp.hev._kernels.inertia_calls.previous_ratio_minimum` skips a group or
+:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum` skips a group or
 a block of controls where a bound of their least total exceeds both incumbents;
 the survivors (about 165 of 1763 controls per previous ratio and node on
 UDDS[:120] at the reference grid) each cost a battery step and a landing. This module's
