@@ -7,9 +7,7 @@ times with the compiled pass over every previous ratio
 (:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`) and, unless
 ``--fast-only``, as often with the reference path (the three passes per
 previous ratio, ``InertiaRecursion.fast = False``), and prints the median wall
-and CPU times of each and both optima (they must agree bit for bit), and the
-compiled pass's landings evaluated per (previous ratio, node) pair: a count the
-load of a shared machine does not change.
+and CPU times of each and both optima (they must agree bit for bit).
 
     python benchmarks/bench_inertia.py [--cycle udds] [--head 120] [--coarse]
                                        [--repeat 1] [--fast-only]
@@ -32,25 +30,13 @@ COARSE = dp_hev.HEVGrid(soc_step=0.0025, n_split=21, n_ratio=21)  # hevopt compa
 
 
 def _solve(problem, grid, fast: bool):
-    """``(solution, wall s, cpu s, (landings evaluated, (previous ratio, node) pairs))``."""
-    counts = [0, 0]
-    kernel = hev_inertia.previous_ratio_minimum
-
-    def counting(battery, x, rows, *args, **kwargs):
-        out = kernel(battery, x, rows, *args, **kwargs)
-        counts[0] += int(out[3])
-        counts[1] += len(x) * len(rows)
-        return out
-
     hev_inertia.InertiaRecursion.fast = fast
-    hev_inertia.previous_ratio_minimum = counting
     try:
         wall, cpu = time.perf_counter(), time.process_time()
         sol = dp_hev.solve(problem, "exact", grid, progress=False)
-        return sol, time.perf_counter() - wall, time.process_time() - cpu, tuple(counts)
+        return sol, time.perf_counter() - wall, time.process_time() - cpu
     finally:
         hev_inertia.InertiaRecursion.fast = True
-        hev_inertia.previous_ratio_minimum = kernel
 
 
 def main(argv=None) -> int:
@@ -67,9 +53,8 @@ def main(argv=None) -> int:
     vehicle = dataclasses.replace(default_vehicle(), inertia="on")
     problem = EMSProblem(cycle, vehicle=vehicle)
     grid = COARSE if args.coarse else dp_hev.HEVGrid()
-    # compile (numba cache) outside the timings, on a slice that drives: a standstill
-    # one (UDDS's first 20 s) leaves the kernels' threaded parts to compile in the timing
-    _solve(EMSProblem(cycles.load(args.cycle).head(40.0), vehicle=vehicle), grid, True)
+    # compile (numba cache) outside the timings
+    _solve(EMSProblem(cycles.load(args.cycle).head(10.0), vehicle=vehicle), grid, True)
     paths = [("compiled", True)] + ([] if args.fast_only else [("reference", False)])
     print(f"{cycle.name}, {cycle.n_stages} stages, grid {grid}, inertia on")
     costs = {}
@@ -83,9 +68,6 @@ def main(argv=None) -> int:
             f"{name:9s}  median wall {wall:8.2f} s  cpu {cpu:8.2f} s  J = {sol.cost!r} g"
             f"  ({'ok' if sol.success else sol.message})"
         )
-        evaluated, pairs = runs[-1][3]
-        if fast and pairs:
-            print(f"           landings evaluated {evaluated} ({evaluated / pairs:.1f} per pair)")
     if len(costs) == 2:
         a, b = costs["compiled"], costs["reference"]
         print(f"optimum: identical {a == b}, relative difference {abs(a - b) / abs(b):.3g}")

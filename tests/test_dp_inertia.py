@@ -349,12 +349,11 @@ def test_compiled_pass_reproduces_the_reference_path_bit_for_bit(
     Same J, cost-to-go at the initial state and controls at every stage, exactly:
     the kernel forms each total in the association of the three passes and breaks
     ties as they do. The fine SOC step makes the cost-to-go bounds skip blocks
-    and single controls, the lines make the kernel take the general rule, and the
-    zero cost-to-go at high SOC near the end makes the ties' bound skip groups:
+    and single controls, and the lines make the kernel take the general rule:
     the test fails unless all happened, so no shortcut goes untested.
     """
     problem = _problem(duration_s=duration_s, **limits)
-    seen = {"skipped": 0, "spared": 0, "general": 0, "tied": 0}
+    seen = {"skipped": 0, "spared": 0, "general": 0}
     kernel = hev_inertia.previous_ratio_minimum
 
     def counting(*args, **kwargs):
@@ -362,7 +361,6 @@ def test_compiled_pass_reproduces_the_reference_path_bit_for_bit(
         seen["skipped"] += int(out[2])
         seen["spared"] += int(out[4])
         seen["general"] += int(out[5])
-        seen["tied"] += int(out[6])
         return out
 
     monkeypatch.setattr(hev_inertia, "previous_ratio_minimum", counting)
@@ -379,7 +377,6 @@ def test_compiled_pass_reproduces_the_reference_path_bit_for_bit(
     if grid.soc_step <= 0.001:
         assert seen["skipped"] > 0 and seen["spared"] > 0
     assert seen["general"] > 0
-    assert seen["tied"] > 0  # the cost-to-go is 0 at high SOC near the end: exact ties
 
 
 def _line_map(rng, n_slots=6):

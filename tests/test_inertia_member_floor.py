@@ -77,7 +77,7 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
     tables = (power, np.zeros_like(power), zero, feasible, np.zeros(50, np.intp))
     x = np.concatenate([GRID, rng.uniform(0.4, 0.8, 40)])
     kappa, offset = kernel._member_floors(
-        params, x, tables, numbers, line, kernel.range_minima(flat), np.arange(rows.shape[0])
+        params, x, tables, numbers, line, kernel.range_minima(flat)
     )
     assert np.all(kappa[np.isfinite(kappa)] >= 0)
     p_low, p_high = power[feasible].min(), power[feasible].max()

@@ -223,31 +223,3 @@ def test_group_search_gives_every_preimage_lines_bit_for_bit(seed):
     np.testing.assert_array_equal(extreme[searched], every[0][searched])
     np.testing.assert_array_equal(cost[searched], every[1][searched])
     assert (np.isfinite(every[0]) & ~searched).any()
-
-
-def test_rows_ahead_gives_each_stage_its_own_rows_and_failures_in_order():
-    """The rows computed ahead are each stage's own; a failure ahead surfaces at its stage.
-
-    The backward order (last stage first) with rows computed in the other thread
-    (told by the thread that ran them), without the thread, and a failure of
-    stage 2's rows that must not surface before stage 2 is asked for.
-    """
-    import threading
-
-    main = threading.get_ident()
-    ran = {}
-
-    def compute(k):
-        ran[k] = threading.get_ident()
-        if k == 2:
-            raise hev_inertia.DPInfeasibleError("the model returned NaN or inf at stage 2")
-        return np.full(3, float(k))
-
-    for ahead in (True, False):
-        ran.clear()
-        rows = inertia_share.RowsAhead(compute, ahead)
-        for k in (5, 4, 3):
-            np.testing.assert_array_equal(rows.rows(k), np.full(3, float(k)))
-        with pytest.raises(hev_inertia.DPInfeasibleError, match="stage 2"):
-            rows.rows(2)
-        assert (ran[4] != main) == ahead and ran[5] == main

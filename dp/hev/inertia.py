@@ -41,17 +41,16 @@ reference) bit for bit. What the previous ratios share is computed once per
 stage (:mod:`hevopt.dp.hev.inertia_share`): the bounds' tables, the candidates
 by next slot in power order, and at standstill (no inertia torque) with alike
 ratio factors the whole minimum, which one ratio computes for all.
-Stage ``k - 1``'s model rows are computed in a thread of their own while
-stage ``k`` runs, the member floors and the minimum in parts on the workers.
-Measured on UDDS at the reference grid (41 ratios, the solve of
-``benchmarks/bench_inertia.py``; a 2-core machine shared by other jobs at load
-7-12, so times are CPU and paired with the previous version): the compiled
-pass evaluates 20.3 landings per (previous ratio, node) against 55.5 (of the
-1763 controls), its CPU on 20 stages spread over the cycle is 0.69 of the
-previous version's, the same J to the last digit. Most of the rest is the
-bounds' tests, not landings: of a stage far from the end about 17 landings
-are evaluated per pair, near the end (where the cost-to-go falls to 0 at high
-SOC, the ties' and the falling bound's case) about 33.
+Measured on UDDS at the reference grid (41 ratios; 2-core machine at load
+1.5-2, the solve of ``benchmarks/bench_inertia.py``, run next to the previous
+version): 81 s CPU and 51 s wall against its 116 s and 81 s, the same J to
+the last digit; of the wall, model rows 6.1 s, slot groups 2.7 s, lines 1.9 s,
+Bellman minimum 38.5 s (65 s CPU on the two workers; its member floors 3.0 s
+before them). What keeps it from seconds: about 165 of the 1763 controls per
+(previous ratio, node) are still evaluated, and on UDDS[:120] about 137 of them
+the member floor does not exclude even against the final incumbents (its mean
+gap to the landing is 2 mg, and the near-optimal controls lie within 10 mg of
+the optimum). The coarse grid of ``hevopt compare``: 9.6 s CPU (13.5 s).
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
@@ -70,7 +69,7 @@ from hevopt.dp.hev._kernels import lines as hev_lines
 from hevopt.dp.hev._kernels.inertia import member_floors, previous_ratio_minimum
 from hevopt.dp.hev._kernels.inertia_lines import PreviousRows, slot_members
 from hevopt.dp.hev.grid import HEVGrid, StageTables, all_hold
-from hevopt.dp.hev.inertia_share import RowsAhead, copy_first, rows_like_first, slot_lines_all
+from hevopt.dp.hev.inertia_share import copy_first, rows_like_first, slot_lines_all
 from hevopt.dp.hev.limits import LimitedRecursion
 from hevopt.dp.hev.slot_lines import SlotLineCostToGo
 from hevopt.dp.hev.stages import HEVStages
@@ -83,8 +82,6 @@ from hevopt.model.powertrain import (
     powertrain_stage,
     split_torques,
 )
-
-PARTS_PER_THREAD = 3  # previous-ratio parts of a stage's Bellman minimum per worker
 
 INERTIA_FORMULATIONS = ("exact",)
 """The DP formulations that model the input-side inertia (their state has ``i_k-1``)."""
@@ -250,13 +247,8 @@ class InertiaStages(HEVStages):
             self._groups = slot_members(rows, pool=pool, threads=threads)
         return self._groups
 
-    def all_rows(self, k: int) -> StageRows:
-        """:func:`stage_rows` of stage ``k`` after every previous ratio."""
-        return stage_rows(self.problem, self.controls, self.ratios, k, np.arange(self.n_ratio))
-
-    def _store(self, k: int, previous: np.ndarray, rows: StageRows | None = None) -> None:
-        if rows is None:
-            rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
+    def _store(self, k: int, previous: np.ndarray) -> None:
+        rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
         slot = rows.engine_on.astype(np.intp) * self.n_ratio + self.ratio_index[None, :]
         if np.size(previous) == self.n_ratio:
             self.arrays = rows.fuel_g, rows.power_W, rows.engine_on, rows.feasible
@@ -270,13 +262,12 @@ class InertiaStages(HEVStages):
                 "slot": slot[j],
             }
 
-    def load_stage(self, k: int, rows: StageRows | None = None) -> None:
-        """Evaluate stage ``k`` after every previous ratio (backward), dropping the last stage;
-        ``rows`` its :meth:`all_rows` if computed already."""
+    def load_stage(self, k: int) -> None:
+        """Evaluate stage ``k`` after every previous ratio (backward), dropping the last stage."""
         if self._loaded is not None:
             for r in range(self.n_ratio):
                 self._rows.pop((self._loaded, r), None)
-        self._store(k, np.arange(self.n_ratio), rows)
+        self._store(k, np.arange(self.n_ratio))
         self._loaded = k
 
     def begin_forward(self, slot0: int) -> None:
@@ -333,10 +324,7 @@ class InertiaRecursion(LimitedRecursion):
         self.skipped_groups = 0  # (previous ratio, node) blocks of controls the bound skipped
         self.evaluated = 0  # (previous ratio, node, control) landings the compiled pass evaluated
         self.spared = 0  # (previous ratio, node, control) landings the per-member bound skipped
-        self.tied = 0  # (previous ratio, node) blocks of controls the ties' bound skipped
         self._few_preimages = None  # the lines' compiled search applies (on first use)
-        # with threads: stage k - 1's model rows while stage k runs (the same rows)
-        self._rows_ahead = RowsAhead(stages.all_rows, self.pool is not None)
 
     def _line_ctg(self, values, lower, upper, value_lower, value_upper, policy=None):
         lines = np.full(self.n_slots, lower), np.full(self.n_slots, upper)
@@ -347,7 +335,7 @@ class InertiaRecursion(LimitedRecursion):
         return ctg
 
     def _backward_stage(self, k: int) -> None:
-        self.stages.load_stage(k, self._rows_ahead.rows(k))
+        self.stages.load_stage(k)
         self.stages.previous[k] = ANY
         super()._backward_stage(k)
 
@@ -433,15 +421,12 @@ class InertiaRecursion(LimitedRecursion):
         rows = np.flatnonzero(~same | (np.arange(self.n_ratio) == 0))
         parts = [rows]
         if self.pool is not None and x.size * feasible[rows].sum() >= 4 * PARALLEL_MIN_ELEMENTS:
-            # interleaved: neighbouring ratios cost alike; a few parts per worker, taken as
-            # the workers free up, so that one slow part leaves no worker idle long
-            n_parts = PARTS_PER_THREAD * self.threads
-            parts = [p for p in (rows[i::n_parts] for i in range(n_parts)) if p.size]
+            # interleaved: neighbouring ratios cost alike, so the parts take as long
+            parts = [p for p in (rows[i :: self.threads] for i in range(self.threads)) if p.size]
 
         # the bounds' data once for all parts (it is every previous ratio's)
         groups = stages.member_groups(self.pool, self.threads)
-        floors = member_floors(stages.battery, x, tables, stages.dt, line, self.pool, self.threads)
-        shared = floors, groups
+        shared = member_floors(stages.battery, x, tables, stages.dt, line), groups
 
         def run(part):
             return previous_ratio_minimum(
@@ -452,7 +437,6 @@ class InertiaRecursion(LimitedRecursion):
         self.skipped_groups += sum(o[2] for o in out)
         self.evaluated += sum(o[3] for o in out)
         self.spared += sum(o[4] for o in out)
-        self.tied += sum(o[6] for o in out)
         value, policy = out[0][:2]
         for part, (v, p, *_) in zip(parts[1:], out[1:], strict=True):
             slots = np.concatenate([part, part + self.n_ratio])

@@ -15,15 +15,9 @@ The boundary lines of every previous ratio come from one pass too
 group, searched only in the groups that can hold a line where the compiled
 search applies (:func:`hevopt.dp.hev._kernels.inertia_lines.group_extremes`),
 else from every candidate's.
-
-A stage's model rows do not depend on the cost-to-go, so :class:`RowsAhead`
-computes stage ``k - 1``'s in a thread of its own while the backward pass works
-on stage ``k`` (its serial parts leave a core idle).
 """
 
 from __future__ import annotations
-
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -54,29 +48,6 @@ def rows_like_first(arrays, ratio_factor: np.ndarray) -> np.ndarray:
             equal |= np.isnan(a) & np.isnan(a[:1])
         same &= equal.all(axis=1)
     return same
-
-
-class RowsAhead:
-    """The backward pass's stage rows, the next one computed ahead in a thread of its own.
-
-    ``compute(k)`` gives stage ``k``'s rows (the same call either way, so the same
-    rows); with ``ahead`` false each is computed when asked for. A failure of the
-    rows ahead (the model's NaN) is raised when their stage is asked for, as
-    without the thread.
-    """
-
-    def __init__(self, compute, ahead: bool):
-        self._compute = compute
-        self._executor = ThreadPoolExecutor(1) if ahead else None
-        self._ahead = None  # (stage, future)
-
-    def rows(self, k: int):
-        """Stage ``k``'s rows (the ones computed ahead, else now); then start stage ``k - 1``'s."""
-        ahead, self._ahead = self._ahead, None
-        rows = ahead[1].result() if ahead is not None and ahead[0] == k else self._compute(k)
-        if self._executor is not None and k > 0:
-            self._ahead = (k - 1, self._executor.submit(self._compute, k - 1))
-        return rows
 
 
 def copy_first(value: np.ndarray, policy: np.ndarray, same: np.ndarray) -> None:

@@ -23,25 +23,14 @@ battery power; and the member bound ``fuel + kappa P + offset`` of
 hull and of the convex current, one per next row and node, shared by every
 previous ratio), for a whole group (the least over its members, from their
 lower-left (power, fuel) chain: :func:`hull_floor`), for a block (its least
-fuel and least power) and for each control, two operations each. Both are
-strict (a tie must be evaluated), and where the cost-to-go is 0 (high SOC near
-the end of a cycle) many controls total exactly 0: the ties' bound
-(:func:`tie_loses`) skips a group whose key, formed from its least fuel, loses
-to both incumbents part by part, where its landing values are ``>= 0`` in
-floating point (:func:`nonnegative_window`). Just below that, where the
-cost-to-go falls by many decades a node, the window bound (the least node) and
-the member bound (a tangent) are far under the totals, which differ by less
-than their absolute margins: :func:`falling_floor` bounds a group whose window
-meets only nonincreasing nodes by the interior rule at the window's top, less a
-few units of the first node. A landing
+fuel and least power) and for each control, two operations each. A landing
 next to a line or an infinite node takes the slot's general rule inside the
 pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
 ``boundary_line_1d`` compiled), after the node's other candidates.
-``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py``,
-``tests/test_inertia_shared.py`` and ``tests/test_inertia_ties.py`` check each
-bound against the rule it bounds at landings chosen to break it, the general
-rule against ``boundary_line_1d`` bit for bit, and the solves against the three
-passes bit for bit.
+``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py`` and
+``tests/test_inertia_shared.py`` check each bound against the rule it bounds at
+landings chosen to break it, the general rule against ``boundary_line_1d`` bit
+for bit, and the solves against the three passes bit for bit.
 """
 
 from __future__ import annotations
@@ -60,8 +49,7 @@ from hevopt.dp.hev._kernels.inertia_floor import (
     member_floor,
     offer,
     range_minima,
-    tie_loses,
-    window_low,
+    window_floor,
 )
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
@@ -119,116 +107,9 @@ def block_floor(window, battery, block):
     return f_low + window_floor(minima, base, cells, y_low, y_high)
 
 
-@_kernel(inline="always")
-def window_floor(minima, base, cells, y_low, y_high):
-    """A lower bound of every interior landing in ``[y_low, y_high]``, or ``-inf``.
-
-    ``minima``, ``cells`` as :func:`window_low`'s.
-
-    The interior rule interpolates between the two finite nodes of a cell strictly
-    between the lines, so its value is at least the least node of the cells the
-    window meets (:func:`window_low`), less round-off (the relative 1e-8 covers the
-    interpolation and a landing up to the landing tolerance past the last node).
-    ``-inf`` where the window meets a cell the interior rule does not take (a line,
-    an infinite node): those landings go to the general rule, which this bound does
-    not cover.
-    """
-    low = window_low(minima, base, cells, y_low, y_high)
-    if low == -np.inf:
-        return -np.inf
-    return low - 1e-8 * (abs(low) + 1.0)
-
-
-@_kernel(inline="always")
-def nonnegative_window(window, battery, powers):
-    """Is every interior landing value of a power in ``[p_low, p_high]`` at least 0, exactly?
-
-    ``window = (minima, base, cells)`` and ``battery`` as
-    :func:`hevopt.dp.hev._kernels.inertia.block_floor`'s, ``powers = (p_low, p_high)``.
-
-    True where the landings of those powers (:func:`landing_window`) stay on the
-    grid (``0 <= (y - origin) inv_step <= n - 1``, the interior rule's own
-    position, so its cell fraction ``t`` lies in ``[0, 1]``) and every node of the
-    cells they meet is finite, interior and ``>= 0`` (:func:`window_low`). Then
-    the interior rule ``va + t (vb - va)`` is ``>= 0`` in floating point, not only
-    in exact arithmetic: ``vb >= va`` adds a product ``>= 0`` to ``va``; ``vb <
-    va`` gives ``fl(vb - va) >= -va`` (``-va`` is a float and rounding is
-    monotone), so ``fl(t fl(vb - va)) >= -va`` and the sum is ``>= 0``. A
-    candidate's ``fuel + landing`` is then at least its fuel, exactly (the ties'
-    bound :func:`tie_loses`). Also true where no power of the range draws a
-    current within the limits (no landing is accepted).
-    """
-    minima, base, cells = window
-    n, origin, inv_step, first_in, last_in = cells
-    y_low, y_high = landing_window(battery, powers[0], powers[1])
-    if y_low > y_high:
-        return True
-    if not ((y_low - origin) * inv_step >= 0.0 and (y_high - origin) * inv_step <= n - 1):
-        return False
-    return window_low(minima, base, cells, y_low, y_high) >= 0.0
-
-
-@_kernel(inline="always")
-def falling_floor(falling, cells, battery, block):
-    """A lower bound of ``fuel + landing`` where the next row falls over the block's window,
-    or ``-inf``; ``+inf`` where no power of the block draws a current within the limits.
-
-    ``falling = (values, falls, base)``: the next map's values, :func:`falling_runs`
-    of them and the row's start; ``cells``, ``battery`` and ``block = (f_low, p_low,
-    p_high)`` as :func:`block_floor`'s. Where the nodes of the cells the landings
-    meet (:func:`landing_window`) are finite, interior and nonincreasing, and the
-    landings stay on the grid, the interior rule at the window's top ``y_high``
-    (the same operations) is at most every landing's value in its cell (``t``
-    rises with ``y`` and ``va + t (vb - va)`` falls with ``t`` in floating point)
-    and at most ``vb`` of every lower cell, whose values are at least ``vb - 3 u
-    M`` (``u = 2**-53``: ``fl(va + fl(vb - va))`` may cancel; ``M`` the largest
-    magnitude of the run's nodes, at one of its ends). Where the cost-to-go falls
-    by many decades a node (high SOC near the end of a cycle) this is the tight
-    bound: the window bound takes the least node, the member bound a tangent.
-    """
-    values, falls, base = falling
-    n, origin, inv_step, first_in, last_in = cells
-    f_low, p_low, p_high = block
-    y_low, y_high = landing_window(battery, p_low, p_high)
-    if y_low > y_high:
-        return np.inf
-    pos_low = (y_low - origin) * inv_step
-    pos_high = (y_high - origin) * inv_step
-    if not (pos_low >= 0.0 and pos_high <= n - 1):
-        return -np.inf
-    j_low, j_high = min(int(pos_low), n - 2), min(int(pos_high), n - 2)
-    if j_low < first_in or j_high >= last_in or falls[base + j_low] < j_high + 1:
-        return -np.inf
-    t = pos_high - j_high
-    va, vb = values[base + j_high], values[base + j_high + 1]
-    top = va + t * (vb - va)
-    # 1e-15 (4.5 u) of the run's largest magnitude (at one of its ends) covers the
-    # cancellation and this bound's own two sums
-    scale = max(abs(values[base + j_low]), abs(values[base + j_high + 1]))
-    return f_low + (top - 1e-15 * scale)
-
-
 @_kernel
-def falling_runs(values, n):
-    """``falls[row * n + j]``: the last node of the run of finite nonincreasing nodes from
-    node ``j`` of each row (``j - 1`` at a non-finite node), for :func:`falling_floor`."""
-    falls = np.empty(values.size, dtype=np.intp)
-    for row in range(values.size // n):
-        base = row * n
-        for j in range(n - 1, -1, -1):
-            v = values[base + j]
-            if not np.isfinite(v):
-                falls[base + j] = j - 1
-            elif j < n - 1 and np.isfinite(values[base + j + 1]) and values[base + j + 1] <= v:
-                falls[base + j] = falls[base + j + 1]
-            else:
-                falls[base + j] = j
-    return falls
-
-
-@_kernel
-def _member_floors(params, x, tables, numbers, line, minima, part):
-    """``(kappa, offset)[row, node]``: :func:`member_floor` of the next rows ``part`` at every node.
+def _member_floors(params, x, tables, numbers, line, minima):
+    """``(kappa, offset)[row, node]``: :func:`member_floor` of every next row at every node.
 
     One tangent per (row, node), shared by every previous ratio: the current's at
     the middle of the stage's feasible powers, the hull's at that power's landing.
@@ -261,7 +142,7 @@ def _member_floors(params, x, tables, numbers, line, minima, part):
         y_lo, y_hi = landing_window((s, v, res, cap, limits), p_low, p_high)
         if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
             continue
-        for row in part:
+        for row in range(rows):
             if window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
                 continue
             kappa[row, node], offset[row, node], at[row] = member_floor(
@@ -273,8 +154,7 @@ def _member_floors(params, x, tables, numbers, line, minima, part):
 @_kernel
 def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rules):
     """``value[e * R + r, node]``, ``policy[...]``, blocks skipped, candidates evaluated,
-    candidates the member bound skipped, landings the general rule took and blocks the
-    ties' bound skipped (:func:`tie_loses`, whole groups).
+    candidates the member bound skipped and landings the general rule took.
 
     ``tables = (power, fuel, engine, feasible, ratio_index)``: ``(R, C)`` stage
     rows per previous ratio and each control's ratio; ``factors = (ratio, event)``:
@@ -289,7 +169,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
 
     ``rules = (slot_lines, floors, groups)``: ``slot_lines = (grid, lower, upper,
     value_lower, value_upper, last_at_or_below, first_at_or_above)`` per slot,
-    ``floors = (minima, kappa, offset, falls)`` (:func:`member_floors`, of every
+    ``floors = (minima, kappa, offset)`` (:func:`member_floors`, of every
     previous ratio's rows, so each part of ``rows`` reads the same) and
     ``groups`` the candidates by next slot in power order
     (:func:`hevopt.dp.hev._kernels.inertia_lines.slot_members`); a landing
@@ -304,7 +184,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     dt = numbers[0]
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
-    slot_lines, (minima, kappa_of, offset_of, falls), (group_start, group_members) = rules
+    slot_lines, (minima, kappa_of, offset_of), (group_start, group_members) = rules
     grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
     # the landings of a node the general rule takes, finished together after its groups
@@ -332,7 +212,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     block_hi = np.empty(n_cand, dtype=np.intp)
     group_blocks = np.zeros(n_groups + 1, dtype=np.intp)
     group_f = np.empty(n_groups)
-    group_c = np.empty(n_groups, dtype=np.intp)
     group_p = np.empty((n_groups, 2))
     hull = np.empty(n_cand, dtype=np.intp)  # per group its (power, fuel) chain
     hull_at = np.zeros(n_groups + 1, dtype=np.intp)
@@ -341,7 +220,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     spared = 0  # members the per-member bound skipped
     general = 0  # landings the general rule took
     evaluated = 0
-    tied = 0  # blocks the ties' bound skipped (whole groups)
     for rr in range(rows.size):
         r = rows[rr]
         # the candidates after r by next slot, by ascending power within each
@@ -368,7 +246,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         continue
                 members[kept] = c
                 kept += 1
-            g_f, g_low, g_high, g_c = np.inf, np.inf, -np.inf, n_cand
+            g_f, g_low, g_high = np.inf, np.inf, -np.inf
             for lo in range(first, kept, BLOCK):
                 hi = min(lo + BLOCK, kept)
                 block_lo[n_blocks], block_hi[n_blocks] = lo, hi
@@ -378,11 +256,10 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     f = min(f, fuel[r, c])
                     p_low = min(p_low, power[r, c])
                     p_high = max(p_high, power[r, c])
-                    g_c = min(g_c, c)
                 f_min[n_blocks], p_min[n_blocks], p_max[n_blocks] = f, p_low, p_high
                 g_f, g_low, g_high = min(g_f, f), min(g_low, p_low), max(g_high, p_high)
                 n_blocks += 1
-            group_f[g], group_p[g, 0], group_p[g, 1], group_c[g] = g_f, g_low, g_high, g_c
+            group_f[g], group_p[g, 0], group_p[g, 1] = g_f, g_low, g_high
         group_blocks[n_groups] = n_blocks
         for m in range(kept):
             c = members[m]
@@ -433,24 +310,16 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                             skipped += b_last - b_first
                             continue
                     if best[0, 5] >= 0 and best[1, 5] >= 0:
-                        # the window bound, then the falling one (the same block and battery)
-                        battery = (s, v, res, cap, limits)
-                        block = (group_f[g], group_p[g, 0], group_p[g, 1])
-                        w = block_floor((minima, base, cells), battery, block) + w_r
-                        if not (w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]):
-                            w = falling_floor((values, falls, base), cells, battery, block) + w_r
+                        w = (
+                            block_floor(
+                                (minima, base, cells),
+                                (s, v, res, cap, limits),
+                                (group_f[g], group_p[g, 0], group_p[g, 1]),
+                            )
+                            + w_r
+                        )
                         if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                             skipped += b_last - b_first
-                            continue
-                    # ties (which the strict bounds above keep): every total of the group
-                    # is at least its least fuel's where its landing values are >= 0, and
-                    # the key of that loses to both incumbents (in the block and control
-                    # loops the test costs more than it spares)
-                    if tie_loses(best, event, (group_f[g], w_r, ec, g % n_ratio, group_c[g])):
-                        battery = (s, v, res, cap, limits)
-                        powers = (group_p[g, 0], group_p[g, 1])
-                        if nonnegative_window((minima, base, cells), battery, powers):
-                            tied += b_last - b_first
                             continue
                 for b in range(b_first, b_last):
                     if b < 0:
@@ -533,7 +402,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     policy[e * n_ratio + r, node] = int(best[e, 5])
             if best[0, 5] >= 0 and best[1, 5] >= 0:
                 last, last_other = int(best[0, 5]), int(best[1, 5])
-    return value, policy, skipped, evaluated, spared, general, tied
+    return value, policy, skipped, evaluated, spared, general
 
 
 def _plain(battery, x, tables, dt_s):
@@ -552,43 +421,24 @@ def _plain(battery, x, tables, dt_s):
     return battery.scalar_parameters(), np.ascontiguousarray(x, dtype=float), plain, numbers
 
 
-def member_floors(battery, x, tables, dt_s, line, pool=None, threads=1):
-    """``(minima, kappa, offset, falls)``: the bounds' data of a stage, shared by every
-    previous ratio.
+def member_floors(battery, x, tables, dt_s, line):
+    """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
 
-    :func:`range_minima` and :func:`falling_runs` of the next map's values and
-    :func:`_member_floors` of
+    :func:`range_minima` of the next map's values and :func:`_member_floors` of
     the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
-    arguments as :func:`previous_ratio_minimum`'s. With ``pool`` (an executor of
-    ``threads`` workers) the next rows go in interleaved parts, each row's
-    numbers its own (the tangent search of a row starts from its last node's).
+    arguments as :func:`previous_ratio_minimum`'s.
     """
     _compiled()
     params, x, plain, numbers = _plain(battery, x, tables, dt_s)
     minima = range_minima(line[0])
-    rows = line[0].size // line[1]
-    workers = threads if pool is not None else 1
-    parts = [np.arange(i, rows, workers) for i in range(min(workers, rows))]
-
-    def run(part):
-        return _member_floors(params, x, plain, numbers, line, minima, part)
-
-    falls = falling_runs(line[0], line[1])
-    if len(parts) == 1:
-        return (minima, *run(parts[0]), falls)
-    out = list(pool.map(run, parts))
-    kappa, offset = out[0]
-    for part, (k, o) in zip(parts[1:], out[1:], strict=True):
-        kappa[part], offset[part] = k[part], o[part]
-    return minima, kappa, offset, falls
+    return (minima, *_member_floors(params, x, plain, numbers, line, minima))
 
 
 def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines, *, shared):
     """Compiled :func:`_previous_ratio_minimum`: ``(value, policy, counts...)``.
 
     The counts: blocks skipped, landings evaluated, controls the member bound
-    skipped, landings the general rule took, and blocks the ties' bound skipped
-    (whole groups).
+    skipped, landings the general rule took.
 
     ``tables = (power_W, fuel_g, engine_on, feasible, ratio_index)`` of shape
     ``(R, C)`` (all previous ratios; ``rows`` those to minimise over),

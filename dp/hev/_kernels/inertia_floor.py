@@ -36,20 +36,12 @@ FLOOR_HELPERS = (
     "lower_hulls",
     "member_floor",
     "offer",
+    "window_floor",
     "landing_window",
     "fuel_power_hull",
     "hull_floor",
-    "window_low",
-    "tie_loses",
 )
-FLOOR_INLINE = (
-    "member_floor",
-    "offer",
-    "landing_window",
-    "hull_floor",
-    "window_low",
-    "tie_loses",
-)
+FLOOR_INLINE = ("member_floor", "offer", "window_floor", "landing_window", "hull_floor")
 
 
 def lower_hulls(values, n, first_in, last_in):
@@ -194,13 +186,19 @@ def offer(best, event, candidate):
             best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
 
 
-def window_low(minima, base, cells, y_low, y_high):
-    """The least node of the cells ``[y_low, y_high]`` meets, or ``-inf`` where one of
-    them is not an interior cell or has a non-finite node.
+def window_floor(minima, base, cells, y_low, y_high):
+    """A lower bound of every interior landing in ``[y_low, y_high]``, or ``-inf``.
 
     ``minima`` the next map's :func:`range_minima`; ``cells = (n, origin,
     inv_step, first_in, last_in)``: its grid and the range of cells its interior
-    rule takes (:func:`hevopt.dp.hev._kernels.inertia.window_floor`).
+    rule takes.
+
+    The interior rule interpolates between the two finite nodes of a cell strictly
+    between the lines, so its value is at least the least node of the cells the
+    window meets, less round-off (the relative 1e-8 covers the interpolation and
+    a landing up to the landing tolerance past the last node). ``-inf`` where the
+    window meets a cell the interior rule does not take (a line, an infinite
+    node): those landings go to the general rule, which this bound does not cover.
     """
     n, origin, inv_step, first_in, last_in = cells
     j_low = int(np.floor((y_low - origin) * inv_step))
@@ -214,43 +212,10 @@ def window_low(minima, base, cells, y_low, y_high):
     lev = 0
     while (2 << lev) <= b - a + 1:
         lev += 1
-    return min(minima[lev, a], minima[lev, b - (1 << lev) + 1])
-
-
-def tie_loses(best, event, bound):
-    """Can no candidate with ``fuel + landing >= x_low`` (exactly) beat either incumbent?
-
-    ``bound = (x_low, ratio factor, engine state, ratio node, least control)`` of a
-    group, block or control of one next slot; ``best`` and ``event`` as
-    :func:`offer`'s. The key of :func:`offer` rises with ``fuel + landing``
-    (adding a constant is monotone in floating point), so each of its parts is at
-    least the one formed from ``x_low``; where that part ties the incumbent's the
-    next part decides, and the control (``>= least control``) last. This skips the
-    exact ties a strict cost bound must keep, e.g. the many controls of total 0
-    where the cost-to-go is 0 (high SOC near the end of a cycle).
-    """
-    x_low, w_ratio, ec, ic, c_low = bound
-    wc = x_low + w_ratio
-    for e in range(2):
-        t = wc + event[e, ec]
-        if t != best[e, 0]:
-            if t < best[e, 0]:
-                return False
-        elif ec != best[e, 1]:
-            if ec < best[e, 1]:
-                return False
-        elif wc != best[e, 2]:
-            if wc < best[e, 2]:
-                return False
-        elif ic != best[e, 3]:
-            if ic < best[e, 3]:
-                return False
-        elif x_low != best[e, 4]:
-            if x_low < best[e, 4]:
-                return False
-        elif c_low < best[e, 5]:
-            return False
-    return True
+    low = min(minima[lev, a], minima[lev, b - (1 << lev) + 1])
+    if not np.isfinite(low):
+        return -np.inf
+    return low - 1e-8 * (abs(low) + 1.0)
 
 
 def landing_window(battery, p_low, p_high):
