@@ -89,7 +89,7 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
         v = kernel.battery_ocv_scalar_V(params, s)
         res = kernel.battery_resistance_scalar_ohm(params, s)
         for row in range(rows.shape[0]):
-            if not np.isfinite(kappa[row, node]):
+            if not np.isfinite(kappa[node, row]):
                 continue
             bounded += 1
             for p in trial:
@@ -104,7 +104,7 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
                     )
                 if not interior:
                     continue
-                bound = kappa[row, node] * p + offset[row, node]
+                bound = kappa[node, row] * p + offset[node, row]
                 assert bound <= land, (row, s, p, bound, land)
                 gaps.append(land - bound)
                 checked += 1

@@ -154,8 +154,35 @@ def test_group_chain_floor_is_the_least_member_floor():
                 least = np.min(fuel + kappa * power)
                 assert floor <= least, (size, kappa)
                 assert floor >= least - 1e-9 * (abs(least) + 1.0), (size, kappa)
+                # the descent from any vertex finds the same least, never above it
+                for start in range(end):
+                    walked, at = kernel.hull_floor_walk(power, fuel, hull, 0, end, kappa, start)
+                    assert walked <= least, (size, kappa, start)
+                    assert walked >= least - 1e-9 * (abs(least) + 1.0), (size, kappa, start)
+                    assert 0 <= at < end
                 checked += 1
     assert checked > 1000
+
+
+@compiled
+def test_the_chain_descent_holds_where_the_floor_cancels():
+    """Adversarial: ``fuel + kappa P`` near 0 from large terms of both signs, and
+    points a round-off off a line (the chain's tests then round either way)."""
+    kernel._compiled()
+    rng = np.random.default_rng(9)
+    for _ in range(300):
+        size = int(rng.integers(3, 44))
+        power = np.sort(rng.uniform(1e4, 3e4, size))
+        kappa = float(rng.uniform(1e-5, 1e-3))
+        # on a line of slope -kappa, each point moved by a few ulps
+        fuel = 50.0 - kappa * power
+        fuel = fuel + rng.integers(-4, 5, size) * np.spacing(fuel)
+        hull = np.empty(size, dtype=np.intp)
+        end = kernel.fuel_power_hull(power, fuel, 0, size, hull, 0)
+        least = np.min(fuel + kappa * power)
+        for start in range(end):
+            walked, _ = kernel.hull_floor_walk(power, fuel, hull, 0, end, kappa, start)
+            assert walked <= least, (size, start)
 
 
 @compiled

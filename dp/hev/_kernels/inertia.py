@@ -44,6 +44,7 @@ from hevopt.dp.hev._kernels.inertia_floor import (
     FLOOR_INLINE,
     fuel_power_hull,
     hull_floor,
+    hull_floor_walk,
     landing_window,
     lower_hulls,
     member_floor,
@@ -77,6 +78,8 @@ __all__ = [
     "battery_current_ok_scalar",
     "block_floor",
     "battery_ocv_scalar_V",
+    "hull_floor",
+    "hull_floor_walk",
     "battery_resistance_scalar_ohm",
     "battery_step_scalar",
     "lower_hulls",
@@ -126,8 +129,8 @@ def _member_floors(params, x, tables, numbers, line, minima):
             if feasible[r, c]:
                 p_low, p_high = min(p_low, power[r, c]), max(p_high, power[r, c])
     rows = values.size // n
-    kappa = np.full((rows, x.size), np.nan)
-    offset = np.zeros((rows, x.size))
+    kappa = np.full((x.size, rows), np.nan)
+    offset = np.zeros((x.size, rows))
     if not p_low <= p_high:
         return kappa, offset
     reference = 0.5 * (p_low + p_high)
@@ -145,7 +148,7 @@ def _member_floors(params, x, tables, numbers, line, minima):
         for row in range(rows):
             if window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
                 continue
-            kappa[row, node], offset[row, node], at[row] = member_floor(
+            kappa[node, row], offset[node, row], at[row] = member_floor(
                 hull, row, at[row], (s - origin) * inv_step, (v, res, cap * inv_step), reference
             )
     return kappa, offset
@@ -216,6 +219,13 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     hull = np.empty(n_cand, dtype=np.intp)  # per group its (power, fuel) chain
     hull_at = np.zeros(n_groups + 1, dtype=np.intp)
     hull_end = np.zeros(n_groups, dtype=np.intp)
+    hull_pos = np.zeros(n_groups, dtype=np.intp)
+    # the battery at each node (every previous ratio reads the same)
+    v_at = np.empty(n_nodes)
+    res_at = np.empty(n_nodes)
+    for node in range(n_nodes):
+        v_at[node] = battery_ocv_scalar_V(params, x[node])
+        res_at[node] = battery_resistance_scalar_ohm(params, x[node])
     skipped = 0
     spared = 0  # members the per-member bound skipped
     general = 0  # landings the general rule took
@@ -270,11 +280,10 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
             hi = block_hi[group_blocks[g + 1] - 1] if group_blocks[g] < group_blocks[g + 1] else 0
             hull_end[g] = fuel_power_hull(m_power, m_fuel, lo, hi, hull, hull_at[g])
             hull_at[g + 1] = hull_at[g] + (hi - lo)
+            hull_pos[g] = hull_at[g]
         last = last_other = -1
         for node in range(n_nodes):
-            s = x[node]
-            v = battery_ocv_scalar_V(params, s)
-            res = battery_resistance_scalar_ohm(params, s)
+            s, v, res = x[node], v_at[node], res_at[node]
             for e in range(2):
                 best[e, 0] = np.inf
                 best[e, 5] = -1.0
@@ -301,11 +310,13 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     ec = g // n_ratio
                     base = g * n if multi else 0
                     row = g if multi else 0
-                    kappa, offset = kappa_of[row, node], offset_of[row, node]
+                    kappa, offset = kappa_of[node, row], offset_of[node, row]
                     if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
                         # the least member floor of the group (two operations a vertex)
-                        w = (hull_floor(m_power, m_fuel, hull, hull_at[g], hull_end[g], kappa)
-                             + offset) + w_r  # fmt: skip
+                        h, hull_pos[g] = hull_floor_walk(
+                            m_power, m_fuel, hull, hull_at[g], hull_end[g], kappa, hull_pos[g]
+                        )
+                        w = (h + offset) + w_r
                         if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                             skipped += b_last - b_first
                             continue

@@ -40,8 +40,16 @@ FLOOR_HELPERS = (
     "landing_window",
     "fuel_power_hull",
     "hull_floor",
+    "hull_floor_walk",
 )
-FLOOR_INLINE = ("member_floor", "offer", "window_floor", "landing_window", "hull_floor")
+FLOOR_INLINE = (
+    "member_floor",
+    "offer",
+    "window_floor",
+    "landing_window",
+    "hull_floor",
+    "hull_floor_walk",
+)
 
 
 def lower_hulls(values, n, first_in, last_in):
@@ -278,3 +286,31 @@ def hull_floor(power, fuel, hull, a, b, kappa):
         m = hull[i]
         least = min(least, fuel[m] + kappa * power[m])
     return least - 1e-12 * (abs(least) + 1.0)
+
+
+def hull_floor_walk(power, fuel, hull, a, b, kappa, start):
+    """:func:`hull_floor` by a descent from the chain's vertex ``start``: ``(floor, vertex)``.
+
+    ``fuel + kappa power`` is convex along the chain, so a vertex no greater than
+    its neighbours is the least one up to the round-off of the chain's tests.
+    """
+    if b <= a:
+        return np.inf, start
+    i = min(max(start, a), b - 1)
+    m = hull[i]
+    h = fuel[m] + kappa * power[m]
+    while i > a:
+        m = hull[i - 1]
+        g = fuel[m] + kappa * power[m]
+        if g > h:
+            break
+        i, h = i - 1, g
+    while i < b - 1:
+        m = hull[i + 1]
+        g = fuel[m] + kappa * power[m]
+        if g >= h:
+            break
+        i, h = i + 1, g
+    m = hull[i]
+    scale = abs(fuel[m]) + abs(kappa * power[m]) + 1.0
+    return h - 1e-12 * scale, i
