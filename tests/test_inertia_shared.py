@@ -250,3 +250,30 @@ def test_group_search_gives_every_preimage_lines_bit_for_bit(seed):
     np.testing.assert_array_equal(extreme[searched], every[0][searched])
     np.testing.assert_array_equal(cost[searched], every[1][searched])
     assert (np.isfinite(every[0]) & ~searched).any()
+
+
+@compiled
+def test_slot_members_are_a_stable_sort_by_power_of_each_slot():
+    """Against a stable argsort of every candidate, then bucketed by slot: runs of equal
+    power, slots in, against and out of power order, one-member and empty slots."""
+    rng = np.random.default_rng(11)
+    n_ratio, n_split = 6, 9
+    ratio_index = np.repeat(np.arange(n_ratio), n_split)
+    for trial in range(40):
+        n_cand = ratio_index.size
+        power = rng.uniform(-3e4, 3e4, (n_ratio, n_cand))
+        if trial % 4 == 0:  # the power falling with the candidate in every slot
+            power = -np.sort(power, axis=1)
+        elif trial % 4 == 1:  # rising
+            power = np.sort(power, axis=1)
+        power[:, ::3] = np.round(power[:, ::3], -4)  # runs of equal power
+        engine = rng.integers(0, 2, (n_ratio, n_cand)).astype(bool)
+        feasible = rng.random((n_ratio, n_cand)) < 0.85
+        rows = PreviousRows(power, np.zeros_like(power), engine, feasible, ratio_index)
+        start, members = slot_members(rows)
+        for r in range(n_ratio):
+            slot = engine[r].astype(int) * n_ratio + ratio_index
+            order = [c for c in np.argsort(power[r], kind="stable") if feasible[r, c]]
+            for q in range(2 * n_ratio):
+                expected = [c for c in order if slot[c] == q]
+                np.testing.assert_array_equal(members[r, start[r, q] : start[r, q + 1]], expected)

@@ -42,9 +42,11 @@ from hevopt.dp.engine.costtogo import line as line_cost_to_go
 from hevopt.dp.hev._kernels.inertia_floor import (
     FLOOR_HELPERS,
     FLOOR_INLINE,
+    constant_runs,
     fuel_power_hull,
     hull_floor,
     hull_floor_walk,
+    landing_cell,
     landing_window,
     lower_hulls,
     member_floor,
@@ -108,6 +110,37 @@ def block_floor(window, battery, block):
     if y_low > y_high:
         return np.inf  # no control of the block draws a current within the limits
     return f_low + window_floor(minima, base, cells, y_low, y_high)
+
+
+@_kernel(inline="always")
+def _flat_block(battery, powers, window, line, runs_end, base):
+    """The landing value of every member of a block where it is one value, else NaN.
+
+    ``battery = (s, v, res, dt, capacity, limits)``, ``powers`` the block's least
+    and greatest power, ``window = (lower - tol, upper + tol)``. Every test of a
+    landing (the step's margins, the window, the interior cell) is monotone in
+    the power, so where both extremes pass, every member between them does; and
+    where the nodes of every cell between the extremes' cells are one run of equal
+    finite values (:func:`constant_runs`), the interior rule returns that value
+    exactly at each member (``va + t * 0``).
+    """
+    s, v, res, dt, capacity, limits = battery
+    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
+    cells = np.empty(2, dtype=np.intp)
+    for i in range(2):
+        d, current, y = battery_step_scalar(s, v, res, powers[i], dt, capacity)
+        ok = (
+            battery_current_ok_scalar(d, v, current, limits[0], limits[1])
+            & (y >= window[0])
+            & (y <= window[1])
+        )
+        if not ok:
+            return np.nan
+        cells[i] = landing_cell(y, n, origin, inv_step)
+    j_low, j_high = cells[1], cells[0]  # the greatest power lands lowest
+    if j_low < first_in or j_high >= last_in or runs_end[base + j_low] < base + j_high + 1:
+        return np.nan
+    return values[base + j_low]
 
 
 @_kernel
@@ -187,7 +220,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     dt = numbers[0]
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
-    slot_lines, (minima, kappa_of, offset_of), (group_start, group_members) = rules
+    slot_lines, (minima, kappa_of, offset_of, runs_end), (group_start, group_members) = rules
     grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
     # the landings of a node the general rule takes, finished together after its groups
@@ -213,6 +246,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     p_max = np.empty(n_cand)
     block_lo = np.empty(n_cand, dtype=np.intp)
     block_hi = np.empty(n_cand, dtype=np.intp)
+    block_best = np.empty(n_cand, dtype=np.intp)
     group_blocks = np.zeros(n_groups + 1, dtype=np.intp)
     group_f = np.empty(n_groups)
     group_p = np.empty((n_groups, 2))
@@ -267,6 +301,15 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     p_low = min(p_low, power[r, c])
                     p_high = max(p_high, power[r, c])
                 f_min[n_blocks], p_min[n_blocks], p_max[n_blocks] = f, p_low, p_high
+                # the member a flat landing prefers: least fuel, then lowest candidate
+                least = lo
+                for m in range(lo + 1, hi):
+                    c, c_least = members[m], members[least]
+                    if fuel[r, c] < fuel[r, c_least] or (
+                        fuel[r, c] == fuel[r, c_least] and c < c_least
+                    ):
+                        least = m
+                block_best[n_blocks] = least
                 g_f, g_low, g_high = min(g_f, f), min(g_low, p_low), max(g_high, p_high)
                 n_blocks += 1
             group_f[g], group_p[g, 0], group_p[g, 1] = g_f, g_low, g_high
@@ -355,6 +398,24 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 skipped += 1
                                 continue
+                        if kappa == 0.0 and hi - lo > 2:
+                            flat = _flat_block(
+                                (s, v, res, dt, capacity, limits),
+                                (m_power[lo], m_power[hi - 1]),
+                                (lower - tol, upper + tol),
+                                line,
+                                runs_end,
+                                (m_slot[lo, 0] * n_ratio + m_slot[lo, 1]) * n if multi else 0,
+                            )
+                            if flat == flat:
+                                # every member lands at the value flat: the block's
+                                # least (fuel, candidate) wins among them
+                                evaluated += 2
+                                mb = block_best[b]
+                                ec_c, ic = m_slot[mb, 0], m_slot[mb, 1]
+                                key = (m_fuel[mb] + flat, ratio[r, ic], ec_c, ic, members[mb])
+                                offer(best, event, key)
+                                continue
                     for m in range(lo, hi):
                         c = members[m]
                         if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
@@ -432,17 +493,31 @@ def _plain(battery, x, tables, dt_s):
     return battery.scalar_parameters(), np.ascontiguousarray(x, dtype=float), plain, numbers
 
 
-def member_floors(battery, x, tables, dt_s, line):
+def member_floors(battery, x, tables, dt_s, line, pool=None):
     """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
 
     :func:`range_minima` of the next map's values and :func:`_member_floors` of
     the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
-    arguments as :func:`previous_ratio_minimum`'s.
+    arguments as :func:`previous_ratio_minimum`'s. With ``pool = (executor,
+    threads)`` the nodes are split into that many runs, one a thread (each run
+    starts its tangents' search afresh: other tangents where a landing sits on a
+    hull vertex, as valid).
     """
     _compiled()
     params, x, plain, numbers = _plain(battery, x, tables, dt_s)
     minima = range_minima(line[0])
-    return (minima, *_member_floors(params, x, plain, numbers, line, minima))
+    runs_end = constant_runs(line[0], line[1])
+    if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
+        return (minima, *_member_floors(params, x, plain, numbers, line, minima), runs_end)
+    executor, threads = pool
+    runs = np.array_split(np.arange(x.size), threads)
+
+    def run(nodes):
+        return _member_floors(params, x[nodes], plain, numbers, line, minima)
+
+    out = list(executor.map(run, runs))
+    kappa, offset = (np.concatenate([o[i] for o in out]) for i in range(2))
+    return minima, kappa, offset, runs_end
 
 
 def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines, *, shared):

@@ -41,6 +41,8 @@ FLOOR_HELPERS = (
     "fuel_power_hull",
     "hull_floor",
     "hull_floor_walk",
+    "constant_runs",
+    "landing_cell",
 )
 FLOOR_INLINE = (
     "member_floor",
@@ -49,6 +51,8 @@ FLOOR_INLINE = (
     "landing_window",
     "hull_floor",
     "hull_floor_walk",
+    "constant_runs",
+    "landing_cell",
 )
 
 
@@ -314,3 +318,28 @@ def hull_floor_walk(power, fuel, hull, a, b, kappa, start):
     m = hull[i]
     scale = abs(fuel[m]) + abs(kappa * power[m]) + 1.0
     return h - 1e-12 * scale, i
+
+
+def constant_runs(values, n):
+    """``end[i]``: the last node of the run of equal finite nodes from ``i`` in ``i``'s row.
+
+    ``values`` rows of ``n`` nodes back to back; ``end[i] = i`` at a node unlike
+    the next one (or non-finite, or the row's last). Between two nodes of one run
+    the interior rule's interpolation ``va + t (vb - va)`` is ``va`` exactly.
+    """
+    end = np.empty(values.size, dtype=np.intp)
+    for row in range(values.size // n):
+        base = row * n
+        end[base + n - 1] = base + n - 1
+        for j in range(n - 2, -1, -1):
+            i = base + j
+            same = values[i] == values[i + 1] and np.isfinite(values[i])
+            end[i] = end[i + 1] if same else i
+    return end
+
+
+def landing_cell(y, n, origin, inv_step):
+    """The cell :func:`hevopt.dp.kernels._line_interior` interpolates a landing ``y`` in
+    (its node ``j``, the same operations; monotone in ``y``)."""
+    j = int((y - origin) * inv_step)
+    return min(max(j, 0), n - 2)

@@ -69,19 +69,36 @@ def _slot_members(power, engine, feasible, ratio_index, part):
     members = np.empty((n_ratio, n_cand), dtype=np.intp)
     fill = np.empty(n_slots, dtype=np.intp)
     for r in part:
-        by_power = np.argsort(power[r], kind="mergesort")
         for c in range(n_cand):
             if feasible[r, c]:
                 start[r, engine[r, c] * n_ratio + ratio_index[c] + 1] += 1
         for q in range(n_slots):
             start[r, q + 1] += start[r, q]
             fill[q] = start[r, q]
-        for o in range(n_cand):
-            c = by_power[o]
+        # by slot, then each slot sorted by (power, candidate): the order of a stable
+        # sort of all the candidates by power. A slot holds a few dozen candidates in
+        # or against power order (the power follows the split), so the insertion sort
+        # runs on the slot in whichever direction is nearer that order
+        for c in range(n_cand):
             if feasible[r, c]:
                 q = engine[r, c] * n_ratio + ratio_index[c]
                 members[r, fill[q]] = c
                 fill[q] += 1
+        for q in range(n_slots):
+            a, b = start[r, q], start[r, q + 1]
+            if b - a > 1 and power[r, members[r, a]] > power[r, members[r, b - 1]]:
+                members[r, a:b] = members[r, a:b][::-1].copy()
+            for i in range(a + 1, b):
+                c = members[r, i]
+                p = power[r, c]
+                j = i
+                while j > a:
+                    prev = members[r, j - 1]
+                    if not (power[r, prev] > p or (power[r, prev] == p and prev > c)):
+                        break
+                    members[r, j] = prev
+                    j -= 1
+                members[r, j] = c
     return start, members
 
 
