@@ -76,7 +76,7 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
     zero = np.zeros(power.shape, np.intp)
     tables = (power, np.zeros_like(power), zero, feasible, np.zeros(50, np.intp))
     x = np.concatenate([GRID, rng.uniform(0.4, 0.8, 40)])
-    kappa, offset = kernel._member_floors(
+    kappa, offset, lines = kernel._member_floors(
         params, x, tables, numbers, line, kernel.range_minima(flat)
     )
     assert np.all(kappa[np.isfinite(kappa)] >= 0)
@@ -85,6 +85,7 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
         [power[feasible], rng.uniform(p_low, p_high, 300), np.linspace(p_low, p_high, 41)]
     )
     checked, gaps, bounded = 0, [], 0
+    cap_nodes = dt / (3600.0 * BATTERY.capacity_Ah) * inv_step
     for node, s in enumerate(x):
         v = kernel.battery_ocv_scalar_V(params, s)
         res = kernel.battery_resistance_scalar_ohm(params, s)
@@ -92,6 +93,14 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
             if not np.isfinite(kappa[node, row]):
                 continue
             bounded += 1
+            # the kernel's per-block tangents: the same line, the current's tangent
+            # anywhere in the range (its ends and a random point)
+            tangents = [
+                kernel.tangent_floor(
+                    lines[:, node, row], (s - origin) * inv_step, (v, res, cap_nodes), ref
+                )
+                for ref in (p_low, p_high, rng.uniform(p_low, p_high))
+            ]
             for p in trial:
                 d, current, y = kernel.battery_step_scalar(s, v, res, p, dt, BATTERY.capacity_Ah)
                 if not kernel.battery_current_ok_scalar(d, v, current, *numbers[2:]):
@@ -106,6 +115,9 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
                     continue
                 bound = kappa[node, row] * p + offset[node, row]
                 assert bound <= land, (row, s, p, bound, land)
+                for k_b, o_b in tangents:
+                    if np.isfinite(k_b):
+                        assert k_b * p + o_b <= land, (row, s, p, k_b, o_b, land)
                 gaps.append(land - bound)
                 checked += 1
     assert bounded > 100 and checked > 20000

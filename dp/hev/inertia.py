@@ -60,7 +60,6 @@ off-grid ratios, whose previous ratio is no slot of the recursion).
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -238,9 +237,6 @@ class InertiaStages(HEVStages):
         self._loaded: int | None = None
         self.arrays = None  # the loaded stage's (fuel, power, engine, feasible), (R, C)
         self._groups = None  # their slot_members, on first use
-        self.prefetch = False  # evaluate the next stage's rows in a thread meanwhile
-        self._prefetcher = None
-        self._ahead = None  # (stage, future of its rows)
 
     def member_groups(self, pool=None, threads=1):
         """The loaded stage's candidates by next slot in power order (compiled, once;
@@ -251,9 +247,8 @@ class InertiaStages(HEVStages):
             self._groups = slot_members(rows, pool=pool, threads=threads)
         return self._groups
 
-    def _store(self, k: int, previous: np.ndarray, rows: StageRows | None = None) -> None:
-        if rows is None:
-            rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
+    def _store(self, k: int, previous: np.ndarray) -> None:
+        rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
         slot = rows.engine_on.astype(np.intp) * self.n_ratio + self.ratio_index[None, :]
         if np.size(previous) == self.n_ratio:
             self.arrays = rows.fuel_g, rows.power_W, rows.engine_on, rows.feasible
@@ -268,38 +263,15 @@ class InertiaStages(HEVStages):
             }
 
     def load_stage(self, k: int) -> None:
-        """Evaluate stage ``k`` after every previous ratio (backward), dropping the last stage.
-
-        With :attr:`prefetch` the rows of stage ``k - 1`` are evaluated in a thread
-        of their own meanwhile (the same function on the same arguments: the same
-        rows; a core the Bellman minimum leaves idle between its parallel parts).
-        """
+        """Evaluate stage ``k`` after every previous ratio (backward), dropping the last stage."""
         if self._loaded is not None:
             for r in range(self.n_ratio):
                 self._rows.pop((self._loaded, r), None)
-        every = np.arange(self.n_ratio)
-        ahead, self._ahead = self._ahead, None
-        rows = ahead[1].result() if ahead is not None and ahead[0] == k else None
-        self._store(k, every, rows)
+        self._store(k, np.arange(self.n_ratio))
         self._loaded = k
-        if self.prefetch and k > 0:
-            if self._prefetcher is None:
-                self._prefetcher = ThreadPoolExecutor(1, thread_name_prefix="hevopt-rows")
-            job = self._prefetcher.submit(
-                stage_rows, self.problem, self.controls, self.ratios, k - 1, every
-            )
-            self._ahead = (k - 1, job)
-
-    def stop_prefetch(self) -> None:
-        """End the thread of :meth:`load_stage` (its pending rows are dropped)."""
-        self._ahead = None
-        if self._prefetcher is not None:
-            self._prefetcher.shutdown(wait=True, cancel_futures=True)
-            self._prefetcher = None
 
     def begin_forward(self, slot0: int) -> None:
         """Forget the backward rows and start the forward pass from slot ``slot0``."""
-        self.stop_prefetch()
         self._rows.clear()
         self._loaded = None
         self.arrays = None
@@ -353,7 +325,6 @@ class InertiaRecursion(LimitedRecursion):
         self.evaluated = 0  # (previous ratio, node, control) landings the compiled pass evaluated
         self.spared = 0  # (previous ratio, node, control) landings the per-member bound skipped
         self._few_preimages = None  # the lines' compiled search applies (on first use)
-        stages.prefetch = self.threads > 1
 
     def _line_ctg(self, values, lower, upper, value_lower, value_upper, policy=None):
         lines = np.full(self.n_slots, lower), np.full(self.n_slots, upper)
@@ -362,12 +333,6 @@ class InertiaRecursion(LimitedRecursion):
         )
         ctg.compiled = self.compiled
         return ctg
-
-    def backward(self, progress: bool = False, label: str = "DP backward") -> None:
-        try:
-            super().backward(progress, label)
-        finally:  # after a failure as well: no thread outlives the pass
-            self.stages.stop_prefetch()
 
     def _backward_stage(self, k: int) -> None:
         self.stages.load_stage(k)

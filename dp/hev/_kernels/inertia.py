@@ -49,9 +49,11 @@ from hevopt.dp.hev._kernels.inertia_floor import (
     landing_cell,
     landing_window,
     lower_hulls,
+    map_line,
     member_floor,
     offer,
     range_minima,
+    tangent_floor,
     window_floor,
 )
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
@@ -164,8 +166,9 @@ def _member_floors(params, x, tables, numbers, line, minima):
     rows = values.size // n
     kappa = np.full((x.size, rows), np.nan)
     offset = np.zeros((x.size, rows))
+    lines = np.full((3, x.size, rows), np.nan)  # the map's line: slope, anchor_j, anchor_v
     if not p_low <= p_high:
-        return kappa, offset
+        return kappa, offset, lines
     reference = 0.5 * (p_low + p_high)
     hull = lower_hulls(values, n, first_in, last_in)
     at = np.zeros(rows, dtype=np.intp)
@@ -181,10 +184,17 @@ def _member_floors(params, x, tables, numbers, line, minima):
         for row in range(rows):
             if window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
                 continue
-            kappa[node, row], offset[node, row], at[row] = member_floor(
-                hull, row, at[row], (s - origin) * inv_step, (v, res, cap * inv_step), reference
+            window = (values, row * n, landing_cell(y_lo, n, origin, inv_step),
+                      landing_cell(y_hi, n, origin, inv_step))  # fmt: skip
+            position, battery = (s - origin) * inv_step, (v, res, cap * inv_step)
+            line_at = map_line(hull, row, at[row], position, battery, reference, window)
+            at[row] = line_at[3]
+            kappa[node, row], offset[node, row] = tangent_floor(
+                line_at, position, battery, reference
             )
-    return kappa, offset
+            lines[0, node, row], lines[1, node, row] = line_at[0], line_at[1]
+            lines[2, node, row] = line_at[2]
+    return kappa, offset, lines
 
 
 @_kernel
@@ -220,7 +230,8 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     dt = numbers[0]
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
-    slot_lines, (minima, kappa_of, offset_of, runs_end), (group_start, group_members) = rules
+    slot_lines, floors, (group_start, group_members) = rules
+    minima, kappa_of, offset_of, runs_end, map_lines = floors
     grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
     # the landings of a node the general rule takes, finished together after its groups
@@ -416,10 +427,28 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                                 key = (m_fuel[mb] + flat, ratio[r, ic], ec_c, ic, members[mb])
                                 offer(best, event, key)
                                 continue
+                    # the members' bound: the current's tangent at the block's middle
+                    # power (tighter than the stage's: the current is convex in P)
+                    kappa_m, offset_m = kappa, offset
+                    if kappa == kappa and hi - lo > 1:
+                        kappa_m, offset_m = tangent_floor(
+                            (map_lines[0, node, row], map_lines[1, node, row],
+                             map_lines[2, node, row]),
+                            (s - origin) * inv_step,
+                            (v, res, cap * inv_step),
+                            0.5 * (p_min[b] + p_max[b]),
+                        )  # fmt: skip
+                        if kappa_m != kappa_m:
+                            kappa_m, offset_m = kappa, offset
+                        elif best[0, 5] >= 0 and best[1, 5] >= 0:
+                            w = (f_min[b] + kappa_m * p_min[b] + offset_m) + w_r
+                            if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                                skipped += 1
+                                continue
                     for m in range(lo, hi):
                         c = members[m]
-                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
-                            w = (m_fuel[m] + kappa * m_power[m] + offset) + w_r
+                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa_m == kappa_m:
+                            w = (m_fuel[m] + kappa_m * m_power[m] + offset_m) + w_r
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 spared += 1
                                 continue
@@ -508,7 +537,8 @@ def member_floors(battery, x, tables, dt_s, line, pool=None):
     minima = range_minima(line[0])
     runs_end = constant_runs(line[0], line[1])
     if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
-        return (minima, *_member_floors(params, x, plain, numbers, line, minima), runs_end)
+        kappa, offset, lines = _member_floors(params, x, plain, numbers, line, minima)
+        return minima, kappa, offset, runs_end, lines
     executor, threads = pool
     runs = np.array_split(np.arange(x.size), threads)
 
@@ -517,7 +547,8 @@ def member_floors(battery, x, tables, dt_s, line, pool=None):
 
     out = list(executor.map(run, runs))
     kappa, offset = (np.concatenate([o[i] for o in out]) for i in range(2))
-    return minima, kappa, offset, runs_end
+    lines = np.concatenate([o[2] for o in out], axis=1)
+    return minima, kappa, offset, runs_end, lines
 
 
 def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines, *, shared):

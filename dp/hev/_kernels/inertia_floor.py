@@ -41,11 +41,15 @@ FLOOR_HELPERS = (
     "fuel_power_hull",
     "hull_floor",
     "hull_floor_walk",
+    "map_line",
+    "tangent_floor",
     "constant_runs",
     "landing_cell",
 )
 FLOOR_INLINE = (
     "member_floor",
+    "map_line",
+    "tangent_floor",
     "offer",
     "window_floor",
     "landing_window",
@@ -93,7 +97,7 @@ def lower_hulls(values, n, first_in, last_in):
     return node, value, size, least
 
 
-def member_floor(hull, row, at, position, battery, reference_W):
+def member_floor(hull, row, at, position, battery, reference_W, window):
     """``(kappa, offset, vertex)``: ``fuel + kappa P + offset`` bounds ``fuel + landing`` below.
 
     ``hull = (node, value, size, least)`` of :func:`lower_hulls`; ``row`` the
@@ -102,22 +106,40 @@ def member_floor(hull, row, at, position, battery, reference_W):
     ``position`` the node ``s`` in node units of the next map (``(s - origin) /
     step``); ``battery = (v, res, cap_nodes)``, ``cap_nodes`` the SOC per ampere
     in node units; ``reference_W`` the power ``P0`` whose current's tangent is
-    taken (where the members' powers are). For every control of power ``P``
-    whose step is accepted and whose landing the interior rule takes, with fuel
-    ``f``: ``f + kappa P + offset <= f + landing``. ``kappa`` is NaN where no
-    bound is given (no hull, or ``P0`` beyond the discriminant's root).
+    taken (where the members' powers are); ``window = (values, base, j_low,
+    j_high)`` the row's nodes (from ``values[base]``) that every landing of those
+    powers lies between (their cells' nodes ``j_low .. j_high + 1``, finite). For
+    every control of power ``P`` whose step is accepted and whose landing the
+    interior rule takes, with fuel ``f``: ``f + kappa P + offset <= f + landing``.
+    ``kappa`` is NaN where no bound is given (no hull, or ``P0`` beyond the
+    discriminant's root).
+
+    The line has the slope of the hull at ``P0``'s landing and lies under the
+    window's nodes (its intercept their least ``value - slope node``), so under
+    the interpolation wherever a landing can be: at least as high as the hull's
+    tangent, much higher where the map is not convex.
+    """
+    line = map_line(hull, row, at, position, battery, reference_W, window)
+    kappa, offset = tangent_floor(line, position, battery, reference_W)
+    return kappa, offset, line[3]
+
+
+def map_line(hull, row, at, position, battery, reference_W, window):
+    """``(slope, anchor_j, anchor_v, vertex)``: the line of :func:`member_floor`.
+
+    ``anchor_v + slope (j - anchor_j)`` (node units, ``slope <= 0``) lies under
+    the window's nodes; ``slope`` is NaN where no bound is given. The arguments
+    are :func:`member_floor`'s.
     """
     node, value, size, least = hull
     v, res, cap_nodes = battery
     k = size[row]
     if k == 0:
-        return np.nan, 0.0, at
+        return np.nan, 0.0, 0.0, at
     discriminant = v * v - 4.0 * res * reference_W
     if not discriminant > 0.0:
-        return np.nan, 0.0, at
-    root = np.sqrt(discriminant)
-    current = (v - root) / (2.0 * res)
-    slope_I = 1.0 / root  # dI/dP at P0
+        return np.nan, 0.0, 0.0, at
+    current = (v - np.sqrt(discriminant)) / (2.0 * res)
     # the expected landing of P0 and the hull's segment there
     y0 = position - current * cap_nodes
     i = min(max(at, 0), max(k - 2, 0))
@@ -125,22 +147,45 @@ def member_floor(hull, row, at, position, battery, reference_W):
         i -= 1
     while i < k - 2 and node[row, i + 1] < y0:
         i += 1
+    slope = 0.0
     if k >= 2:
         slope = (value[row, i + 1] - value[row, i]) / (node[row, i + 1] - node[row, i])
-        anchor_j, anchor_v = node[row, i], value[row, i]
-    else:
-        slope, anchor_j, anchor_v = 0.0, node[row, 0], value[row, 0]
     if slope > 0.0:
         # the landing is bounded from above only: a rising line gives no bound there,
-        # the hull's least value does (a horizontal line under every node)
-        slope, anchor_j, anchor_v = 0.0, node[row, least[row]], value[row, least[row]]
+        # a horizontal line under the window's nodes does
+        slope = 0.0
+    # the line slope (j - j0) + v0 under the window's nodes: through its lowest one
+    values, first, j_low, j_high = window
+    anchor_j, anchor_v = float(j_low), values[first + j_low]
+    for j in range(j_low + 1, j_high + 2):
+        if values[first + j] - slope * (j - anchor_j) < anchor_v:
+            anchor_j, anchor_v = float(j), values[first + j]
+    return slope, anchor_j, anchor_v, i
+
+
+def tangent_floor(line, position, battery, reference_W):
+    """``(kappa, offset)`` of :func:`member_floor` for the map's line ``line`` and the
+    current's tangent at ``reference_W`` (NaN kappa: no bound).
+
+    ``line = (slope, anchor_j, anchor_v, ...)`` of :func:`map_line`, valid for the
+    landings of the powers it was found for; any tangent point gives a valid
+    bound (the current is convex), the nearest to the members the tightest.
+    """
+    slope, anchor_j, anchor_v = line[0], line[1], line[2]
+    v, res, cap_nodes = battery
+    discriminant = v * v - 4.0 * res * reference_W
+    if not (discriminant > 0.0 and slope == slope):
+        return np.nan, 0.0
+    root = np.sqrt(discriminant)
+    current = (v - root) / (2.0 * res)
+    slope_I = 1.0 / root  # dI/dP at P0
     # landing (node units) <= position - cap_nodes (I0 + (P - P0) slope_I - 1e-3): a
     # milliampere covers the round-off of the step and of the node position many times
     kappa = -slope * cap_nodes * slope_I
     base = position - anchor_j - cap_nodes * (current - reference_W * slope_I) + 1e-3 * cap_nodes
     offset = anchor_v + slope * base
     margin = 1e-8 * (abs(anchor_v) + abs(slope) * (abs(base) + abs(cap_nodes) + 1.0) + 1.0)
-    return kappa, offset - margin, i
+    return kappa, offset - margin
 
 
 def range_minima(values):
