@@ -407,14 +407,14 @@ def test_kernel_general_landing_is_the_general_rule_bit_for_bit():
     """
     from hevopt.dp.engine._kernels import lines as line_kernels
     from hevopt.dp.engine.costtogo import LineCostToGo
-    from hevopt.dp.hev._kernels import inertia as kernel
+    from hevopt.dp.hev._kernels import inertia_tables as tables_kernel
 
     rng = np.random.default_rng(11)
     grid, values, lower, upper, value_lower, value_upper = _line_map(rng)
     tol = 1e-12
     rule = LineCostToGo(values, grid, lower, upper, value_lower, value_upper, tol)
     # the kernel's per-slot lines, as the compiled pass forms them
-    rules = kernel._slot_rules(grid, lower, upper, value_lower, value_upper)
+    rules = tables_kernel.slot_rules(grid, lower, upper, value_lower, value_upper)
     inv_step = 1.0 / ((grid[-1] - grid[0]) / (grid.size - 1))
     checked = 0
     for q in range(values.shape[0]):
@@ -441,6 +441,7 @@ def test_block_floor_never_exceeds_a_member_total():
     its fuel plus landing value; a bound of +inf only where no member is accepted.
     """
     from hevopt.dp.hev._kernels import inertia as kernel
+    from hevopt.dp.hev._kernels import inertia_tables as tables_kernel
 
     rng = np.random.default_rng(3)
     battery = VEHICLE.battery
@@ -451,7 +452,7 @@ def test_block_floor_never_exceeds_a_member_total():
     dt, cap_Ah = 1.0, battery.capacity_Ah
     first_in, last_in = 2, grid.size - 3
     cells = (grid.size, grid[0], 1.0 / (grid[1] - grid[0]), first_in, last_in)
-    minima = kernel.range_minima(row)
+    minima = tables_kernel.range_minima(row)
     limits = (battery.current_max_A, battery.current_min_A)
     cap = dt / (3600.0 * cap_Ah)
     scale = battery.current_max_A * 250.0

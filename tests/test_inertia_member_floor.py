@@ -2,7 +2,8 @@
 """The per-control bound of the inertia's compiled pass (``dp/hev/_kernels/inertia_floor.py``).
 
 The compiled pass skips a block of controls where ``fuel + kappa P + offset``
-(:func:`member_floor`, tabled per next row and node by ``_member_floors``) of
+(:func:`map_line` and :func:`tangent_floor`, tabled per node and next row by
+``_member_floors``, and per block from the same line) of
 its least fuel and power exceeds both incumbents, and a single control where
 its own bound does; an optimistic bound would drop a winner and change the
 optimum. These tests evaluate the landings the bound claims to be under, at
@@ -16,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from hevopt.dp.hev._kernels import inertia as kernel
+from hevopt.dp.hev._kernels import inertia_tables as tables_kernel
 from hevopt.dp.hev._kernels.inertia_floor import lower_hulls
 from hevopt.model import default_vehicle
 
@@ -73,11 +75,14 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
     power = rng.uniform(-45e3, 60e3, (3, 50))
     power[0, :3] = (-80e3, 0.0, 90e3)  # past the current limits at every SOC
     feasible = rng.uniform(size=power.shape) < 0.9
-    zero = np.zeros(power.shape, np.intp)
-    tables = (power, np.zeros_like(power), zero, feasible, np.zeros(50, np.intp))
+    # controls moving to each of the four rows (row = engine * 3 + ratio node)
+    ratio_index = np.arange(50) % 3
+    engine = np.zeros(power.shape, np.intp)
+    engine[:, ::6] = 1  # ratio node 0: row 3
+    tables = (power, np.zeros_like(power), engine, feasible, ratio_index)
     x = np.concatenate([GRID, rng.uniform(0.4, 0.8, 40)])
-    kappa, offset, lines = kernel._member_floors(
-        params, x, tables, numbers, line, kernel.range_minima(flat)
+    kappa, offset, lines = tables_kernel._member_floors(
+        params, x, tables, numbers, line, tables_kernel.range_minima(flat)
     )
     assert np.all(kappa[np.isfinite(kappa)] >= 0)
     p_low, p_high = power[feasible].min(), power[feasible].max()

@@ -83,6 +83,9 @@ from hevopt.model.powertrain import (
     split_torques,
 )
 
+PARTS_PER_THREAD = 3
+"""Parts of the previous ratios per thread in the compiled Bellman minimum (balance)."""
+
 INERTIA_FORMULATIONS = ("exact",)
 """The DP formulations that model the input-side inertia (their state has ``i_k-1``)."""
 
@@ -421,8 +424,10 @@ class InertiaRecursion(LimitedRecursion):
         rows = np.flatnonzero(~same | (np.arange(self.n_ratio) == 0))
         parts = [rows]
         if self.pool is not None and x.size * feasible[rows].sum() >= 4 * PARALLEL_MIN_ELEMENTS:
-            # interleaved: neighbouring ratios cost alike, so the parts take as long
-            parts = [p for p in (rows[i :: self.threads] for i in range(self.threads)) if p.size]
+            # interleaved (neighbouring ratios cost alike) and a few per thread, which
+            # the pool hands out as threads come free: the parts' costs still differ
+            n_parts = PARTS_PER_THREAD * self.threads
+            parts = [p for p in (rows[i::n_parts] for i in range(n_parts)) if p.size]
 
         # the bounds' data once for all parts (it is every previous ratio's)
         groups = stages.member_groups(self.pool, self.threads)

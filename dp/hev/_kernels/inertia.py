@@ -22,8 +22,12 @@ battery power; and the member bound ``fuel + kappa P + offset`` of
 :mod:`hevopt.dp.hev._kernels.inertia_floor` (tangents of the next map's lower
 hull and of the convex current, one per next row and node, shared by every
 previous ratio), for a whole group (the least over its members, from their
-lower-left (power, fuel) chain: :func:`hull_floor`), for a block (its least
-fuel and least power) and for each control, two operations each. A landing
+lower-left (power, fuel) chain, by a descent from the last node's vertex:
+:func:`hull_floor_walk`), for a block (its least fuel and least power, then
+with the current's tangent at the block's middle power) and for each control
+(that tangent), two operations each. A block whose landings all fall in one run
+of equal nodes of the next map (:func:`_flat_block`) offers only its least
+(fuel, candidate) member, the one the key prefers among them. A landing
 next to a line or an infinite node takes the slot's general rule inside the
 pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
 ``boundary_line_1d`` compiled), after the node's other candidates.
@@ -40,22 +44,17 @@ import numpy as np
 from hevopt.dp import kernels
 from hevopt.dp.engine.costtogo import line as line_cost_to_go
 from hevopt.dp.hev._kernels.inertia_floor import (
-    FLOOR_HELPERS,
     FLOOR_INLINE,
-    constant_runs,
     fuel_power_hull,
     hull_floor,
     hull_floor_walk,
     landing_cell,
     landing_window,
-    lower_hulls,
-    map_line,
-    member_floor,
     offer,
-    range_minima,
     tangent_floor,
     window_floor,
 )
+from hevopt.dp.hev._kernels.inertia_tables import member_floors, plain_arguments, slot_rules
 from hevopt.dp.hev._kernels.stage import BATTERY_HELPERS, BATTERY_INLINE
 from hevopt.dp.jit import KernelRegistry
 from hevopt.model.battery import battery_current_ok_scalar, battery_step_scalar
@@ -67,10 +66,14 @@ general_one_slot_into = getattr(
     line_cost_to_go.general_one_slot_rule, "py_func", line_cost_to_go.general_one_slot_rule
 )
 
+# the bounds' helpers the minimum calls (the tables' own: inertia_tables)
+HELPERS = ("fuel_power_hull", "hull_floor", "hull_floor_walk", "offer", "tangent_floor",
+           "window_floor", "landing_window", "landing_cell")  # fmt: skip
+
 _REGISTRY = KernelRegistry(
     globals(),
-    BATTERY_HELPERS + FLOOR_HELPERS + ("general_one_slot_into",),
-    inline=BATTERY_INLINE + FLOOR_INLINE,
+    BATTERY_HELPERS + HELPERS + ("general_one_slot_into",),
+    inline=BATTERY_INLINE + tuple(h for h in FLOOR_INLINE if h in HELPERS),
     before=(line_cost_to_go.compile_line_rules,),
 )
 _kernel = _REGISTRY.kernel
@@ -86,8 +89,7 @@ __all__ = [
     "hull_floor_walk",
     "battery_resistance_scalar_ohm",
     "battery_step_scalar",
-    "lower_hulls",
-    "member_floor",
+    "member_floors",
     "previous_ratio_minimum",
 ]
 
@@ -143,58 +145,6 @@ def _flat_block(battery, powers, window, line, runs_end, base):
     if j_low < first_in or j_high >= last_in or runs_end[base + j_low] < base + j_high + 1:
         return np.nan
     return values[base + j_low]
-
-
-@_kernel
-def _member_floors(params, x, tables, numbers, line, minima):
-    """``(kappa, offset)[row, node]``: :func:`member_floor` of every next row at every node.
-
-    One tangent per (row, node), shared by every previous ratio: the current's at
-    the middle of the stage's feasible powers, the hull's at that power's landing.
-    NaN (no bound) where a landing of the stage's power range from that node may
-    leave the interior cells or the grid (the bound covers interior landings only).
-    """
-    power, fuel, engine, feasible, ratio_index = tables
-    dt, capacity, limits = numbers[0], numbers[1], (numbers[2], numbers[3])
-    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
-    cells = (n, origin, inv_step, first_in, last_in)
-    p_low, p_high = np.inf, -np.inf
-    for r in range(power.shape[0]):
-        for c in range(power.shape[1]):
-            if feasible[r, c]:
-                p_low, p_high = min(p_low, power[r, c]), max(p_high, power[r, c])
-    rows = values.size // n
-    kappa = np.full((x.size, rows), np.nan)
-    offset = np.zeros((x.size, rows))
-    lines = np.full((3, x.size, rows), np.nan)  # the map's line: slope, anchor_j, anchor_v
-    if not p_low <= p_high:
-        return kappa, offset, lines
-    reference = 0.5 * (p_low + p_high)
-    hull = lower_hulls(values, n, first_in, last_in)
-    at = np.zeros(rows, dtype=np.intp)
-    cap = dt / (3600.0 * capacity)
-    grid_high = origin + (n - 1) / inv_step
-    for node in range(x.size):
-        s = x[node]
-        v = battery_ocv_scalar_V(params, s)
-        res = battery_resistance_scalar_ohm(params, s)
-        y_lo, y_hi = landing_window((s, v, res, cap, limits), p_low, p_high)
-        if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
-            continue
-        for row in range(rows):
-            if window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
-                continue
-            window = (values, row * n, landing_cell(y_lo, n, origin, inv_step),
-                      landing_cell(y_hi, n, origin, inv_step))  # fmt: skip
-            position, battery = (s - origin) * inv_step, (v, res, cap * inv_step)
-            line_at = map_line(hull, row, at[row], position, battery, reference, window)
-            at[row] = line_at[3]
-            kappa[node, row], offset[node, row] = tangent_floor(
-                line_at, position, battery, reference
-            )
-            lines[0, node, row], lines[1, node, row] = line_at[0], line_at[1]
-            lines[2, node, row] = line_at[2]
-    return kappa, offset, lines
 
 
 @_kernel
@@ -506,51 +456,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     return value, policy, skipped, evaluated, spared, general
 
 
-def _plain(battery, x, tables, dt_s):
-    """The kernels' ``(params, x, tables, numbers)`` from the wrappers' arguments."""
-    power, fuel, engine, feasible, ratio_index = tables
-    numbers = np.array(
-        [dt_s, battery.capacity_Ah, battery.current_max_A, battery.current_min_A], float
-    )
-    plain = (
-        np.ascontiguousarray(power, dtype=float),
-        np.ascontiguousarray(fuel, dtype=float),
-        np.ascontiguousarray(engine, dtype=np.intp),
-        np.ascontiguousarray(feasible, dtype=np.bool_),
-        np.ascontiguousarray(ratio_index, dtype=np.intp),
-    )
-    return battery.scalar_parameters(), np.ascontiguousarray(x, dtype=float), plain, numbers
-
-
-def member_floors(battery, x, tables, dt_s, line, pool=None):
-    """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
-
-    :func:`range_minima` of the next map's values and :func:`_member_floors` of
-    the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
-    arguments as :func:`previous_ratio_minimum`'s. With ``pool = (executor,
-    threads)`` the nodes are split into that many runs, one a thread (each run
-    starts its tangents' search afresh: other tangents where a landing sits on a
-    hull vertex, as valid).
-    """
-    _compiled()
-    params, x, plain, numbers = _plain(battery, x, tables, dt_s)
-    minima = range_minima(line[0])
-    runs_end = constant_runs(line[0], line[1])
-    if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
-        kappa, offset, lines = _member_floors(params, x, plain, numbers, line, minima)
-        return minima, kappa, offset, runs_end, lines
-    executor, threads = pool
-    runs = np.array_split(np.arange(x.size), threads)
-
-    def run(nodes):
-        return _member_floors(params, x[nodes], plain, numbers, line, minima)
-
-    out = list(executor.map(run, runs))
-    kappa, offset = (np.concatenate([o[i] for o in out]) for i in range(2))
-    lines = np.concatenate([o[2] for o in out], axis=1)
-    return minima, kappa, offset, runs_end, lines
-
-
 def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_lines, *, shared):
     """Compiled :func:`_previous_ratio_minimum`: ``(value, policy, counts...)``.
 
@@ -566,7 +471,7 @@ def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_l
     :func:`hevopt.dp.hev._kernels.inertia_lines.slot_members` of ``tables``.
     """
     _compiled()
-    params, x, plain, numbers = _plain(battery, x, tables, dt_s)
+    params, x, plain, numbers = plain_arguments(battery, x, tables, dt_s)
     event, ratio = factors
     return _previous_ratio_minimum(
         params,
@@ -576,27 +481,5 @@ def previous_ratio_minimum(battery, x, rows, tables, factors, dt_s, line, slot_l
         (np.ascontiguousarray(ratio, dtype=float), np.ascontiguousarray(event, dtype=float)),
         numbers,
         line,
-        (_slot_rules(*slot_lines), *shared),
-    )
-
-
-def _slot_rules(grid, lower, upper, value_lower, value_upper):
-    """The per-slot lines of the general rule (as ``boundary_line_1d`` forms them)."""
-    grid = np.ascontiguousarray(grid, dtype=float)
-    lower, upper, value_lower, value_upper = (
-        np.ascontiguousarray(a, dtype=float) for a in (lower, upper, value_lower, value_upper)
-    )
-    with np.errstate(invalid="ignore"):
-        below = np.where(np.isfinite(lower), lower, -np.inf)
-        above = np.where(np.isfinite(upper), upper, np.inf)
-    last_at_or_below = np.searchsorted(grid, below, side="right") - 1
-    first_at_or_above = np.searchsorted(grid, above, side="left")
-    return (
-        grid,
-        lower,
-        upper,
-        value_lower,
-        value_upper,
-        last_at_or_below.astype(np.intp),
-        first_at_or_above.astype(np.intp),
+        (slot_rules(*slot_lines), *shared),
     )

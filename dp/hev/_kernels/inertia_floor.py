@@ -12,7 +12,7 @@ least fuel with its least power, which belong to different members):
 * the interior rule interpolates linearly between two finite nodes of the next
   map, so its value is at least any line under the lower convex hull of the
   nodes (:func:`lower_hulls`, a tangent at the expected landing:
-  :func:`member_floor`);
+  :func:`map_line`, :func:`tangent_floor`);
 * the current ``I(P) = (v - sqrt(v^2 - 4 res P)) / (2 res)`` of a power ``P`` is
   convex in ``P``, so it is at least its tangent at any power ``P0``; where the
   hull's slope is ``<= 0`` (more charge costs no more) the landing
@@ -31,23 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-FLOOR_HELPERS = (
-    "range_minima",
-    "lower_hulls",
-    "member_floor",
-    "offer",
-    "window_floor",
-    "landing_window",
-    "fuel_power_hull",
-    "hull_floor",
-    "hull_floor_walk",
-    "map_line",
-    "tangent_floor",
-    "constant_runs",
-    "landing_cell",
-)
 FLOOR_INLINE = (
-    "member_floor",
     "map_line",
     "tangent_floor",
     "offer",
@@ -55,7 +39,6 @@ FLOOR_INLINE = (
     "landing_window",
     "hull_floor",
     "hull_floor_walk",
-    "constant_runs",
     "landing_cell",
 )
 
@@ -97,39 +80,24 @@ def lower_hulls(values, n, first_in, last_in):
     return node, value, size, least
 
 
-def member_floor(hull, row, at, position, battery, reference_W, window):
-    """``(kappa, offset, vertex)``: ``fuel + kappa P + offset`` bounds ``fuel + landing`` below.
+def map_line(hull, row, at, position, battery, reference_W, window):
+    """``(slope, anchor_j, anchor_v, vertex)``: a line under the next map where landings are.
 
     ``hull = (node, value, size, least)`` of :func:`lower_hulls`; ``row`` the
     next slot's row; ``at`` a vertex to start the search from (the last call's
     ``vertex`` of the row: the tangent points move little from node to node);
     ``position`` the node ``s`` in node units of the next map (``(s - origin) /
     step``); ``battery = (v, res, cap_nodes)``, ``cap_nodes`` the SOC per ampere
-    in node units; ``reference_W`` the power ``P0`` whose current's tangent is
-    taken (where the members' powers are); ``window = (values, base, j_low,
-    j_high)`` the row's nodes (from ``values[base]``) that every landing of those
-    powers lies between (their cells' nodes ``j_low .. j_high + 1``, finite). For
-    every control of power ``P`` whose step is accepted and whose landing the
-    interior rule takes, with fuel ``f``: ``f + kappa P + offset <= f + landing``.
-    ``kappa`` is NaN where no bound is given (no hull, or ``P0`` beyond the
-    discriminant's root).
+    in node units; ``reference_W`` a power whose landing picks the hull's
+    segment; ``window = (values, base, j_low, j_high)`` the row's nodes (from
+    ``values[base]``) that every landing lies between (their cells' nodes
+    ``j_low .. j_high + 1``, finite).
 
-    The line has the slope of the hull at ``P0``'s landing and lies under the
-    window's nodes (its intercept their least ``value - slope node``), so under
-    the interpolation wherever a landing can be: at least as high as the hull's
-    tangent, much higher where the map is not convex.
-    """
-    line = map_line(hull, row, at, position, battery, reference_W, window)
-    kappa, offset = tangent_floor(line, position, battery, reference_W)
-    return kappa, offset, line[3]
-
-
-def map_line(hull, row, at, position, battery, reference_W, window):
-    """``(slope, anchor_j, anchor_v, vertex)``: the line of :func:`member_floor`.
-
-    ``anchor_v + slope (j - anchor_j)`` (node units, ``slope <= 0``) lies under
-    the window's nodes; ``slope`` is NaN where no bound is given. The arguments
-    are :func:`member_floor`'s.
+    ``anchor_v + slope (j - anchor_j)`` (node units, ``slope <= 0``) has the
+    slope of the hull at ``reference_W``'s landing and lies under the window's
+    nodes (through the lowest ``value - slope node``), so under the
+    interpolation wherever a landing can be; ``slope`` is NaN where no bound is
+    given (no hull, or the power beyond the discriminant's root).
     """
     node, value, size, least = hull
     v, res, cap_nodes = battery
@@ -164,12 +132,15 @@ def map_line(hull, row, at, position, battery, reference_W, window):
 
 
 def tangent_floor(line, position, battery, reference_W):
-    """``(kappa, offset)`` of :func:`member_floor` for the map's line ``line`` and the
-    current's tangent at ``reference_W`` (NaN kappa: no bound).
+    """``(kappa, offset)``: ``fuel + kappa P + offset <= fuel + landing`` (NaN kappa: no bound).
 
-    ``line = (slope, anchor_j, anchor_v, ...)`` of :func:`map_line`, valid for the
-    landings of the powers it was found for; any tangent point gives a valid
-    bound (the current is convex), the nearest to the members the tightest.
+    For every control of power ``P`` whose step is accepted and whose landing the
+    interior rule takes inside the window ``line = (slope, anchor_j, anchor_v,
+    ...)`` of :func:`map_line` was found for. The current ``I(P)`` is convex, so
+    at least its tangent at ``reference_W``; with ``slope <= 0`` the line's value
+    at the tangent's landing is then at most the line's at the landing. Any
+    tangent point gives a valid bound, the nearest to the members the tightest.
+    ``battery = (v, res, cap_nodes)`` and ``position`` as :func:`map_line`'s.
     """
     slope, anchor_j, anchor_v = line[0], line[1], line[2]
     v, res, cap_nodes = battery

@@ -1,0 +1,198 @@
+# SPDX-License-Identifier: MIT
+"""The per-stage tables of the inertia minimum's bounds, shared by every previous ratio.
+
+:func:`member_floors` gives, for a stage's rows (all previous ratios) and the
+next map, what :func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`
+reads in each of its parts: the next map's range minima (the window bound),
+its runs of equal nodes (the flat blocks), and per (node, next row) the member
+bound ``fuel + kappa P + offset`` and the map's line from which the minimum
+takes a tighter tangent per block (:mod:`hevopt.dp.hev._kernels.inertia_floor`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hevopt.dp.hev._kernels.inertia_floor import (
+    FLOOR_INLINE,
+    constant_runs,
+    landing_cell,
+    landing_window,
+    lower_hulls,
+    map_line,
+    range_minima,
+    tangent_floor,
+    window_floor,
+)
+from hevopt.dp.jit import KernelRegistry
+from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
+
+HELPERS = ("battery_ocv_scalar_V", "battery_resistance_scalar_ohm", "constant_runs",
+           "landing_cell", "landing_window", "lower_hulls", "map_line", "range_minima",
+           "tangent_floor", "window_floor")  # fmt: skip
+
+_REGISTRY = KernelRegistry(
+    globals(), HELPERS, inline=tuple(h for h in FLOOR_INLINE if h in HELPERS)
+)
+_kernel = _REGISTRY.kernel
+_compiled = _REGISTRY.compile
+
+__all__ = [
+    "battery_ocv_scalar_V",
+    "battery_resistance_scalar_ohm",
+    "constant_runs",
+    "landing_cell",
+    "landing_window",
+    "lower_hulls",
+    "map_line",
+    "member_floors",
+    "plain_arguments",
+    "range_minima",
+    "slot_rules",
+    "tangent_floor",
+    "window_floor",
+]
+
+
+@_kernel
+def _floor_setup(tables, line):
+    """``(used, p_low, p_high, hull)``: what every run of nodes of :func:`_floors_at` reads.
+
+    ``used[row]``: some control moves to that next row; the stage's feasible
+    power range; :func:`lower_hulls` of the next map.
+    """
+    power, fuel, engine, feasible, ratio_index = tables
+    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
+    p_low, p_high = np.inf, -np.inf
+    rows = values.size // n
+    n_ratio = power.shape[0]
+    used = np.zeros(rows, dtype=np.bool_)
+    for r in range(n_ratio):
+        for c in range(power.shape[1]):
+            if feasible[r, c]:
+                p_low, p_high = min(p_low, power[r, c]), max(p_high, power[r, c])
+                used[engine[r, c] * n_ratio + ratio_index[c] if rows > 1 else 0] = True
+    return used, p_low, p_high, lower_hulls(values, n, first_in, last_in)
+
+
+@_kernel
+def _member_floors(params, x, tables, numbers, line, minima):
+    """:func:`_floors_at` of every node (one call)."""
+    return _floors_at(params, x, _floor_setup(tables, line), numbers, line, minima)
+
+
+@_kernel
+def _floors_at(params, x, setup, numbers, line, minima):
+    """``(kappa, offset)[node, row]`` and the map's lines ``[3, node, row]`` of every next
+    row at the nodes ``x`` (``setup`` of :func:`_floor_setup`).
+
+    One bound per (node, row), shared by every previous ratio: the current's
+    tangent at the middle of the stage's feasible powers, and the line of
+    :func:`map_line` (the hull's slope at that power's landing, under the nodes
+    of the landing window) from which the minimum takes tangents per block.
+    NaN (no bound) where a landing of the stage's power range from that node may
+    leave the interior cells or the grid (the bound covers interior landings only).
+    """
+    used, p_low, p_high, hull = setup
+    dt, capacity, limits = numbers[0], numbers[1], (numbers[2], numbers[3])
+    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
+    cells = (n, origin, inv_step, first_in, last_in)
+    rows = values.size // n
+    kappa = np.full((x.size, rows), np.nan)
+    offset = np.zeros((x.size, rows))
+    lines = np.full((3, x.size, rows), np.nan)  # the map's line: slope, anchor_j, anchor_v
+    if not p_low <= p_high:
+        return kappa, offset, lines
+    reference = 0.5 * (p_low + p_high)
+    at = np.zeros(rows, dtype=np.intp)
+    cap = dt / (3600.0 * capacity)
+    grid_high = origin + (n - 1) / inv_step
+    for node in range(x.size):
+        s = x[node]
+        v = battery_ocv_scalar_V(params, s)
+        res = battery_resistance_scalar_ohm(params, s)
+        y_lo, y_hi = landing_window((s, v, res, cap, limits), p_low, p_high)
+        if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
+            continue
+        for row in range(rows):
+            if not used[row] or window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
+                continue
+            window = (values, row * n, landing_cell(y_lo, n, origin, inv_step),
+                      landing_cell(y_hi, n, origin, inv_step))  # fmt: skip
+            position, battery = (s - origin) * inv_step, (v, res, cap * inv_step)
+            line_at = map_line(hull, row, at[row], position, battery, reference, window)
+            at[row] = line_at[3]
+            kappa[node, row], offset[node, row] = tangent_floor(
+                line_at, position, battery, reference
+            )
+            lines[0, node, row], lines[1, node, row] = line_at[0], line_at[1]
+            lines[2, node, row] = line_at[2]
+    return kappa, offset, lines
+
+
+def plain_arguments(battery, x, tables, dt_s):
+    """The kernels' ``(params, x, tables, numbers)`` from the wrappers' arguments."""
+    power, fuel, engine, feasible, ratio_index = tables
+    numbers = np.array(
+        [dt_s, battery.capacity_Ah, battery.current_max_A, battery.current_min_A], float
+    )
+    plain = (
+        np.ascontiguousarray(power, dtype=float),
+        np.ascontiguousarray(fuel, dtype=float),
+        np.ascontiguousarray(engine, dtype=np.intp),
+        np.ascontiguousarray(feasible, dtype=np.bool_),
+        np.ascontiguousarray(ratio_index, dtype=np.intp),
+    )
+    return battery.scalar_parameters(), np.ascontiguousarray(x, dtype=float), plain, numbers
+
+
+def member_floors(battery, x, tables, dt_s, line, pool=None):
+    """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
+
+    :func:`range_minima` of the next map's values and :func:`_member_floors` of
+    the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
+    arguments as :func:`previous_ratio_minimum`'s. With ``pool = (executor,
+    threads)`` the nodes are split into that many runs, one a thread (each run
+    starts its tangents' search afresh: other tangents where a landing sits on a
+    hull vertex, as valid).
+    """
+    _compiled()
+    params, x, plain, numbers = plain_arguments(battery, x, tables, dt_s)
+    minima = range_minima(line[0])
+    runs_end = constant_runs(line[0], line[1])
+    if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
+        kappa, offset, lines = _member_floors(params, x, plain, numbers, line, minima)
+        return minima, kappa, offset, runs_end, lines
+    setup = _floor_setup(plain, line)
+    executor, threads = pool
+    runs = np.array_split(np.arange(x.size), threads)
+
+    def run(nodes):
+        return _floors_at(params, x[nodes], setup, numbers, line, minima)
+
+    out = list(executor.map(run, runs))
+    kappa, offset = (np.concatenate([o[i] for o in out]) for i in range(2))
+    lines = np.concatenate([o[2] for o in out], axis=1)
+    return minima, kappa, offset, runs_end, lines
+
+
+def slot_rules(grid, lower, upper, value_lower, value_upper):
+    """The per-slot lines of the general rule (as ``boundary_line_1d`` forms them)."""
+    grid = np.ascontiguousarray(grid, dtype=float)
+    lower, upper, value_lower, value_upper = (
+        np.ascontiguousarray(a, dtype=float) for a in (lower, upper, value_lower, value_upper)
+    )
+    with np.errstate(invalid="ignore"):
+        below = np.where(np.isfinite(lower), lower, -np.inf)
+        above = np.where(np.isfinite(upper), upper, np.inf)
+    last_at_or_below = np.searchsorted(grid, below, side="right") - 1
+    first_at_or_above = np.searchsorted(grid, above, side="left")
+    return (
+        grid,
+        lower,
+        upper,
+        value_lower,
+        value_upper,
+        last_at_or_below.astype(np.intp),
+        first_at_or_above.astype(np.intp),
+    )
