@@ -208,6 +208,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     block_lo = np.empty(n_cand, dtype=np.intp)
     block_hi = np.empty(n_cand, dtype=np.intp)
     block_best = np.empty(n_cand, dtype=np.intp)
+    step_d, step_i, step_y = np.empty(BLOCK + 2), np.empty(BLOCK + 2), np.empty(BLOCK + 2)
     group_blocks = np.zeros(n_groups + 1, dtype=np.intp)
     group_f = np.empty(n_groups)
     group_p = np.empty((n_groups, 2))
@@ -395,6 +396,12 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 skipped += 1
                                 continue
+                    # the block's steps first, without a branch between them (their
+                    # square roots and divisions overlap), then the members in order
+                    for m in range(lo, hi):
+                        step_d[m - lo], step_i[m - lo], step_y[m - lo] = battery_step_scalar(
+                            s, v, res, m_power[m], dt, capacity
+                        )
                     for m in range(lo, hi):
                         c = members[m]
                         if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa_m == kappa_m:
@@ -403,7 +410,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                                 spared += 1
                                 continue
                         evaluated += 1
-                        d, current, y = battery_step_scalar(s, v, res, m_power[m], dt, capacity)
+                        d, current, y = step_d[m - lo], step_i[m - lo], step_y[m - lo]
                         ok = (
                             battery_current_ok_scalar(d, v, current, limits[0], limits[1])
                             & (y >= lower - tol)
