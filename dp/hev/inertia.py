@@ -41,16 +41,20 @@ reference) bit for bit. What the previous ratios share is computed once per
 stage (:mod:`hevopt.dp.hev.inertia_share`): the bounds' tables, the candidates
 by next slot in power order, and at standstill (no inertia torque) with alike
 ratio factors the whole minimum, which one ratio computes for all.
-Measured on UDDS at the reference grid (41 ratios; 2-core machine at load
-1.5-2, the solve of ``benchmarks/bench_inertia.py``, run next to the previous
-version): 81 s CPU and 51 s wall against its 116 s and 81 s, the same J to
-the last digit; of the wall, model rows 6.1 s, slot groups 2.7 s, lines 1.9 s,
-Bellman minimum 38.5 s (65 s CPU on the two workers; its member floors 3.0 s
-before them). What keeps it from seconds: about 165 of the 1763 controls per
-(previous ratio, node) are still evaluated, and on UDDS[:120] about 137 of them
-the member floor does not exclude even against the final incumbents (its mean
-gap to the landing is 2 mg, and the near-optimal controls lie within 10 mg of
-the optimum). The coarse grid of ``hevopt compare``: 9.6 s CPU (13.5 s).
+Measured on UDDS at the reference grid (41 ratios, 1369 stages, J =
+339.69444107879934 g either way; 2-core machine whose speed changes by up to
+2x from minute to minute, so runs of two versions were interleaved:
+``benchmarks/bench_inertia.py --fast-only``, three rounds): 43.1 / 45.0 /
+37.8 s wall and 70 / 72 / 61 s CPU, against 69.7 / 58.0 / 66.9 s and 109 /
+92 / 86 s for the previous version (1a030f6). Landings evaluated per
+(previous ratio, node): 36.4 of 1681 controls (46.4 before), 12.5 more the
+per-member bound spared (19.9). What keeps it from seconds: braking and
+engine-off stages, where the next map is flat over SOC (no fuel left to save)
+and hundreds of controls tie exactly (the flat blocks offer one member each,
+but near-ties within 0.1 mg remain), and the serial per-stage work around the
+parallel minimum (the model's rows, about 3 ms a stage in numpy, and the
+bounds' tables). The coarse grid of ``hevopt compare``: 9.6 s CPU (13.5 s)
+before these changes.
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
@@ -85,6 +89,11 @@ from hevopt.model.powertrain import (
 
 PARTS_PER_THREAD = 3
 """Parts of the previous ratios per thread in the compiled Bellman minimum (balance)."""
+
+LARGE_STAGE_PAIRS = 4_000_000
+"""(node, feasible control) pairs of a stage from which :data:`PARTS_PER_THREAD` and
+the bounds' tables over the pool pay (the reference grid's stages: about 28 million;
+the coarse grid of ``hevopt compare``: about 1.5 million)."""
 
 INERTIA_FORMULATIONS = ("exact",)
 """The DP formulations that model the input-side inertia (their state has ``i_k-1``)."""
@@ -423,15 +432,18 @@ class InertiaRecursion(LimitedRecursion):
         same = rows_like_first(stages.arrays, factors[1])
         rows = np.flatnonzero(~same | (np.arange(self.n_ratio) == 0))
         parts = [rows]
-        if self.pool is not None and x.size * feasible[rows].sum() >= 4 * PARALLEL_MIN_ELEMENTS:
-            # interleaved (neighbouring ratios cost alike) and a few per thread, which
-            # the pool hands out as threads come free: the parts' costs still differ
-            n_parts = PARTS_PER_THREAD * self.threads
+        pairs = x.size * feasible[rows].sum()
+        large = pairs >= LARGE_STAGE_PAIRS  # worth a few parts a thread and split tables
+        if self.pool is not None and pairs >= 4 * PARALLEL_MIN_ELEMENTS:
+            # interleaved (neighbouring ratios cost alike); on a large stage a few per
+            # thread, which the pool hands out as threads come free (the parts' costs
+            # still differ), on a small one the tasks' own cost would outweigh that
+            n_parts = (PARTS_PER_THREAD if large else 1) * self.threads
             parts = [p for p in (rows[i::n_parts] for i in range(n_parts)) if p.size]
 
         # the bounds' data once for all parts (it is every previous ratio's)
         groups = stages.member_groups(self.pool, self.threads)
-        pool = (self.pool, self.threads) if self.pool is not None else None
+        pool = (self.pool, self.threads) if self.pool is not None and large else None
         shared = member_floors(stages.battery, x, tables, stages.dt, line, pool), groups
 
         def run(part):
