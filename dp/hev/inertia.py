@@ -87,13 +87,10 @@ from hevopt.model.powertrain import (
     split_torques,
 )
 
-PARTS_PER_THREAD = 3
-"""Parts of the previous ratios per thread in the compiled Bellman minimum (balance)."""
-
+PARTS_PER_THREAD = 3  # parts of the previous ratios a thread in the compiled minimum
 LARGE_STAGE_PAIRS = 4_000_000
-"""(node, feasible control) pairs of a stage from which :data:`PARTS_PER_THREAD` and
-the bounds' tables over the pool pay (the reference grid's stages: about 28 million;
-the coarse grid of ``hevopt compare``: about 1.5 million)."""
+"""A stage's (node, feasible control) pairs from which :data:`PARTS_PER_THREAD` and the
+bounds' tables over the pool pay (reference grid: about 28 million; coarse: 1.5)."""
 
 INERTIA_FORMULATIONS = ("exact",)
 """The DP formulations that model the input-side inertia (their state has ``i_k-1``)."""
