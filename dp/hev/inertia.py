@@ -43,10 +43,11 @@ by next slot in power order, and at standstill (no inertia torque) with alike
 ratio factors the whole minimum, which one ratio computes for all.
 Measured on UDDS at the reference grid (41 ratios, 1369 stages, J =
 339.69444107879934 g either way; 2-core machine whose speed changes by up to
-2x from minute to minute, so runs of two versions were interleaved:
-``benchmarks/bench_inertia.py --fast-only``, three rounds): 43.1 / 45.0 /
+2x between periods, so runs of two versions were interleaved:
+``benchmarks/bench_inertia.py --fast-only``): in a slow period 43.1 / 45.0 /
 37.8 s wall and 70 / 72 / 61 s CPU, against 69.7 / 58.0 / 66.9 s and 109 /
-92 / 86 s for the previous version (1a030f6). Landings evaluated per
+92 / 86 s for the previous version (1a030f6); in a fast one a median of 26.2
+s of five (21.9-32.5) against 30.0 s (28.1-38.8). Landings evaluated per
 (previous ratio, node): 36.4 of 1681 controls (46.4 before), 12.5 more the
 per-member bound spared (19.9). What keeps it from seconds: braking and
 engine-off stages, where the next map is flat over SOC (no fuel left to save)
