@@ -3,7 +3,7 @@
 
 The compiled pass skips a block of controls where ``fuel + kappa P + offset``
 (:func:`map_line` and :func:`tangent_floor`, tabled per node and next row by
-``_member_floors``, and per block from the same line) of
+``_floors_at``, and per block from the same line) of
 its least fuel and power exceeds both incumbents, and a single control where
 its own bound does; an optimistic bound would drop a winner and change the
 optimum. These tests evaluate the landings the bound claims to be under, at
@@ -81,8 +81,9 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
     engine[:, ::6] = 1  # ratio node 0: row 3
     tables = (power, np.zeros_like(power), engine, feasible, ratio_index)
     x = np.concatenate([GRID, rng.uniform(0.4, 0.8, 40)])
-    kappa, offset, lines = tables_kernel._member_floors(
-        params, x, tables, numbers, line, tables_kernel.range_minima(flat)
+    setup = tables_kernel._floor_setup(tables, line)
+    kappa, offset, lines = tables_kernel._floors_at(
+        params, x, setup, numbers, line, tables_kernel.range_minima(flat)
     )
     assert np.all(kappa[np.isfinite(kappa)] >= 0)
     p_low, p_high = power[feasible].min(), power[feasible].max()

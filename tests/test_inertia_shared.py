@@ -328,3 +328,26 @@ def test_a_flat_block_lands_every_member_at_its_value():
             assert interior and land == flat, (s, p, land, flat)
             checked += 1
     assert flats > 20 and checked > 1000
+
+
+@compiled
+def test_landing_cell_is_the_cell_the_interior_rule_interpolates_in():
+    """``landing_cell`` repeats ``_line_interior``'s cell (two lines of it): at landings on
+    nodes, a round-off either side of them, below the grid and past its end, the
+    interpolation on that cell is the interior rule's value bit for bit."""
+    kernel._compiled()
+    grid = np.linspace(0.4, 0.8, 401)
+    n, origin, inv_step = grid.size, grid[0], 1.0 / (grid[1] - grid[0])
+    rng = np.random.default_rng(13)
+    values = rng.uniform(5.0, 9.0, n)
+    nodes = grid[rng.integers(0, n, 200)]
+    ys = np.concatenate(
+        [nodes, np.nextafter(nodes, 0.0), np.nextafter(nodes, 1.0), rng.uniform(0.39, 0.81, 400)]
+    )
+    for y in ys:
+        j = kernel.landing_cell(y, n, origin, inv_step)
+        assert 0 <= j <= n - 2
+        t = (y - origin) * inv_step - j
+        expected = values[j] + t * (values[j + 1] - values[j])
+        value, _ = kernel._line_interior(y, 0, values, n, origin, inv_step, 0, n - 1)
+        assert value == expected, y

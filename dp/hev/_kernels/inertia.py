@@ -289,6 +289,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
         last = last_other = -1
         for node in range(n_nodes):
             s, v, res = x[node], v_at[node], res_at[node]
+            position, battery_nodes = (s - origin) * inv_step, (v, res, cap * inv_step)
             for e in range(2):
                 best[e, 0] = np.inf
                 best[e, 5] = -1.0
@@ -385,8 +386,8 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         kappa_m, offset_m = tangent_floor(
                             (map_lines[0, node, row], map_lines[1, node, row],
                              map_lines[2, node, row]),
-                            (s - origin) * inv_step,
-                            (v, res, cap * inv_step),
+                            position,
+                            battery_nodes,
                             0.5 * (p_min[b] + p_max[b]),
                         )  # fmt: skip
                         if kappa_m != kappa_m:

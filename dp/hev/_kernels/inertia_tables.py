@@ -76,12 +76,6 @@ def _floor_setup(tables, line):
 
 
 @_kernel
-def _member_floors(params, x, tables, numbers, line, minima):
-    """:func:`_floors_at` of every node (one call)."""
-    return _floors_at(params, x, _floor_setup(tables, line), numbers, line, minima)
-
-
-@_kernel
 def _floors_at(params, x, setup, numbers, line, minima):
     """``(kappa, offset)[node, row]`` and the map's lines ``[3, node, row]`` of every next
     row at the nodes ``x`` (``setup`` of :func:`_floor_setup`).
@@ -114,12 +108,15 @@ def _floors_at(params, x, setup, numbers, line, minima):
         y_lo, y_hi = landing_window((s, v, res, cap, limits), p_low, p_high)
         if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
             continue
+        j_low, j_high = (
+            landing_cell(y_lo, n, origin, inv_step),
+            landing_cell(y_hi, n, origin, inv_step),
+        )
+        position, battery = (s - origin) * inv_step, (v, res, cap * inv_step)
         for row in range(rows):
             if not used[row] or window_floor(minima, row * n, cells, y_lo, y_hi) == -np.inf:
                 continue
-            window = (values, row * n, landing_cell(y_lo, n, origin, inv_step),
-                      landing_cell(y_hi, n, origin, inv_step))  # fmt: skip
-            position, battery = (s - origin) * inv_step, (v, res, cap * inv_step)
+            window = (values, row * n, j_low, j_high)
             line_at = map_line(hull, row, at[row], position, battery, reference, window)
             at[row] = line_at[3]
             kappa[node, row], offset[node, row] = tangent_floor(
@@ -147,11 +144,13 @@ def plain_arguments(battery, x, tables, dt_s):
 
 
 def member_floors(battery, x, tables, dt_s, line, pool=None):
-    """``(minima, kappa, offset)``: the bounds' data of a stage, shared by every previous ratio.
+    """``(minima, kappa, offset, runs_end, lines)``: the bounds' data of a stage, shared
+    by every previous ratio.
 
-    :func:`range_minima` of the next map's values and :func:`_member_floors` of
-    the stage's rows ``tables`` (all previous ratios) at the nodes ``x``; the
-    arguments as :func:`previous_ratio_minimum`'s. With ``pool = (executor,
+    :func:`range_minima` and :func:`constant_runs` of the next map's values, and
+    :func:`_floors_at` of the stage's rows ``tables`` (all previous ratios) at the
+    nodes ``x``; the arguments as
+    :func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`'s. With ``pool = (executor,
     threads)`` the nodes are split into that many runs, one a thread (each run
     starts its tangents' search afresh: other tangents where a landing sits on a
     hull vertex, as valid).
@@ -160,10 +159,10 @@ def member_floors(battery, x, tables, dt_s, line, pool=None):
     params, x, plain, numbers = plain_arguments(battery, x, tables, dt_s)
     minima = range_minima(line[0])
     runs_end = constant_runs(line[0], line[1])
-    if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
-        kappa, offset, lines = _member_floors(params, x, plain, numbers, line, minima)
-        return minima, kappa, offset, runs_end, lines
     setup = _floor_setup(plain, line)
+    if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
+        kappa, offset, lines = _floors_at(params, x, setup, numbers, line, minima)
+        return minima, kappa, offset, runs_end, lines
     executor, threads = pool
     runs = np.array_split(np.arange(x.size), threads)
 
