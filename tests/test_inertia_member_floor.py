@@ -1,11 +1,10 @@
 # SPDX-License-Identifier: MIT
 """The per-control bound of the inertia's compiled pass (``dp/hev/_kernels/inertia_floor.py``).
 
-The compiled pass skips a block of controls where ``fuel + kappa P + offset``
-(:func:`map_line` and :func:`tangent_floor`, tabled per node and next row by
-``_floors_at``, and per block from the same line) of
-its least fuel and power exceeds both incumbents, and a single control where
-its own bound does; an optimistic bound would drop a winner and change the
+The compiled pass skips a group or a block of controls where ``fuel + kappa P +
+offset`` (:func:`map_line` and :func:`tangent_floor`, tabled per node and next
+row by ``_floors_at``) of its least fuel and power exceeds both incumbents, and
+a single control where its own bound does; an optimistic bound would drop a winner and change the
 optimum. These tests evaluate the landings the bound claims to be under, at
 maps and powers chosen to break it: non-convex rows, a row that rises with the
 SOC (no tangent of negative slope), a steep row, a hole, powers across the
@@ -82,7 +81,7 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
     tables = (power, np.zeros_like(power), engine, feasible, ratio_index)
     x = np.concatenate([GRID, rng.uniform(0.4, 0.8, 40)])
     setup = tables_kernel._floor_setup(tables, line)
-    kappa, offset, lines = tables_kernel._floors_at(
+    kappa, offset = tables_kernel._floors_at(
         params, x, setup, numbers, line, tables_kernel.range_minima(flat)
     )
     assert np.all(kappa[np.isfinite(kappa)] >= 0)
@@ -91,7 +90,6 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
         [power[feasible], rng.uniform(p_low, p_high, 300), np.linspace(p_low, p_high, 41)]
     )
     checked, gaps, bounded = 0, [], 0
-    cap_nodes = dt / (3600.0 * BATTERY.capacity_Ah) * inv_step
     for node, s in enumerate(x):
         v = kernel.battery_ocv_scalar_V(params, s)
         res = kernel.battery_resistance_scalar_ohm(params, s)
@@ -99,14 +97,6 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
             if not np.isfinite(kappa[node, row]):
                 continue
             bounded += 1
-            # the kernel's per-block tangents: the same line, the current's tangent
-            # anywhere in the range (its ends and a random point)
-            tangents = [
-                kernel.tangent_floor(
-                    lines[:, node, row], (s - origin) * inv_step, (v, res, cap_nodes), ref
-                )
-                for ref in (p_low, p_high, rng.uniform(p_low, p_high))
-            ]
             for p in trial:
                 d, current, y = kernel.battery_step_scalar(s, v, res, p, dt, BATTERY.capacity_Ah)
                 if not kernel.battery_current_ok_scalar(d, v, current, *numbers[2:]):
@@ -121,9 +111,6 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
                     continue
                 bound = kappa[node, row] * p + offset[node, row]
                 assert bound <= land, (row, s, p, bound, land)
-                for k_b, o_b in tangents:
-                    if np.isfinite(k_b):
-                        assert k_b * p + o_b <= land, (row, s, p, k_b, o_b, land)
                 gaps.append(land - bound)
                 checked += 1
     assert bounded > 100 and checked > 20000

@@ -23,7 +23,6 @@ from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import inertia as hev_inertia
 from hevopt.dp.hev import inertia_share
 from hevopt.dp.hev._kernels import inertia as kernel
-from hevopt.dp.hev._kernels import inertia_tables
 from hevopt.dp.hev._kernels import lines as hev_lines
 from hevopt.dp.hev._kernels.inertia_lines import (
     NextLines,
@@ -278,56 +277,6 @@ def test_slot_members_are_a_stable_sort_by_power_of_each_slot():
             for q in range(2 * n_ratio):
                 expected = [c for c in order if slot[c] == q]
                 np.testing.assert_array_equal(members[r, start[r, q] : start[r, q + 1]], expected)
-
-
-@compiled
-def test_a_flat_block_lands_every_member_at_its_value():
-    """Where ``_flat_block`` gives a value, every power between the block's extremes is
-    accepted, lands in an interior cell and takes exactly that value; runs of equal
-    nodes end at cell edges and one node a single ulp off breaks a run."""
-    kernel._compiled()
-    battery = VEHICLE.battery
-    params = battery.scalar_parameters()
-    grid = np.linspace(0.4, 0.8, 401)
-    n, origin, inv_step = grid.size, grid[0], 1.0 / (grid[1] - grid[0])
-    rng = np.random.default_rng(12)
-    limits = (battery.current_max_A, battery.current_min_A)
-    flats = checked = 0
-    for _ in range(200):
-        values = np.full(n, 7.0)
-        cut = int(rng.integers(150, 250))
-        values[cut:] = 7.0 + np.arange(n - cut) * 1e-3  # rising past the cut
-        if rng.random() < 0.3:
-            j = int(rng.integers(100, cut))
-            values[j] = np.nextafter(7.0, 8.0)  # one ulp off: not one run
-        first_in, last_in = 2, n - 3
-        line = (values, n, origin, inv_step, grid[1], grid[-2], 1e-12, first_in, last_in)
-        runs_end = inertia_tables.constant_runs(values, n)
-        s = float(rng.uniform(0.5, 0.7))
-        v = kernel.battery_ocv_scalar_V(params, s)
-        res = kernel.battery_resistance_scalar_ohm(params, s)
-        p_low = float(rng.uniform(-4e4, 3e4))
-        p_high = p_low + float(rng.uniform(0.0, 2e4))
-        flat = kernel._flat_block(
-            (s, v, res, 1.0, battery.capacity_Ah, limits),
-            (p_low, p_high),
-            (grid[1] - 1e-12, grid[-2] + 1e-12),
-            line,
-            runs_end,
-            0,
-        )
-        if flat != flat:
-            continue
-        flats += 1
-        for p in np.concatenate([[p_low, p_high], rng.uniform(p_low, p_high, 50)]):
-            d, current, y = kernel.battery_step_scalar(s, v, res, p, 1.0, battery.capacity_Ah)
-            assert kernel.battery_current_ok_scalar(d, v, current, *limits)
-            land, interior = kernel._line_interior(
-                y, 0, values, n, origin, inv_step, first_in, last_in
-            )
-            assert interior and land == flat, (s, p, land, flat)
-            checked += 1
-    assert flats > 20 and checked > 1000
 
 
 @compiled

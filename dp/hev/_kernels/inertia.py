@@ -13,23 +13,29 @@ by the key ``(total, engine state, fuel + landing + ratio factor, ratio node,
 fuel + landing, candidate)`` in lexicographic order, which is the choice of the
 three passes (ties included), because adding a constant is monotone in floating
 point; so the order in which candidates are evaluated does not change the
-choice, and a candidate may be skipped wherever a lower bound of its total
-exceeds both incumbents (strictly: a tie must be evaluated). Two bounds do
-that, both only where every landing they cover is one the interior rule takes:
-:func:`block_floor` (a block's least fuel plus the least node its landings can
-meet) for a group of candidates (one next slot) or a block of it, by ascending
-battery power; and the member bound ``fuel + kappa P + offset`` of
-:mod:`hevopt.dp.hev._kernels.inertia_floor` (tangents of the next map's lower
-hull and of the convex current, one per next row and node, shared by every
-previous ratio), for a whole group (the least over its members, from their
-lower-left (power, fuel) chain, by a descent from the last node's vertex:
-:func:`hull_floor_walk`), for a block (its least fuel and least power, then
-with the current's tangent at the block's middle power) and for each control
-(that tangent), two operations each. A block whose landings all fall in one run
-of equal nodes of the next map (:func:`_flat_block`) offers only its least
-(fuel, candidate) member, the one the key prefers among them. A landing
-next to a line or an infinite node takes the slot's general rule inside the
-pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
+choice, and a candidate may be skipped wherever a lower bound of its key does
+not beat either incumbent (:func:`offer` with ``take`` False). The bounds:
+
+* the member bound ``fuel + kappa P + offset`` of
+  :mod:`hevopt.dp.hev._kernels.inertia_floor` (tangents of the next map's lower
+  hull and of the convex current, one per next row and node, shared by every
+  previous ratio), for a whole group of one next slot (first with its least fuel
+  and least power, then the least over its lower-left (power, fuel) chain by a
+  descent from the last node's vertex, :func:`hull_floor_walk`), for a block of
+  ``BLOCK`` members adjacent in power (its least fuel and least power) and for
+  each member, two operations each;
+* :func:`block_floor` (the least fuel plus the least node the landings can
+  meet) for a group;
+* within a block whose landing values order by power (one cell, or the cells
+  of one monotone run of the next map,
+  :func:`~hevopt.dp.hev._kernels.inertia_floor.monotone_runs`), each evaluated
+  landing from the lowest one on, a floor of the later members' landings: a
+  member that could not beat an incumbent with it is not evaluated, ties
+  included. Where the cells' nodes are equal, only the block's least (fuel,
+  candidate) member is offered.
+
+A landing next to a line or an infinite node takes the slot's general rule
+inside the pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
 ``boundary_line_1d`` compiled), after the node's other candidates.
 ``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py`` and
 ``tests/test_inertia_shared.py`` check each bound against the rule it bounds at
@@ -51,7 +57,6 @@ from hevopt.dp.hev._kernels.inertia_floor import (
     landing_cell,
     landing_window,
     offer,
-    tangent_floor,
     window_floor,
 )
 from hevopt.dp.hev._kernels.inertia_tables import member_floors, plain_arguments, slot_rules
@@ -67,8 +72,8 @@ general_one_slot_into = getattr(
 )
 
 # the bounds' helpers the minimum calls (the tables' own: inertia_tables)
-HELPERS = ("fuel_power_hull", "hull_floor", "hull_floor_walk", "offer", "tangent_floor",
-           "window_floor", "landing_window", "landing_cell")  # fmt: skip
+HELPERS = ("fuel_power_hull", "hull_floor", "hull_floor_walk", "offer", "window_floor",
+           "landing_window", "landing_cell")  # fmt: skip
 
 _REGISTRY = KernelRegistry(
     globals(),
@@ -79,7 +84,7 @@ _REGISTRY = KernelRegistry(
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
 
-BLOCK = 6  # members of a group bounded together (a tighter bound against fewer checks)
+BLOCK = 16  # members of a group bounded together (6: 8 % slower, 48: 5 %; on 31 UDDS stages)
 
 __all__ = [
     "battery_current_ok_scalar",
@@ -97,16 +102,11 @@ __all__ = [
 @_kernel(inline="always")
 def block_floor(window, battery, block):
     """A lower bound of ``fuel + landing`` over controls with fuel ``>= f_low`` and power in
-    ``[p_low, p_high]`` at SOC ``s`` (``v``, ``res`` the battery's there), or ``-inf``.
+    ``[p_low, p_high]`` at SOC ``s``, or ``-inf``: ``f_low`` plus the least node of the
+    cells their landings can meet (:func:`landing_window`, :func:`window_floor`).
 
-    ``window = (minima, base, cells)`` the next map's range minima (:func:`window_floor`),
+    ``window = (minima, base, cells)`` the next map's range minima,
     ``battery = (s, v, res, cap, limits)``, ``block = (f_low, p_low, p_high)``.
-
-    The current of a power ``P`` solves ``v I - res I^2 = P``, so it lies between
-    ``P / v`` and ``P / (v - res i)`` at the current limit ``i`` of ``P``'s sign;
-    the landings ``s - I cap`` then lie in a window, whose least cost-to-go
-    :func:`window_floor` bounds. Currents beyond the limits are refused before
-    the landing, so the window is cut to them.
     """
     minima, base, cells = window
     f_low, p_low, p_high = block
@@ -116,63 +116,24 @@ def block_floor(window, battery, block):
     return f_low + window_floor(minima, base, cells, y_low, y_high)
 
 
-@_kernel(inline="always")
-def _flat_block(battery, powers, window, line, runs_end, base):
-    """The landing value of every member of a block where it is one value, else NaN.
-
-    ``battery = (s, v, res, dt, capacity, limits)``, ``powers`` the block's least
-    and greatest power, ``window = (lower - tol, upper + tol)``. Every test of a
-    landing (the step's margins, the window, the interior cell) is monotone in
-    the power, so where both extremes pass, every member between them does; and
-    where the nodes of every cell between the extremes' cells are one run of equal
-    finite values (:func:`constant_runs`), the interior rule returns that value
-    exactly at each member (``va + t * 0``).
-    """
-    s, v, res, dt, capacity, limits = battery
-    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
-    cells = np.empty(2, dtype=np.intp)
-    for i in range(2):
-        d, current, y = battery_step_scalar(s, v, res, powers[i], dt, capacity)
-        ok = (
-            battery_current_ok_scalar(d, v, current, limits[0], limits[1])
-            & (y >= window[0])
-            & (y <= window[1])
-        )
-        if not ok:
-            return np.nan
-        cells[i] = landing_cell(y, n, origin, inv_step)
-    j_low, j_high = cells[1], cells[0]  # the greatest power lands lowest
-    if j_low < first_in or j_high >= last_in or runs_end[base + j_low] < base + j_high + 1:
-        return np.nan
-    return values[base + j_low]
-
-
 @_kernel
 def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rules):
     """``value[e * R + r, node]``, ``policy[...]``, blocks skipped, candidates evaluated,
-    candidates the member bound skipped and landings the general rule took.
+    candidates the bounds skipped one by one and landings the general rule took.
 
     ``tables = (power, fuel, engine, feasible, ratio_index)``: ``(R, C)`` stage
     rows per previous ratio and each control's ratio; ``factors = (ratio, event)``:
     ``ratio[r, i]`` and ``event[e_prev, e]`` the penalty factors;
     ``numbers = (dt, capacity, i_max, i_min)``; ``line`` the next map's
-    ``kernel_arguments()``. A group (the controls of one next slot) or a block of
-    it (``BLOCK`` members adjacent in power) is skipped at a node where a lower
-    bound of its totals (its least fuel plus the least cost-to-go its landings
-    can meet, :func:`block_floor`) exceeds both incumbents: none of its
-    candidates could be chosen. The group's bound is tested first (one test for
-    all its blocks), then each block's (tighter: a narrower power range).
-
-    ``rules = (slot_lines, floors, groups)``: ``slot_lines = (grid, lower, upper,
-    value_lower, value_upper, last_at_or_below, first_at_or_above)`` per slot,
-    ``floors = (minima, kappa, offset)`` (:func:`member_floors`, of every
-    previous ratio's rows, so each part of ``rows`` reads the same) and
-    ``groups`` the candidates by next slot in power order
-    (:func:`hevopt.dp.hev._kernels.inertia_lines.slot_members`); a landing
-    the interior rule does not take (next to a line or an infinite node) takes
-    the slot's general rule (``boundary_line_1d`` compiled:
-    :func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`), which is also
-    what the bounds cover (a window that meets such a cell gives no bound).
+    ``kernel_arguments()``; ``rules = (slot_lines, floors, groups)``:
+    ``slot_lines = (grid, lower, upper, value_lower, value_upper,
+    last_at_or_below, first_at_or_above)`` per slot, ``floors`` of
+    :func:`member_floors` (of every previous ratio's rows, so each part of
+    ``rows`` reads the same) and ``groups`` the candidates by next slot in power
+    order (:func:`hevopt.dp.hev._kernels.inertia_lines.slot_members`). The
+    bounds (module docstring) cover the landings the interior rule takes; a
+    window that meets another cell gives no bound, and those landings take the
+    slot's general rule (``boundary_line_1d`` compiled).
     """
     power, fuel, engine, feasible, ratio_index = tables
     ratio, event = factors
@@ -181,14 +142,13 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
     cells = (n, origin, inv_step, first_in, last_in)
     slot_lines, floors, (group_start, group_members) = rules
-    minima, kappa_of, offset_of, runs_end, map_lines = floors
+    minima, kappa_of, offset_of, monotone = floors
     grid, slot_lower, slot_upper, value_lower, value_upper, below, above = slot_lines
     n_ratio, n_cand = power.shape
     # the landings of a node the general rule takes, finished together after its groups
     # (one call per run of one slot; the choice does not depend on the order)
-    general_y = np.empty(n_cand + 2)
+    general_y, general_out = np.empty(n_cand + 2), np.empty(n_cand + 2)
     general_m = np.empty(n_cand + 2, dtype=np.intp)
-    general_out = np.empty(n_cand + 2)
     n_groups = 2 * n_ratio
     n_nodes = x.size
     multi = values.size > n
@@ -199,12 +159,9 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     start = np.zeros(n_groups + 1, dtype=np.intp)
     members = np.empty(n_cand + 2, dtype=np.intp)
     # the members' operands in member order (the inner loop reads them in sequence)
-    m_power = np.empty(n_cand + 2)
-    m_fuel = np.empty(n_cand + 2)
+    m_power, m_fuel = np.empty(n_cand + 2), np.empty(n_cand + 2)
     m_slot = np.empty((n_cand + 2, 2), dtype=np.intp)
-    f_min = np.empty(n_cand)
-    p_min = np.empty(n_cand)
-    p_max = np.empty(n_cand)
+    f_min, p_min = np.empty(n_cand), np.empty(n_cand)  # per block: least fuel and power
     block_lo = np.empty(n_cand, dtype=np.intp)
     block_hi = np.empty(n_cand, dtype=np.intp)
     block_best = np.empty(n_cand, dtype=np.intp)
@@ -217,15 +174,12 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     hull_end = np.zeros(n_groups, dtype=np.intp)
     hull_pos = np.zeros(n_groups, dtype=np.intp)
     # the battery at each node (every previous ratio reads the same)
-    v_at = np.empty(n_nodes)
-    res_at = np.empty(n_nodes)
+    v_at, res_at = np.empty(n_nodes), np.empty(n_nodes)
     for node in range(n_nodes):
         v_at[node] = battery_ocv_scalar_V(params, x[node])
         res_at[node] = battery_resistance_scalar_ohm(params, x[node])
-    skipped = 0
-    spared = 0  # members the per-member bound skipped
-    general = 0  # landings the general rule took
-    evaluated = 0
+    skipped = evaluated = general = 0  # general: the landings the general rule took
+    spared = 0  # members the bounds skipped one by one
     for rr in range(rows.size):
         r = rows[rr]
         # the candidates after r by next slot, by ascending power within each
@@ -262,7 +216,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     f = min(f, fuel[r, c])
                     p_low = min(p_low, power[r, c])
                     p_high = max(p_high, power[r, c])
-                f_min[n_blocks], p_min[n_blocks], p_max[n_blocks] = f, p_low, p_high
+                f_min[n_blocks], p_min[n_blocks] = f, p_low
                 # the member a flat landing prefers: least fuel, then lowest candidate
                 least = lo
                 for m in range(lo + 1, hi):
@@ -289,7 +243,6 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
         last = last_other = -1
         for node in range(n_nodes):
             s, v, res = x[node], v_at[node], res_at[node]
-            position, battery_nodes = (s - origin) * inv_step, (v, res, cap * inv_step)
             for e in range(2):
                 best[e, 0] = np.inf
                 best[e, 5] = -1.0
@@ -312,12 +265,17 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     b_first, b_last = group_blocks[g], group_blocks[g + 1]
                     if b_first == b_last:
                         continue
-                    w_r = ratio[r, g % n_ratio]
-                    ec = g // n_ratio
+                    ec = 1 if g >= n_ratio else 0  # the group's slot (ec, ic)
+                    ic_g = g - ec * n_ratio
+                    w_r = ratio[r, ic_g]
                     base = g * n if multi else 0
                     row = g if multi else 0
                     kappa, offset = kappa_of[node, row], offset_of[node, row]
                     if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
+                        w = (group_f[g] + kappa * group_p[g, 0] + offset) + w_r
+                        if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                            skipped += b_last - b_first
+                            continue
                         # the least member floor of the group (two operations a vertex)
                         h, hull_pos[g] = hull_floor_walk(
                             m_power, m_fuel, hull, hull_at[g], hull_end[g], kappa, hull_pos[g]
@@ -349,64 +307,97 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 skipped += 1
                                 continue
-                        if best[0, 5] >= 0 and best[1, 5] >= 0 and b_last - b_first > 1:
-                            w = (
-                                block_floor(
-                                    (minima, base, cells),
-                                    (s, v, res, cap, limits),
-                                    (f_min[b], p_min[b], p_max[b]),
-                                )
-                                + w_r
+                    # a block of one slot: its extremes first. Every test of a landing (the
+                    # step's margins, the window, the cell) is monotone in the power, so where
+                    # both pass, every member between them does, in a cell between theirs;
+                    # order 1: those cells' nodes are equal (each member lands at flat);
+                    # 2 (3): the landing value never rises (falls) with the power: one cell
+                    # (va + t (vb - va) is monotone in t) or the cells of one monotone run
+                    # (monotone_runs: there 0 <= t < 1 exactly, so each cell's values lie
+                    # between its nodes; the grid's end cells extrapolate past their outer
+                    # node). Inlined: as a helper it made the whole pass 25 % slower
+                    ends = b >= 0 and hi - lo > 2
+                    order = 0
+                    if ends:
+                        d_lo, i_lo, y_lo = battery_step_scalar(s, v, res, m_power[lo], dt, capacity)
+                        d_hi, i_hi, y_hi = battery_step_scalar(
+                            s, v, res, m_power[hi - 1], dt, capacity
+                        )
+                        ok = (
+                            battery_current_ok_scalar(d_lo, v, i_lo, limits[0], limits[1])
+                            & (y_lo >= lower - tol)
+                            & (y_lo <= upper + tol)
+                            & battery_current_ok_scalar(d_hi, v, i_hi, limits[0], limits[1])
+                            & (y_hi >= lower - tol)
+                            & (y_hi <= upper + tol)
+                        )
+                        if ok:
+                            j_top = landing_cell(y_lo, n, origin, inv_step)
+                            j_bot = landing_cell(y_hi, n, origin, inv_step)
+                            if j_bot >= first_in and j_top < last_in:
+                                top = base + j_top + 1
+                                rises = monotone[0, base + j_bot] >= top
+                                falls = monotone[1, base + j_bot] >= top
+                                va, vb = values[base + j_bot], values[base + j_bot + 1]
+                                if rises and falls:
+                                    order, flat = 1, va
+                                elif j_top == j_bot:
+                                    if np.isfinite(va) and np.isfinite(vb):
+                                        order = 2 if vb > va else 3
+                                else:
+                                    order = 2 if rises else 3 if falls else 0
+                    if order == 1:
+                        # every member lands at the value flat: the block's least
+                        # (fuel, candidate) wins among them
+                        evaluated += 2
+                        mb = block_best[b]
+                        offer(best, event, (m_fuel[mb] + flat, w_r, ec, ic_g, members[mb]), True)
+                        continue
+                    if order > 1:
+                        # from the member landing lowest in value: each landing is a floor
+                        # of the later members' (ties included: the key's lower bound)
+                        floor = -np.inf
+                        for i in range(hi - lo):
+                            m = hi - 1 - i if order == 2 else lo + i
+                            c = members[m]
+                            both = best[0, 5] >= 0 and best[1, 5] >= 0
+                            if both and kappa == kappa:
+                                w = (m_fuel[m] + kappa * m_power[m] + offset) + w_r
+                                if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
+                                    spared += 1
+                                    continue
+                            key = (m_fuel[m] + floor, w_r, ec, ic_g, c)
+                            if both and floor > -np.inf and not offer(best, event, key, False):
+                                spared += 1
+                                continue
+                            evaluated += 1
+                            y = y_lo if m == lo else y_hi
+                            if lo < m < hi - 1:
+                                y = battery_step_scalar(s, v, res, m_power[m], dt, capacity)[2]
+                            land, interior = _line_interior(
+                                y, base, values, n, origin, inv_step, first_in, last_in
                             )
-                            if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
-                                skipped += 1
+                            if not interior:  # not reached (every cell of the span is)
+                                general_y[n_general], general_m[n_general] = y, m
+                                n_general += 1
                                 continue
-                        if kappa == 0.0 and hi - lo > 2:
-                            flat = _flat_block(
-                                (s, v, res, dt, capacity, limits),
-                                (m_power[lo], m_power[hi - 1]),
-                                (lower - tol, upper + tol),
-                                line,
-                                runs_end,
-                                (m_slot[lo, 0] * n_ratio + m_slot[lo, 1]) * n if multi else 0,
-                            )
-                            if flat == flat:
-                                # every member lands at the value flat: the block's
-                                # least (fuel, candidate) wins among them
-                                evaluated += 2
-                                mb = block_best[b]
-                                ec_c, ic = m_slot[mb, 0], m_slot[mb, 1]
-                                key = (m_fuel[mb] + flat, ratio[r, ic], ec_c, ic, members[mb])
-                                offer(best, event, key)
-                                continue
-                    # the members' bound: the current's tangent at the block's middle
-                    # power (tighter than the stage's: the current is convex in P)
-                    kappa_m, offset_m = kappa, offset
-                    if kappa == kappa and hi - lo > 1:
-                        kappa_m, offset_m = tangent_floor(
-                            (map_lines[0, node, row], map_lines[1, node, row],
-                             map_lines[2, node, row]),
-                            position,
-                            battery_nodes,
-                            0.5 * (p_min[b] + p_max[b]),
-                        )  # fmt: skip
-                        if kappa_m != kappa_m:
-                            kappa_m, offset_m = kappa, offset
-                        elif best[0, 5] >= 0 and best[1, 5] >= 0:
-                            w = (f_min[b] + kappa_m * p_min[b] + offset_m) + w_r
-                            if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
-                                skipped += 1
-                                continue
+                            offer(best, event, (m_fuel[m] + land, w_r, ec, ic_g, c), True)
+                            floor = land
+                        continue
                     # the block's steps first, without a branch between them (their
                     # square roots and divisions overlap), then the members in order
-                    for m in range(lo, hi):
+                    for m in range(lo + ends, hi - ends):
                         step_d[m - lo], step_i[m - lo], step_y[m - lo] = battery_step_scalar(
                             s, v, res, m_power[m], dt, capacity
                         )
+                    if ends:
+                        step_d[0], step_i[0], step_y[0] = d_lo, i_lo, y_lo
+                        k = hi - 1 - lo
+                        step_d[k], step_i[k], step_y[k] = d_hi, i_hi, y_hi
                     for m in range(lo, hi):
                         c = members[m]
-                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa_m == kappa_m:
-                            w = (m_fuel[m] + kappa_m * m_power[m] + offset_m) + w_r
+                        if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
+                            w = (m_fuel[m] + kappa * m_power[m] + offset) + w_r
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 spared += 1
                                 continue
@@ -429,7 +420,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                             general_y[n_general], general_m[n_general] = y, m
                             n_general += 1
                             continue
-                        offer(best, event, (m_fuel[m] + land, ratio[r, ic], ec_c, ic, c))
+                        offer(best, event, (m_fuel[m] + land, ratio[r, ic], ec_c, ic, c), True)
             general += n_general
             a = 0
             while a < n_general:
@@ -452,7 +443,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         continue  # infeasible: +inf, never chosen
                     m = general_m[i]
                     key = (m_fuel[m] + land, ratio[r, m_slot[m, 1]], m_slot[m, 0], m_slot[m, 1])
-                    offer(best, event, (*key, members[m]))
+                    offer(best, event, (*key, members[m]), True)
                 a = b
             last = last_other = -1
             for e in range(2):

@@ -21,8 +21,9 @@ least fuel with its least power, which belong to different members):
 
 The bound holds only for landings the interior rule takes; the caller applies
 it where every landing the controls' currents allow lies in interior cells
-within the grid. These, the window bound's range minima and landing window and the incumbents'
-rule of choice are plain functions the kernel module compiles with its own
+within the grid. These, the window bound's range minima and landing window, the
+next map's monotone runs (:func:`monotone_runs`) and the incumbents' rule of
+choice are plain functions the kernel module compiles with its own
 (:mod:`hevopt.dp.hev._kernels.inertia` registers them): they call no other
 kernel.
 """
@@ -184,17 +185,23 @@ def range_minima(values):
     return table
 
 
-def offer(best, event, candidate):
-    """Replace the incumbents ``best[e]`` of both slots by a candidate that beats them.
+def offer(best, event, candidate, take):
+    """Does a candidate beat an incumbent ``best[e]`` of either slot? With ``take``, it
+    replaces each incumbent it beats.
 
     ``candidate = (fuel + landing, ratio factor, engine state, ratio node,
     control)``; ``best[e] = (total, engine state, fuel + landing + ratio factor,
     ratio node, fuel + landing, control)``, compared in that lexicographic order:
     the choice of the group minimum and the separable pass (module docstring),
-    whatever the order of evaluation.
+    whatever the order of evaluation. Every element is non-decreasing in ``fuel +
+    landing`` (adding a constant is monotone in floating point), so a candidate
+    offered with a lower bound of its ``fuel + landing`` in place of the value
+    that does not beat either incumbent (``take`` False) cannot be chosen: ties
+    included, which a bound on the total alone must leave to the evaluation.
     """
     xc, w_ratio, ec_c, ic, c = candidate
     wc = xc + w_ratio
+    beaten = False
     for e in range(2):
         t = wc + event[e, ec_c]
         if t != best[e, 0]:
@@ -210,8 +217,11 @@ def offer(best, event, candidate):
         else:
             better = c < best[e, 5]
         if better:
-            best[e, 0], best[e, 1], best[e, 2] = t, ec_c, wc
-            best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
+            beaten = True
+            if take:
+                best[e, 0], best[e, 1], best[e, 2] = t, ec_c, wc
+                best[e, 3], best[e, 4], best[e, 5] = ic, xc, c
+    return beaten
 
 
 def window_floor(minima, base, cells, y_low, y_high):
@@ -336,21 +346,33 @@ def hull_floor_walk(power, fuel, hull, a, b, kappa, start):
     return h - 1e-12 * scale, i
 
 
-def constant_runs(values, n):
-    """``end[i]``: the last node of the run of equal finite nodes from ``i`` in ``i``'s row.
+def monotone_runs(values, n):
+    """``end[0, i]`` (``end[1, i]``): the last node of the run from ``i`` in ``i``'s row over
+    which the nodes are finite and never fall (never rise), each step exact.
 
-    ``values`` rows of ``n`` nodes back to back; ``end[i] = i`` at a node unlike
-    the next one (or non-finite, or the row's last). Between two nodes of one run
-    the interior rule's interpolation ``va + t (vb - va)`` is ``va`` exactly.
+    ``values`` rows of ``n`` nodes back to back; ``end[., i] = i`` where the run
+    stops at ``i`` (the next node breaks it, is non-finite, or ``i`` is the row's
+    last). A step ``vb - va`` is exact where both nodes share a sign and lie within
+    a factor 2 of each other (Sterbenz), or one is zero. Then the interior rule's
+    ``va + t (vb - va)`` with ``0 <= t < 1`` lies between ``va`` and ``vb`` after
+    rounding, so over the cells of one run the landing value never falls (rises)
+    as the landing rises; where both runs cover a span its nodes are all equal,
+    and each landing there takes that value exactly (``va + t * 0``).
     """
-    end = np.empty(values.size, dtype=np.intp)
+    end = np.empty((2, values.size), dtype=np.intp)
     for row in range(values.size // n):
         base = row * n
-        end[base + n - 1] = base + n - 1
+        end[0, base + n - 1] = end[1, base + n - 1] = base + n - 1
         for j in range(n - 2, -1, -1):
             i = base + j
-            same = values[i] == values[i + 1] and np.isfinite(values[i])
-            end[i] = end[i + 1] if same else i
+            va, vb = values[i], values[i + 1]
+            exact = va == vb or va == 0.0 or vb == 0.0
+            if not exact and (va > 0.0) == (vb > 0.0):
+                a, b = abs(va), abs(vb)
+                exact = 0.5 * b <= a and a <= 2.0 * b
+            exact = exact and np.isfinite(va) and np.isfinite(vb)
+            end[0, i] = end[0, i + 1] if exact and vb >= va else i
+            end[1, i] = end[1, i + 1] if exact and vb <= va else i
     return end
 
 

@@ -4,9 +4,9 @@
 :func:`member_floors` gives, for a stage's rows (all previous ratios) and the
 next map, what :func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`
 reads in each of its parts: the next map's range minima (the window bound),
-its runs of equal nodes (the flat blocks), and per (node, next row) the member
-bound ``fuel + kappa P + offset`` and the map's line from which the minimum
-takes a tighter tangent per block (:mod:`hevopt.dp.hev._kernels.inertia_floor`).
+its monotone runs of nodes (the blocks whose landing values order by power),
+and per (node, next row) the member bound ``fuel + kappa P + offset``
+(:mod:`hevopt.dp.hev._kernels.inertia_floor`).
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ import numpy as np
 
 from hevopt.dp.hev._kernels.inertia_floor import (
     FLOOR_INLINE,
-    constant_runs,
     landing_cell,
     landing_window,
     lower_hulls,
     map_line,
+    monotone_runs,
     range_minima,
     tangent_floor,
     window_floor,
@@ -27,7 +27,7 @@ from hevopt.dp.hev._kernels.inertia_floor import (
 from hevopt.dp.jit import KernelRegistry
 from hevopt.model.components import battery_ocv_scalar_V, battery_resistance_scalar_ohm
 
-HELPERS = ("battery_ocv_scalar_V", "battery_resistance_scalar_ohm", "constant_runs",
+HELPERS = ("battery_ocv_scalar_V", "battery_resistance_scalar_ohm", "monotone_runs",
            "landing_cell", "landing_window", "lower_hulls", "map_line", "range_minima",
            "tangent_floor", "window_floor")  # fmt: skip
 
@@ -40,7 +40,7 @@ _compiled = _REGISTRY.compile
 __all__ = [
     "battery_ocv_scalar_V",
     "battery_resistance_scalar_ohm",
-    "constant_runs",
+    "monotone_runs",
     "landing_cell",
     "landing_window",
     "lower_hulls",
@@ -77,13 +77,13 @@ def _floor_setup(tables, line):
 
 @_kernel
 def _floors_at(params, x, setup, numbers, line, minima):
-    """``(kappa, offset)[node, row]`` and the map's lines ``[3, node, row]`` of every next
-    row at the nodes ``x`` (``setup`` of :func:`_floor_setup`).
+    """``(kappa, offset)[node, row]`` of every next row at the nodes ``x`` (``setup`` of
+    :func:`_floor_setup`).
 
     One bound per (node, row), shared by every previous ratio: the current's
-    tangent at the middle of the stage's feasible powers, and the line of
+    tangent at the middle of the stage's feasible powers under the line of
     :func:`map_line` (the hull's slope at that power's landing, under the nodes
-    of the landing window) from which the minimum takes tangents per block.
+    of the landing window).
     NaN (no bound) where a landing of the stage's power range from that node may
     leave the interior cells or the grid (the bound covers interior landings only).
     """
@@ -94,9 +94,8 @@ def _floors_at(params, x, setup, numbers, line, minima):
     rows = values.size // n
     kappa = np.full((x.size, rows), np.nan)
     offset = np.zeros((x.size, rows))
-    lines = np.full((3, x.size, rows), np.nan)  # the map's line: slope, anchor_j, anchor_v
     if not p_low <= p_high:
-        return kappa, offset, lines
+        return kappa, offset
     reference = 0.5 * (p_low + p_high)
     at = np.zeros(rows, dtype=np.intp)
     cap = dt / (3600.0 * capacity)
@@ -122,9 +121,7 @@ def _floors_at(params, x, setup, numbers, line, minima):
             kappa[node, row], offset[node, row] = tangent_floor(
                 line_at, position, battery, reference
             )
-            lines[0, node, row], lines[1, node, row] = line_at[0], line_at[1]
-            lines[2, node, row] = line_at[2]
-    return kappa, offset, lines
+    return kappa, offset
 
 
 def plain_arguments(battery, x, tables, dt_s):
@@ -144,10 +141,10 @@ def plain_arguments(battery, x, tables, dt_s):
 
 
 def member_floors(battery, x, tables, dt_s, line, pool=None):
-    """``(minima, kappa, offset, runs_end, lines)``: the bounds' data of a stage, shared
-    by every previous ratio.
+    """``(minima, kappa, offset, monotone)``: the bounds' data of a stage, shared by every
+    previous ratio.
 
-    :func:`range_minima` and :func:`constant_runs` of the next map's values, and
+    :func:`range_minima` and :func:`monotone_runs` of the next map's values, and
     :func:`_floors_at` of the stage's rows ``tables`` (all previous ratios) at the
     nodes ``x``; the arguments as
     :func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`'s. With ``pool = (executor,
@@ -158,11 +155,11 @@ def member_floors(battery, x, tables, dt_s, line, pool=None):
     _compiled()
     params, x, plain, numbers = plain_arguments(battery, x, tables, dt_s)
     minima = range_minima(line[0])
-    runs_end = constant_runs(line[0], line[1])
+    monotone = monotone_runs(line[0], line[1])
     setup = _floor_setup(plain, line)
     if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
-        kappa, offset, lines = _floors_at(params, x, setup, numbers, line, minima)
-        return minima, kappa, offset, runs_end, lines
+        kappa, offset = _floors_at(params, x, setup, numbers, line, minima)
+        return minima, kappa, offset, monotone
     executor, threads = pool
     runs = np.array_split(np.arange(x.size), threads)
 
@@ -171,8 +168,7 @@ def member_floors(battery, x, tables, dt_s, line, pool=None):
 
     out = list(executor.map(run, runs))
     kappa, offset = (np.concatenate([o[i] for o in out]) for i in range(2))
-    lines = np.concatenate([o[2] for o in out], axis=1)
-    return minima, kappa, offset, runs_end, lines
+    return minima, kappa, offset, monotone
 
 
 def slot_rules(grid, lower, upper, value_lower, value_upper):

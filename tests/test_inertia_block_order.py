@@ -1,0 +1,185 @@
+# SPDX-License-Identifier: MIT
+"""How the inertia minimum orders a block's landings (``dp/hev/_kernels/inertia.py``).
+
+The compiled pass evaluates a block whose landing values order by power from
+its lowest landing on, and skips each later member that could not win with the
+last evaluated landing as its own (ties included); where the span's nodes are
+equal it offers one member. A wrong order would skip a winner and change the
+optimum. These tests check the runs the order rests on (every linked step exact,
+in rationals) and the pass against every candidate evaluated, bit for bit, on
+maps chosen to break it: steps of a few ulps, rows that cross zero, nodes a
+factor apart, runs one ulp off, landings past the grid's last node.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from hevopt.dp.hev._kernels import inertia as kernel
+from hevopt.dp.hev._kernels import inertia_tables
+from hevopt.dp.hev._kernels.inertia_lines import PreviousRows, slot_members
+from hevopt.dp.jit import kernels_available
+from hevopt.model import default_vehicle
+
+BATTERY = default_vehicle().battery
+compiled = pytest.mark.skipif(not kernels_available(), reason="numba not available")
+
+
+def _rows(rng, n):
+    """Next-map rows that try to break a monotone order (one of each kind a call)."""
+    j = np.arange(n, dtype=float)
+    falling = 300.0 - 1e-13 * j  # steps of a few ulps: many landings round alike
+    crossing = 1e-3 * (1.0 - j / (n / 2))  # through zero: inexact steps there
+    apart = np.where(j < n / 2, 1.0, 3.0) + 1e-3 * j  # one step by a factor 2.x
+    flat = np.full(n, 7.0)
+    flat[int(rng.integers(n // 4, 3 * n // 4))] = np.nextafter(7.0, 8.0)  # one ulp off
+    wavy = 20.0 + np.sin(j / 3.0) + rng.uniform(0.0, 1e-9, n)
+    holed = 50.0 - 0.01 * j
+    holed[int(rng.integers(n // 4, 3 * n // 4))] = np.inf
+    rising = 5.0 + np.cumsum(rng.choice([0.0, 0.0, 1e-15, 0.3], n))  # runs of equal nodes
+    sloped = 100.0 - 30.0 * j / n + rng.uniform(0.0, 1e-4, n)  # falling, a little wavy
+    return np.stack([falling, crossing, apart, flat, wavy, holed, rising, sloped])
+
+
+@compiled
+def test_monotone_runs_link_only_exact_steps_the_right_way():
+    """Every step a run links is exact (checked in rationals) and never falls (rises);
+    a run stops at a node that breaks either, and at a non-finite node."""
+    kernel._compiled()
+    rng = np.random.default_rng(21)
+    n = 60
+    rows = _rows(rng, n)
+    values = np.ascontiguousarray(rows.reshape(-1))
+    end = inertia_tables.monotone_runs(values, n)
+    for i in range(values.size - 1):
+        if i % n == n - 1:
+            assert end[0, i] == end[1, i] == i  # a row's last node ends its runs
+            continue
+        va, vb = values[i], values[i + 1]
+        exact = bool(np.isfinite(va) and np.isfinite(vb)) and Fraction(float(vb)) - Fraction(
+            float(va)
+        ) == Fraction(float(vb - va))
+        for way, holds in ((0, vb >= va), (1, vb <= va)):
+            if end[way, i] > i:
+                assert exact and holds, (i, way, va, vb)
+                assert end[way, i] == end[way, i + 1]
+            elif exact and holds and np.isfinite(va):
+                # the predicate is Sterbenz's (sufficient): exact steps it misses are rare
+                assert abs(va) > 2 * abs(vb) or abs(vb) > 2 * abs(va) or (va > 0) != (vb > 0)
+    assert (end[0] > np.arange(values.size)).sum() > 50
+    assert (end[1] > np.arange(values.size)).sum() > 50
+
+
+def _brute_force(battery, x, tables, factors, dt, line):
+    """The three passes' choice by their key, every candidate evaluated (interior only)."""
+    power, fuel, engine, feasible, ratio_index = tables
+    event, ratio = factors
+    values, n, origin, inv_step, lower, upper, tol, first_in, last_in = line
+    params = battery.scalar_parameters()
+    limits = (battery.current_max_A, battery.current_min_A)
+    n_ratio = power.shape[0]
+    value = np.full((2 * n_ratio, x.size), np.inf)
+    policy = np.full((2 * n_ratio, x.size), -1)
+    for node, s in enumerate(x):
+        v = kernel.battery_ocv_scalar_V(params, s)
+        res = kernel.battery_resistance_scalar_ohm(params, s)
+        for r in range(n_ratio):
+            best = [None, None]
+            for c in np.flatnonzero(feasible[r]):
+                d, current, y = kernel.battery_step_scalar(
+                    s, v, res, power[r, c], dt, battery.capacity_Ah
+                )
+                ok = kernel.battery_current_ok_scalar(d, v, current, *limits)
+                if not (ok and lower - tol <= y <= upper + tol):
+                    continue
+                ec, ic = int(engine[r, c]), int(ratio_index[c])
+                land, interior = kernel._line_interior(
+                    y, (ec * n_ratio + ic) * n, values, n, origin, inv_step, first_in, last_in
+                )
+                assert interior  # the maps below keep every accepted landing interior
+                xc = fuel[r, c] + land
+                wc = xc + ratio[r, ic]
+                for e in range(2):
+                    key = (wc + event[e, ec], ec, wc, ic, xc, int(c))
+                    if best[e] is None or key < best[e]:
+                        best[e] = key
+            for e in range(2):
+                if best[e] is not None:
+                    value[e * n_ratio + r, node] = best[e][0]
+                    policy[e * n_ratio + r, node] = best[e][5]
+    return value, policy
+
+
+@compiled
+@pytest.mark.parametrize("seed", range(10))
+def test_the_pass_is_the_brute_force_choice_on_maps_that_tie_and_nearly_tie(seed):
+    """The compiled minimum against every candidate evaluated, bit for bit, where the
+    shortcuts bite hardest: next maps whose rows are flat (one node an ulp off), fall by
+    a few ulps a node, cross zero, jump by a factor, or rise in steps with runs of
+    equal nodes; many controls of zero fuel (the ties of a braking stage) next to
+    engine-on ones; splits whose powers run both ways against candidate order."""
+    kernel._compiled()
+    rng = np.random.default_rng(30 + seed)
+    n_ratio, n_split = 3, 24
+    grid = np.linspace(0.4, 0.8, 201)
+    n, origin, inv_step = grid.size, grid[0], 1.0 / (grid[1] - grid[0])
+    rows = _rows(rng, n)
+    # one kind of row for every slot (each then decides the choice), a few ulps apart
+    # per slot; the last seeds mix the kinds (no hole: every landing interior)
+    kinds = [0, 1, 2, 3, 4, 6, 7]
+    picks = np.full(6, kinds[seed]) if seed < len(kinds) else rng.choice(kinds, 6)
+    slots = rows[picks] + np.abs(rows[picks]) * 1e-15 * np.arange(2 * n_ratio)[:, None]
+    values = np.ascontiguousarray(slots.reshape(-1))
+    line = (values, n, origin, inv_step, grid[0], grid[-1], 1e-9, 0, n - 1)
+    slot_lines = (
+        grid,
+        np.full(2 * n_ratio, grid[0]),
+        np.full(2 * n_ratio, grid[-1]),
+        np.full(2 * n_ratio, np.inf),
+        np.full(2 * n_ratio, np.inf),
+    )
+    n_cand = n_split * n_ratio
+    ratio_index = np.repeat(np.arange(n_ratio), n_split)
+    split = np.tile(np.linspace(0.0, 1.0, n_split), n_ratio)
+    sign = rng.choice([1.0, -1.0], n_ratio)[ratio_index]  # power against candidate order too
+    power = np.empty((n_ratio, n_cand))
+    fuel = np.zeros((n_ratio, n_cand))
+    engine = np.zeros((n_ratio, n_cand), dtype=bool)
+    for r in range(n_ratio):
+        power[r] = sign * (-2.5e4 + 3e4 * split) + 1e3 * r
+        power[r, ::7] = power[r, 1::7][: power[r, ::7].size]  # equal powers
+        on = rng.uniform(size=n_cand) < 0.3
+        engine[r] = on
+        fuel[r, on] = rng.uniform(0.1, 0.5, on.sum())
+        fuel[r, ~on & (rng.uniform(size=n_cand) < 0.2)] = 1e-3  # a little fuel, else none
+    feasible = rng.uniform(size=(n_ratio, n_cand)) < 0.9
+    ratio_factor = rng.choice([0.0, 0.0, 1e-3], (n_ratio, n_ratio))
+    event_factor = np.array([[0.0, 0.2], [0.0, 0.0]])
+    tables = (power, fuel, engine, feasible, ratio_index)
+    x = np.sort(rng.uniform(0.45, 0.75, 40))
+    dt = 0.25 if seed % 2 else 1.0  # a block's landings in one cell, or over several
+    groups = slot_members(PreviousRows(power, fuel, engine, feasible, ratio_index))
+    value, policy = _brute_force(BATTERY, x, tables, (event_factor, ratio_factor), dt, line)
+    skipped = 0
+    # all nodes in one call (each node starts from its neighbour's choice), then each
+    # node alone (no such start: the shortcuts must find the winner themselves)
+    for nodes in [np.arange(x.size)] + [np.array([i]) for i in range(x.size)]:
+        floors = kernel.member_floors(BATTERY, x[nodes], tables, dt, line)
+        out = kernel.previous_ratio_minimum(
+            BATTERY,
+            x[nodes],
+            np.arange(n_ratio),
+            tables,
+            (event_factor, ratio_factor),
+            dt,
+            line,
+            slot_lines,
+            shared=(floors, groups),
+        )
+        np.testing.assert_array_equal(out[0], value[:, nodes])
+        np.testing.assert_array_equal(out[1], policy[:, nodes])
+        skipped += out[2] + out[4]
+    assert skipped > 0  # some blocks or members were skipped, not all evaluated
