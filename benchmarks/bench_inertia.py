@@ -7,10 +7,13 @@ times with the compiled pass over every previous ratio
 (:func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum`) and, unless
 ``--fast-only``, as often with the reference path (the three passes per
 previous ratio, ``InertiaRecursion.fast = False``), and prints the median wall
-and CPU times of each and both optima (they must agree bit for bit).
+and CPU times of each and both optima (they must agree bit for bit). With
+``--counts``, one more compiled solve counts the work of the minimum: (previous
+ratio, node) pairs, landings evaluated and controls the bounds skipped one by
+one per pair (the same on any number of threads).
 
     python benchmarks/bench_inertia.py [--cycle udds] [--head 120] [--coarse]
-                                       [--repeat 1] [--fast-only]
+                                       [--repeat 1] [--fast-only] [--counts]
 """
 
 from __future__ import annotations
@@ -39,6 +42,29 @@ def _solve(problem, grid, fast: bool):
         hev_inertia.InertiaRecursion.fast = True
 
 
+def _counts(problem, grid) -> str:
+    totals = [0, 0, 0]
+    minimum = hev_inertia.previous_ratio_minimum
+
+    def counting(battery, x, rows, *args, **kwargs):
+        out = minimum(battery, x, rows, *args, **kwargs)
+        totals[0] += len(rows) * len(x)
+        totals[1] += int(out[3])
+        totals[2] += int(out[4])
+        return out
+
+    hev_inertia.previous_ratio_minimum = counting
+    try:
+        _solve(problem, grid, True)
+    finally:
+        hev_inertia.previous_ratio_minimum = minimum
+    pairs, evaluated, skipped = totals
+    return (
+        f"counts     {pairs} (previous ratio, node) pairs; per pair {evaluated / pairs:.1f} "
+        f"landings evaluated, {skipped / pairs:.1f} controls skipped one by one"
+    )
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycle", default="udds")
@@ -46,6 +72,7 @@ def main(argv=None) -> int:
     parser.add_argument("--coarse", action="store_true", help="hevopt compare's grid")
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--fast-only", action="store_true", help="skip the reference path")
+    parser.add_argument("--counts", action="store_true", help="count the minimum's work")
     args = parser.parse_args(argv)
     cycle = cycles.load(args.cycle)
     if args.head is not None:
@@ -68,6 +95,8 @@ def main(argv=None) -> int:
             f"{name:9s}  median wall {wall:8.2f} s  cpu {cpu:8.2f} s  J = {sol.cost!r} g"
             f"  ({'ok' if sol.success else sol.message})"
         )
+    if args.counts:
+        print(_counts(problem, grid))
     if len(costs) == 2:
         a, b = costs["compiled"], costs["reference"]
         print(f"optimum: identical {a == b}, relative difference {abs(a - b) / abs(b):.3g}")

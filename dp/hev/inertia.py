@@ -44,18 +44,18 @@ ratio factors the whole minimum, which one ratio computes for all.
 Measured on UDDS at the reference grid (41 ratios, 1369 stages, J =
 339.69444107879934 g either way; 2-core machine whose speed changes by up to
 2x between periods, so runs of two versions were interleaved:
-``benchmarks/bench_inertia.py --fast-only``): in a slow period 43.1 / 45.0 /
-37.8 s wall and 70 / 72 / 61 s CPU, against 69.7 / 58.0 / 66.9 s and 109 /
-92 / 86 s for the previous version (1a030f6); in a fast one a median of 26.2
-s of five (21.9-32.5) against 30.0 s (28.1-38.8). Landings evaluated per
-(previous ratio, node): 36.4 of 1681 controls (46.4 before), 12.5 more the
-per-member bound spared (19.9). What keeps it from seconds: braking and
-engine-off stages, where the next map is flat over SOC (no fuel left to save)
-and hundreds of controls tie exactly (the flat blocks offer one member each,
-but near-ties within 0.1 mg remain), and the serial per-stage work around the
-parallel minimum (the model's rows, about 3 ms a stage in numpy, and the
-bounds' tables). The coarse grid of ``hevopt compare``: 9.6 s CPU (13.5 s)
-before these changes.
+``benchmarks/bench_inertia.py --fast-only``): six runs of 34.1-38.2 s wall
+(median 36.2) and 52-59 s CPU against 38.9-45.6 s (40.3) and 61-73 s for the
+previous version (0d9ef85); the compiled minimum alone 0.70 of its time on 31
+captured stages. Landings evaluated per (previous ratio, node): 30.1 of 1681
+controls (43.5 before), 80.5 more skipped one by one by the bounds. What keeps
+it from seconds: the serial per-stage work around the parallel minimum (the
+model's rows, about 4 ms a stage in numpy holding the interpreter, the slot
+lines and the bounds' tables, about 16 s of the wall time in a slow period;
+computing the next stage's rows in a thread beside the minimum was slower), and
+the blocks whose landings do not order by power (a current limit inside the
+block, a next map that is not monotone over their cells), about two of every
+fourteen blocks, which evaluate every member.
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
