@@ -8,7 +8,8 @@ equal it offers one member. A wrong order would skip a winner and change the
 optimum. These tests check the runs the order rests on (every linked step exact,
 in rationals) and the pass against every candidate evaluated, bit for bit, on
 maps chosen to break it: steps of a few ulps, rows that cross zero, nodes a
-factor apart, runs one ulp off, landings past the grid's last node.
+factor apart, runs one ulp off; nodes at the grid's ends (the window refuses part of a
+block there, and the end cells' landings reach their outer nodes).
 """
 
 from __future__ import annotations
@@ -159,7 +160,7 @@ def test_the_pass_is_the_brute_force_choice_on_maps_that_tie_and_nearly_tie(seed
     ratio_factor = rng.choice([0.0, 0.0, 1e-3], (n_ratio, n_ratio))
     event_factor = np.array([[0.0, 0.2], [0.0, 0.0]])
     tables = (power, fuel, engine, feasible, ratio_index)
-    x = np.sort(rng.uniform(0.45, 0.75, 40))
+    x = np.sort(np.concatenate([rng.uniform(0.41, 0.8, 36), [0.4, 0.799, 0.8, 0.8]]))
     dt = 0.25 if seed % 2 else 1.0  # a block's landings in one cell, or over several
     groups = slot_members(PreviousRows(power, fuel, engine, feasible, ratio_index))
     value, policy = _brute_force(BATTERY, x, tables, (event_factor, ratio_factor), dt, line)
