@@ -300,3 +300,49 @@ def test_landing_cell_is_the_cell_the_interior_rule_interpolates_in():
         expected = values[j] + t * (values[j + 1] - values[j])
         value, _ = kernel._line_interior(y, 0, values, n, origin, inv_step, 0, n - 1)
         assert value == expected, y
+
+
+def test_a_stage_like_the_last_keeps_its_rows_and_changes_nothing(monkeypatch):
+    """Stages of equal speed and acceleration (UDDS's first 20 s at rest, a cruise) take the
+    last stage's rows: the same J, cost-to-go and controls bit for bit as a solve that
+    evaluates the model at every stage, with fewer model evaluations, the rows kept
+    read-only (a write to them would change a later stage) and each stage's rows equal
+    to the model's when they were taken over."""
+    problem = EMSProblem(
+        cycles.load("udds").head(60.0), vehicle=ON, beta_g_s2=0.2, soc_tolerance=2e-3
+    )
+    grid = dp_hev.HEVGrid(soc_step=0.002, n_split=11, n_ratio=9)
+    rows_of = hev_inertia.stage_rows
+    calls = []
+
+    def counting(problem, tables, ratios, k, previous):
+        calls.append(k)
+        rows = rows_of(problem, tables, ratios, k, previous)
+        for a in rows.__dict__.values():
+            a.setflags(write=False)
+        return rows
+
+    store = hev_inertia.InertiaStages._store
+    checked = []
+
+    def checking(self, k, previous, rows=None):
+        if rows is not None:  # taken over: the model's own rows of stage k, exactly
+            fresh = rows_of(self.problem, self.controls, self.ratios, k, previous)
+            for name in ("fuel_g", "power_W", "engine_on", "feasible"):
+                np.testing.assert_array_equal(getattr(rows, name), getattr(fresh, name))
+            checked.append(k)
+        return store(self, k, previous, rows)
+
+    monkeypatch.setattr(hev_inertia, "stage_rows", counting)
+    monkeypatch.setattr(hev_inertia.InertiaStages, "_store", checking)
+    kept = dp_hev.solve(problem, "exact", grid, progress=False)
+    n_kept = len(calls)
+    monkeypatch.setattr(hev_inertia, "stage_key", lambda problem, k: (k,))  # never alike
+    calls.clear()
+    every = dp_hev.solve(problem, "exact", grid, progress=False)
+    assert kept.success and every.success
+    assert kept.cost == every.cost
+    assert kept.metrics["cost_to_go_initial"] == every.metrics["cost_to_go_initial"]
+    for name in ("split", "ratio", "engine_on", "soc"):
+        np.testing.assert_array_equal(kept.stages.get(name), every.stages.get(name))
+    assert len(checked) >= 15 and n_kept <= len(calls) - 15

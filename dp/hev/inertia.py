@@ -13,7 +13,8 @@ node), and the recursion stays Bellman's:
 * **tables per stage and previous ratio**: :meth:`InertiaStages.load_stage`
   evaluates stage ``k`` at every (previous ratio ``r``, control) pair through the
   model (``R x C`` values, ``R`` ratio nodes, ``C`` controls) when the backward
-  pass reaches it and drops it after; the ``N x C x R`` tables are never stored.
+  pass reaches it and drops it after (a stage of the last one's speed and
+  acceleration keeps its rows); the ``N x C x R`` tables are never stored.
   The forward pass evaluates only the row of the previous ratio it holds;
 * **the separable penalty pass once per previous ratio**: the stage cost and the
   landing SOC depend on ``(u, r)``, so for each ``r`` the group minimum
@@ -41,21 +42,9 @@ reference) bit for bit. What the previous ratios share is computed once per
 stage (:mod:`hevopt.dp.hev.inertia_share`): the bounds' tables, the candidates
 by next slot in power order, and at standstill (no inertia torque) with alike
 ratio factors the whole minimum, which one ratio computes for all.
-Measured on UDDS at the reference grid (41 ratios, 1369 stages, J =
-339.69444107879934 g either way; 2-core machine whose speed changes by up to
-2x between periods, so runs of two versions were interleaved:
-``benchmarks/bench_inertia.py --fast-only``): six runs of 34.1-38.2 s wall
-(median 36.2) and 52-59 s CPU against 38.9-45.6 s (40.3) and 61-73 s for the
-previous version (0d9ef85); the compiled minimum alone 0.70 of its time on 31
-captured stages. Landings evaluated per (previous ratio, node): 30.1 of 1681
-controls (43.5 before), 80.5 more skipped one by one by the bounds. What keeps
-it from seconds: the serial per-stage work around the parallel minimum (the
-model's rows, about 4 ms a stage in numpy holding the interpreter, the slot
-lines and the bounds' tables, about 16 s of the wall time in a slow period;
-computing the next stage's rows in a thread beside the minimum was slower), and
-the blocks whose landings do not order by power (a current limit inside the
-block, a next map that is not monotone over their cells), about two of every
-fourteen blocks, which evaluate every member.
+Timings and counts: ``benchmarks/bench_inertia.py``. Not yet seconds: the serial
+work around the parallel minimum (the model's rows, 4 ms a stage in numpy, the
+slot lines, the bounds' tables) and blocks whose landings do not order by power.
 Hard drivability limits combine (they forbid transitions in the penalty
 factors, per stage for the jerk bound).
 ``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
@@ -195,6 +184,12 @@ def stage_rows(
     return StageRows(fuel, power, on, ok)
 
 
+def stage_key(problem: EMSProblem, k: int) -> tuple[float, float]:
+    """What :func:`stage_rows` reads of stage ``k``: equal keys, equal rows."""
+    cycle = problem.cycle
+    return float(cycle.stage_mean_speed_mps[k]), float(cycle.stage_acceleration_mps2[k])
+
+
 class _SelectedRows:
     """``table[k, cand]`` read from stage ``k``'s row of the selected previous ratio.
 
@@ -247,6 +242,7 @@ class InertiaStages(HEVStages):
         self._loaded: int | None = None
         self.arrays = None  # the loaded stage's (fuel, power, engine, feasible), (R, C)
         self._groups = None  # their slot_members, on first use
+        self._last = None  # (stage_key, StageRows) of the last stage loaded
 
     def member_groups(self, pool=None, threads=1):
         """The loaded stage's candidates by next slot in power order (compiled, once;
@@ -257,12 +253,15 @@ class InertiaStages(HEVStages):
             self._groups = slot_members(rows, pool=pool, threads=threads)
         return self._groups
 
-    def _store(self, k: int, previous: np.ndarray) -> None:
-        rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
+    def _store(self, k: int, previous: np.ndarray, rows=None) -> None:
+        if rows is None:
+            rows = stage_rows(self.problem, self.controls, self.ratios, k, previous)
         slot = rows.engine_on.astype(np.intp) * self.n_ratio + self.ratio_index[None, :]
         if np.size(previous) == self.n_ratio:
+            if self.arrays is None or self.arrays[0] is not rows.fuel_g:
+                self._groups = None  # new rows (the same rows keep their groups)
             self.arrays = rows.fuel_g, rows.power_W, rows.engine_on, rows.feasible
-            self._groups = None
+            self._last = stage_key(self.problem, k), rows
         for j, r in enumerate(previous):
             self._rows[k, int(r)] = {
                 "fuel_g": rows.fuel_g[j],
@@ -277,14 +276,16 @@ class InertiaStages(HEVStages):
         if self._loaded is not None:
             for r in range(self.n_ratio):
                 self._rows.pop((self._loaded, r), None)
-        self._store(k, np.arange(self.n_ratio))
+        # a stage like the last one loaded (standstill, cruise: a fifth of UDDS) has its rows
+        same = self._last is not None and self._last[0] == stage_key(self.problem, k)
+        self._store(k, np.arange(self.n_ratio), self._last[1] if same else None)
         self._loaded = k
 
     def begin_forward(self, slot0: int) -> None:
         """Forget the backward rows and start the forward pass from slot ``slot0``."""
         self._rows.clear()
         self._loaded = None
-        self.arrays = None
+        self.arrays = self._last = None
         self.previous[:] = ANY
         self.previous[0] = slot0 % self.n_ratio
 
