@@ -80,6 +80,15 @@ def test_rows_like_first_marks_only_exact_copies():
 
 
 @compiled
+def _assert_same_solution(a, b):
+    """Two successful solves with the same J, cost-to-go and controls, bit for bit."""
+    assert a.success and b.success
+    assert a.cost == b.cost
+    assert a.metrics["cost_to_go_initial"] == b.metrics["cost_to_go_initial"]
+    for name in ("split", "ratio", "engine_on", "soc"):
+        np.testing.assert_array_equal(a.stages.get(name), b.stages.get(name))
+
+
 def test_standstill_copy_reproduces_the_reference_path_bit_for_bit(monkeypatch):
     """UDDS starts with 20 s at rest: there every ratio's rows are ratio 0's (no ratio weight).
 
@@ -117,11 +126,7 @@ def test_standstill_copy_reproduces_the_reference_path_bit_for_bit(monkeypatch):
     fast = dp_hev.solve(problem, "exact", grid, progress=False)
     monkeypatch.setattr(hev_inertia.InertiaRecursion, "fast", False)
     reference = dp_hev.solve(problem, "exact", grid, progress=False)
-    assert fast.success and reference.success
-    assert fast.cost == reference.cost
-    assert fast.metrics["cost_to_go_initial"] == reference.metrics["cost_to_go_initial"]
-    for name in ("split", "ratio", "engine_on", "soc"):
-        np.testing.assert_array_equal(fast.stages.get(name), reference.stages.get(name))
+    _assert_same_solution(fast, reference)
     assert max(shared) == grid.n_ratio and min(shared) == 1
     assert len(compared) == problem.cycle.n_stages
 
@@ -340,9 +345,5 @@ def test_a_stage_like_the_last_keeps_its_rows_and_changes_nothing(monkeypatch):
     monkeypatch.setattr(hev_inertia, "stage_key", lambda problem, k: (k,))  # never alike
     calls.clear()
     every = dp_hev.solve(problem, "exact", grid, progress=False)
-    assert kept.success and every.success
-    assert kept.cost == every.cost
-    assert kept.metrics["cost_to_go_initial"] == every.metrics["cost_to_go_initial"]
-    for name in ("split", "ratio", "engine_on", "soc"):
-        np.testing.assert_array_equal(kept.stages.get(name), every.stages.get(name))
+    _assert_same_solution(kept, every)
     assert len(checked) >= 15 and n_kept <= len(calls) - 15
