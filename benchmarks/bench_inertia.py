@@ -23,6 +23,8 @@ import dataclasses
 import statistics
 import time
 
+from _checks import check_arguments
+
 from hevopt import cycles
 from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import inertia as hev_inertia
@@ -74,9 +76,13 @@ def main(argv=None) -> int:
     parser.add_argument("--fast-only", action="store_true", help="skip the reference path")
     parser.add_argument("--counts", action="store_true", help="count the minimum's work")
     args = parser.parse_args(argv)
+    check_arguments(parser, args, cycle_names=[args.cycle])  # one line and exit 2 if bad
     cycle = cycles.load(args.cycle)
     if args.head is not None:
-        cycle = cycle.head(args.head)
+        try:
+            cycle = cycle.head(args.head)
+        except ValueError as error:  # a head shorter than one sample
+            parser.error(f"--head {args.head:g}: {error}")
     vehicle = dataclasses.replace(default_vehicle(), inertia="on")
     problem = EMSProblem(cycle, vehicle=vehicle)
     grid = COARSE if args.coarse else dp_hev.HEVGrid()

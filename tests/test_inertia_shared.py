@@ -155,11 +155,8 @@ def test_group_chain_floor_is_the_least_member_floor():
             end = kernel.fuel_power_hull(power, fuel, 0, size, hull, 0)
             assert 1 <= end <= size
             for kappa in (0.0, 1e-6, 1e-4, 1e-3, rng.uniform(0.0, 1e-3), 1.0):
-                floor = kernel.hull_floor(power, fuel, hull, 0, end, kappa)
                 least = np.min(fuel + kappa * power)
-                assert floor <= least, (size, kappa)
-                assert floor >= least - 1e-9 * (abs(least) + 1.0), (size, kappa)
-                # the descent from any vertex finds the same least, never above it
+                # the descent from any vertex finds the least, never above it
                 for start in range(end):
                     walked, at = kernel.hull_floor_walk(power, fuel, hull, 0, end, kappa, start)
                     assert walked <= least, (size, kappa, start)
@@ -342,7 +339,12 @@ def test_a_stage_like_the_last_keeps_its_rows_and_changes_nothing(monkeypatch):
     monkeypatch.setattr(hev_inertia.InertiaStages, "_store", checking)
     kept = dp_hev.solve(problem, "exact", grid, progress=False)
     n_kept = len(calls)
-    monkeypatch.setattr(hev_inertia, "stage_key", lambda problem, k: (k,))  # never alike
+    # every stage evaluated: no rows taken over
+    monkeypatch.setattr(
+        hev_inertia.InertiaStages,
+        "_store",
+        lambda self, k, previous, rows=None: store(self, k, previous),
+    )
     calls.clear()
     every = dp_hev.solve(problem, "exact", grid, progress=False)
     _assert_same_solution(kept, every)

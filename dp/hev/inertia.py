@@ -45,9 +45,8 @@ ratio factors the whole minimum, which one ratio computes for all.
 Timings and counts: ``benchmarks/bench_inertia.py``. Not yet seconds: the serial
 work around the parallel minimum (the model's rows, 4 ms a stage in numpy, the
 slot lines, the bounds' tables) and blocks whose landings do not order by power.
-Hard drivability limits combine (they forbid transitions in the penalty
-factors, per stage for the jerk bound).
-``basic`` and ``single`` refuse the inertia (their state has no previous ratio),
+Hard drivability limits combine (they forbid transitions in the penalty factors,
+per stage for the jerk bound). ``basic`` and ``single`` refuse the inertia (no ``i_k-1``),
 and so does the ``policy`` forward pass (it steps the model with interpolated,
 off-grid ratios, whose previous ratio is no slot of the recursion).
 """
@@ -159,11 +158,12 @@ def stage_rows(
     (every margin the model returns with its engine-on rule, except the
     SOC-dependent ones), with ``ratio_previous`` passed to the model.
     """
-    vehicle, cycle, dt = problem.vehicle, problem.cycle, problem.cycle.dt_s
+    vehicle, dt = problem.vehicle, problem.cycle.dt_s
+    speed_mps, acceleration_mps2 = stage_key(problem, k)
     demand = input_shaft_demand(
         vehicle,
-        cycle.stage_mean_speed_mps[k],
-        cycle.stage_acceleration_mps2[k],
+        speed_mps,
+        acceleration_mps2,
         tables.ratio[None, :],
         ratio_previous=ratios[np.asarray(previous, np.intp)][:, None],
         dt_s=dt,
@@ -185,7 +185,7 @@ def stage_rows(
 
 
 def stage_key(problem: EMSProblem, k: int) -> tuple[float, float]:
-    """What :func:`stage_rows` reads of stage ``k``: equal keys, equal rows."""
+    """Stage ``k``'s own inputs, all :func:`stage_rows` reads of it: equal keys, equal rows."""
     cycle = problem.cycle
     return float(cycle.stage_mean_speed_mps[k]), float(cycle.stage_acceleration_mps2[k])
 

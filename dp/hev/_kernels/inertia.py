@@ -52,7 +52,6 @@ from hevopt.dp.engine.costtogo import line as line_cost_to_go
 from hevopt.dp.hev._kernels.inertia_floor import (
     FLOOR_INLINE,
     fuel_power_hull,
-    hull_floor,
     hull_floor_walk,
     landing_cell,
     landing_window,
@@ -72,7 +71,7 @@ general_one_slot_into = getattr(
 )
 
 # the bounds' helpers the minimum calls (the tables' own: inertia_tables)
-HELPERS = ("fuel_power_hull", "hull_floor", "hull_floor_walk", "offer", "window_floor",
+HELPERS = ("fuel_power_hull", "hull_floor_walk", "offer", "window_floor",
            "landing_window", "landing_cell")  # fmt: skip
 
 _REGISTRY = KernelRegistry(
@@ -90,7 +89,6 @@ __all__ = [
     "battery_current_ok_scalar",
     "block_floor",
     "battery_ocv_scalar_V",
-    "hull_floor",
     "hull_floor_walk",
     "battery_resistance_scalar_ohm",
     "battery_step_scalar",

@@ -38,7 +38,6 @@ FLOOR_INLINE = (
     "offer",
     "window_floor",
     "landing_window",
-    "hull_floor",
     "hull_floor_walk",
     "landing_cell",
 )
@@ -305,24 +304,13 @@ def fuel_power_hull(power, fuel, lo, hi, hull, k0):
     return least + 1 if k > k0 else k0
 
 
-def hull_floor(power, fuel, hull, a, b, kappa):
-    """``min fuel + kappa power`` over a group's members, from its chain ``hull[a:b]``.
-
-    Less a relative 1e-12: the chain's convexity tests round, so a member the
-    chain dropped may lie under it by round-off. ``+inf`` for an empty chain.
-    """
-    least = np.inf
-    for i in range(a, b):
-        m = hull[i]
-        least = min(least, fuel[m] + kappa * power[m])
-    return least - 1e-12 * (abs(least) + 1.0)
-
-
 def hull_floor_walk(power, fuel, hull, a, b, kappa, start):
-    """:func:`hull_floor` by a descent from the chain's vertex ``start``: ``(floor, vertex)``.
+    """``min fuel + kappa power`` over a group's members by a descent along its chain
+    ``hull[a:b]`` from the vertex ``start``: ``(floor, vertex)``, ``+inf`` if empty.
 
     ``fuel + kappa power`` is convex along the chain, so a vertex no greater than
-    its neighbours is the least one up to the round-off of the chain's tests.
+    its neighbours is the least one up to the round-off of the chain's tests; less
+    a relative 1e-12 for it (a member the chain dropped may lie under it by that).
     """
     if b <= a:
         return np.inf, start
