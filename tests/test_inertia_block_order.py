@@ -2,14 +2,18 @@
 """How the inertia minimum orders a block's landings (``dp/hev/_kernels/inertia.py``).
 
 The compiled pass evaluates a block whose landing values order by power from
-its lowest landing on, and skips each later member that could not win with the
-last evaluated landing as its own (ties included); where the span's nodes are
-equal it offers one member. A wrong order would skip a winner and change the
-optimum. These tests check the runs the order rests on (every linked step exact,
-in rationals) and the pass against every candidate evaluated, bit for bit, on
-maps chosen to break it: steps of a few ulps, rows that cross zero, nodes a
-factor apart, runs one ulp off; nodes at the grid's ends (the window refuses part of a
-block there, and the end cells' landings reach their outer nodes).
+its lowest landing on, and skips each later member (or all that are left) that
+could not win with the last evaluated landing, less the run's slack, as its own
+(ties included); where the span's nodes are equal it offers one member. A wrong
+order or too small a slack would skip a winner and change the optimum. These
+tests check the runs the order rests on (every linked step the right way, in
+rationals), the slack against the interior rule's own round-off on runs whose
+steps are inexact, and the pass against every candidate evaluated, bit for bit,
+on maps chosen to break it: steps of a few ulps, rows that cross zero, nodes a
+factor apart, runs one ulp off, values that decay towards zero by orders of
+magnitude a node (a late stage's cost-to-go at high SOC); nodes at the grid's
+ends (the window refuses part of a block there, and the end cells' landings
+reach their outer nodes).
 """
 
 from __future__ import annotations
@@ -42,36 +46,90 @@ def _rows(rng, n):
     holed[int(rng.integers(n // 4, 3 * n // 4))] = np.inf
     rising = 5.0 + np.cumsum(rng.choice([0.0, 0.0, 1e-15, 0.3], n))  # runs of equal nodes
     sloped = 100.0 - 30.0 * j / n + rng.uniform(0.0, 1e-4, n)  # falling, a little wavy
-    return np.stack([falling, crossing, apart, flat, wavy, holed, rising, sloped])
+    # towards zero by orders of magnitude (every step inexact), then zeros: the ties of
+    # a cost-to-go that is 0 at high SOC late in a cycle
+    decaying = np.where(j < n / 2, 30.0 * 10.0 ** (-12.0 * j / (n / 2)), 0.0)
+    decaying *= 1.0 + rng.uniform(0.0, 0.3, n)
+    decaying = np.sort(decaying)[::-1] * (j < 0.6 * n)
+    return np.stack([falling, crossing, apart, flat, wavy, holed, rising, sloped, decaying])
 
 
 @compiled
-def test_monotone_runs_link_only_exact_steps_the_right_way():
-    """Every step a run links is exact (checked in rationals) and never falls (rises);
-    a run stops at a node that breaks either, and at a non-finite node."""
+def test_monotone_runs_link_only_steps_the_right_way():
+    """Every step a run links never falls (rises), checked in rationals, between finite
+    nodes; a run stops exactly where the next step breaks that, and at a row's end."""
     kernel._compiled()
     rng = np.random.default_rng(21)
     n = 60
     rows = _rows(rng, n)
     values = np.ascontiguousarray(rows.reshape(-1))
     end = inertia_tables.monotone_runs(values, n)
+    inexact = 0
     for i in range(values.size - 1):
         if i % n == n - 1:
             assert end[0, i] == end[1, i] == i  # a row's last node ends its runs
             continue
         va, vb = values[i], values[i + 1]
-        exact = bool(np.isfinite(va) and np.isfinite(vb)) and Fraction(float(vb)) - Fraction(
-            float(va)
-        ) == Fraction(float(vb - va))
-        for way, holds in ((0, vb >= va), (1, vb <= va)):
-            if end[way, i] > i:
-                assert exact and holds, (i, way, va, vb)
-                assert end[way, i] == end[way, i + 1]
-            elif exact and holds and np.isfinite(va):
-                # the predicate is Sterbenz's (sufficient): exact steps it misses are rare
-                assert abs(va) > 2 * abs(vb) or abs(vb) > 2 * abs(va) or (va > 0) != (vb > 0)
+        finite = bool(np.isfinite(va) and np.isfinite(vb))
+        step = Fraction(float(vb)) - Fraction(float(va)) if finite else None
+        for way, holds in ((0, finite and step >= 0), (1, finite and step <= 0)):
+            if holds:
+                assert end[way, i] == end[way, i + 1] > i, (i, way, va, vb)
+            else:
+                assert end[way, i] == i, (i, way, va, vb)
+        inexact += finite and step != Fraction(float(vb - va))
+    assert inexact > 10  # the runs link inexact steps too (the slack covers them)
     assert (end[0] > np.arange(values.size)).sum() > 50
     assert (end[1] > np.arange(values.size)).sum() > 50
+
+
+def _run_rows(rng, n):
+    """Monotone rows whose steps are inexact: magnitudes decades apart, through zero,
+    tiny steps on large values, subnormal tails."""
+    j = np.arange(n, dtype=float)
+    return [
+        30.0 * 10.0 ** (-7.0 * j) * (1.0 + rng.uniform(0, 0.5, n)).cumprod()[::-1] / 2.0**n,
+        np.sort(rng.uniform(-1.0, 1.0, n) * 10.0 ** rng.integers(-30, 3, n)),
+        np.cumsum(rng.choice([0.0, 1e-300, 1e-16, 1.0], n)) - 0.5,
+        1e3 + np.cumsum(rng.choice([0.0, 2.3e-13, 7e-14], n)),
+        np.sort(rng.uniform(0.0, 1.0, n) * 10.0 ** rng.integers(-320, -300, n))[::-1],
+        np.sort(np.concatenate([rng.uniform(-1e-3, 0, n // 2), rng.uniform(0, 1e5, n - n // 2)])),
+    ]
+
+
+@compiled
+@pytest.mark.parametrize("seed", range(4))
+def test_a_run_orders_the_interior_rule_within_its_slack(seed):
+    """Along a run, every landing value of the interior rule (the kernel's own source)
+    is at least every earlier one's less ``run_slack`` of the run's end nodes, at
+    landings packed where the round-off is worst: at the cells' nodes, an ulp either
+    side of them and past the grid's ends by the landing tolerance."""
+    kernel._compiled()
+    rng = np.random.default_rng(40 + seed)
+    n = 24
+    origin, inv_step = 0.4, 1.0 / 0.001
+    for row in _run_rows(rng, n):
+        row = np.ascontiguousarray(np.where(np.isfinite(row), row, 0.0))
+        end = inertia_tables.monotone_runs(row, n)
+        way = 0 if end[0, 0] == n - 1 else 1
+        assert end[way, 0] == n - 1, row  # each row is one run
+        nodes = origin + np.arange(n) / inv_step
+        y = np.concatenate(
+            [nodes, np.nextafter(nodes, -1.0), np.nextafter(nodes, 2.0)]
+            + [nodes[:-1] + rng.uniform(0, 1, (8, n - 1)).ravel()[: n - 1] / inv_step]
+            + [np.array([origin - 1e-12, nodes[-1] + 1e-12])]
+        )
+        y = np.sort(y[(y >= origin - 1e-12) & (y <= nodes[-1] + 1e-12)])
+        land = np.array(
+            [kernel._line_interior(v, 0, row, n, origin, inv_step, 0, n - 1)[0] for v in y]
+        )
+        # along the run: rising values with the landing (way 0), falling (way 1)
+        seq = land if way == 0 else land[::-1]
+        slack = float(kernel.run_slack(row[0], row[-1]))
+        drop = np.maximum.accumulate(seq) - seq  # how far a value falls below an earlier one
+        # no value here (nor in two million random cells tried by hand) fell below an
+        # earlier one at all: the slack is what the proof needs, not what was seen
+        assert np.all(drop <= slack), (row, drop.max(), slack)
 
 
 def _brute_force(battery, x, tables, factors, dt, line):
@@ -115,7 +173,7 @@ def _brute_force(battery, x, tables, factors, dt, line):
 
 
 @compiled
-@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize("seed", range(11))
 def test_the_pass_is_the_brute_force_choice_on_maps_that_tie_and_nearly_tie(seed):
     """The compiled minimum against every candidate evaluated, bit for bit, where the
     shortcuts bite hardest: next maps whose rows are flat (one node an ulp off), fall by
@@ -130,7 +188,7 @@ def test_the_pass_is_the_brute_force_choice_on_maps_that_tie_and_nearly_tie(seed
     rows = _rows(rng, n)
     # one kind of row for every slot (each then decides the choice), a few ulps apart
     # per slot; the last seeds mix the kinds (no hole: every landing interior)
-    kinds = [0, 1, 2, 3, 4, 6, 7]
+    kinds = [0, 1, 2, 3, 4, 6, 7, 8]
     picks = np.full(6, kinds[seed]) if seed < len(kinds) else rng.choice(kinds, 6)
     slots = rows[picks] + np.abs(rows[picks]) * 1e-15 * np.arange(2 * n_ratio)[:, None]
     values = np.ascontiguousarray(slots.reshape(-1))

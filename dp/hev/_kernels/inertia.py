@@ -27,20 +27,23 @@ not beat either incumbent (:func:`offer` with ``take`` False). The bounds:
 * :func:`block_floor` (the least fuel plus the least node the landings can
   meet) for a group;
 * within a block whose landing values order by power (one cell, or the cells
-  of one monotone run of the next map,
-  :func:`~hevopt.dp.hev._kernels.inertia_floor.monotone_runs`), each evaluated
+  of one monotone run of the next map up to its round-off,
+  :func:`~hevopt.dp.hev._kernels.inertia_floor.monotone_runs` and
+  :func:`~hevopt.dp.hev._kernels.inertia_floor.run_slack`), each evaluated
   landing from the lowest one on, a floor of the later members' landings: a
   member that could not beat an incumbent with it is not evaluated, ties
-  included. Where the cells' nodes are equal, only the block's least (fuel,
-  candidate) member is offered.
+  included, and the walk stops where the least fuel of the members left on
+  that floor could not. Where the cells' nodes are equal, only the block's
+  least (fuel, candidate) member is offered.
 
 A landing next to a line or an infinite node takes the slot's general rule
 inside the pass (:func:`hevopt.dp.engine._kernels.lines.general_one_slot_into`,
 ``boundary_line_1d`` compiled), after the node's other candidates.
-``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py`` and
-``tests/test_inertia_shared.py`` check each bound against the rule it bounds at
-landings chosen to break it, the general rule against ``boundary_line_1d`` bit
-for bit, and the solves against the three passes bit for bit.
+``tests/test_dp_inertia.py``, ``tests/test_inertia_member_floor.py``,
+``tests/test_inertia_block_order.py`` and ``tests/test_inertia_shared.py``
+check each bound against the rule it bounds at landings chosen to break it,
+the general rule against ``boundary_line_1d`` bit for bit, and the minimum and
+the solves against every candidate and the three passes bit for bit.
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ from hevopt.dp.hev._kernels.inertia_floor import (
     landing_cell,
     landing_window,
     offer,
+    run_slack,
     window_floor,
 )
 from hevopt.dp.hev._kernels.inertia_tables import member_floors, plain_arguments, slot_rules
@@ -72,7 +76,7 @@ general_one_slot_into = getattr(
 
 # the bounds' helpers the minimum calls (the tables' own: inertia_tables)
 HELPERS = ("fuel_power_hull", "hull_floor_walk", "offer", "window_floor",
-           "landing_window", "landing_cell")  # fmt: skip
+           "landing_window", "landing_cell", "run_slack")  # fmt: skip
 
 _REGISTRY = KernelRegistry(
     globals(),
@@ -85,16 +89,9 @@ _compiled = _REGISTRY.compile
 
 BLOCK = 16  # members of a group bounded together (6: 8 % slower, 48: 5 %; on 31 UDDS stages)
 
-__all__ = [
-    "battery_current_ok_scalar",
-    "block_floor",
-    "battery_ocv_scalar_V",
-    "hull_floor_walk",
-    "battery_resistance_scalar_ohm",
-    "battery_step_scalar",
-    "member_floors",
-    "previous_ratio_minimum",
-]
+__all__ = ["battery_current_ok_scalar", "block_floor", "battery_ocv_scalar_V", "hull_floor_walk",
+           "battery_resistance_scalar_ohm", "battery_step_scalar", "member_floors",
+           "previous_ratio_minimum"]  # fmt: skip
 
 
 @_kernel(inline="always")
@@ -159,6 +156,9 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     # the members' operands in member order (the inner loop reads them in sequence)
     m_power, m_fuel = np.empty(n_cand + 2), np.empty(n_cand + 2)
     m_slot = np.empty((n_cand + 2, 2), dtype=np.intp)
+    # per member the least fuel of its block's members from it up (down) in member order:
+    # what the rest of a walk could reach at best
+    f_up, f_down = np.empty(n_cand + 2), np.empty(n_cand + 2)
     f_min, p_min = np.empty(n_cand), np.empty(n_cand)  # per block: least fuel and power
     block_lo = np.empty(n_cand, dtype=np.intp)
     block_hi = np.empty(n_cand, dtype=np.intp)
@@ -232,6 +232,15 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
             c = members[m]
             m_power[m], m_fuel[m] = power[r, c], fuel[r, c]
             m_slot[m, 0], m_slot[m, 1] = engine[r, c], ratio_index[c]
+        for b in range(n_blocks):
+            f = np.inf
+            for m in range(block_lo[b], block_hi[b]):
+                f = min(f, m_fuel[m])
+                f_down[m] = f
+            f = np.inf
+            for m in range(block_hi[b] - 1, block_lo[b] - 1, -1):
+                f = min(f, m_fuel[m])
+                f_up[m] = f
         for g in range(n_groups):
             lo = block_lo[group_blocks[g]] if group_blocks[g] < group_blocks[g + 1] else 0
             hi = block_hi[group_blocks[g + 1] - 1] if group_blocks[g] < group_blocks[g + 1] else 0
@@ -310,12 +319,12 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     # both pass, every member between them does, in a cell between theirs;
                     # order 1: those cells' nodes are equal (each member lands at flat);
                     # 2 (3): the landing value never rises (falls) with the power: one cell
-                    # (va + t (vb - va) is monotone in t) or the cells of one monotone run
-                    # (monotone_runs: there 0 <= t < 1 exactly, so each cell's values lie
-                    # between its nodes; the grid's end cells extrapolate past their outer
-                    # node). Inlined: as a helper it made the whole pass 25 % slower
+                    # (va + t (vb - va) is monotone in t) or, up to run_slack, the cells of
+                    # one monotone run (monotone_runs; the grid's end cells extrapolate past
+                    # their outer node). Inlined: as a helper it made the pass 25 % slower
                     ends = b >= 0 and hi - lo > 2
                     order = 0
+                    slack = 0.0  # how far a later landing of the walk may fall below a floor
                     if ends:
                         d_lo, i_lo, y_lo = battery_step_scalar(s, v, res, m_power[lo], dt, capacity)
                         d_hi, i_hi, y_hi = battery_step_scalar(
@@ -344,6 +353,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                                         order = 2 if vb > va else 3
                                 else:
                                     order = 2 if rises else 3 if falls else 0
+                                    slack = run_slack(va, values[top])
                     if order == 1:
                         # every member lands at the value flat: the block's least
                         # (fuel, candidate) wins among them
@@ -352,8 +362,9 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         offer(best, event, (m_fuel[mb] + flat, w_r, ec, ic_g, members[mb]), True)
                         continue
                     if order > 1:
-                        # from the member landing lowest in value: each landing is a floor
-                        # of the later members' (ties included: the key's lower bound)
+                        # from the member landing lowest in value: each landing (less the
+                        # slack) is a floor of the later members' (ties included: the key's
+                        # lower bound), and with the least fuel of those left, of all of them
                         floor = -np.inf
                         for i in range(hi - lo):
                             m = hi - 1 - i if order == 2 else lo + i
@@ -380,7 +391,14 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                                 n_general += 1
                                 continue
                             offer(best, event, (m_fuel[m] + land, w_r, ec, ic_g, c), True)
-                            floor = land
+                            floor = land - slack
+                            # the rest of the walk at once: its least fuel on the floor
+                            if i < hi - lo - 1 and best[0, 5] >= 0 and best[1, 5] >= 0:
+                                rest = f_down[m - 1] if order == 2 else f_up[m + 1]
+                                key = (rest + floor, w_r, ec, ic_g, -1)
+                                if not offer(best, event, key, False):
+                                    spared += hi - lo - 1 - i
+                                    break
                         continue
                     # the block's steps first, without a branch between them (their
                     # square roots and divisions overlap), then the members in order

@@ -40,6 +40,7 @@ FLOOR_INLINE = (
     "landing_window",
     "hull_floor_walk",
     "landing_cell",
+    "run_slack",
 )
 
 
@@ -336,16 +337,15 @@ def hull_floor_walk(power, fuel, hull, a, b, kappa, start):
 
 def monotone_runs(values, n):
     """``end[0, i]`` (``end[1, i]``): the last node of the run from ``i`` in ``i``'s row over
-    which the nodes are finite and never fall (never rise), each step exact.
+    which the nodes are finite and never fall (never rise).
 
     ``values`` rows of ``n`` nodes back to back; ``end[., i] = i`` where the run
     stops at ``i`` (the next node breaks it, is non-finite, or ``i`` is the row's
-    last). A step ``vb - va`` is exact where both nodes share a sign and lie within
-    a factor 2 of each other (Sterbenz), or one is zero. Then the interior rule's
-    ``va + t (vb - va)`` with ``0 <= t < 1`` lies between ``va`` and ``vb`` after
-    rounding, so over the cells of one run the landing value never falls (rises)
-    as the landing rises; where both runs cover a span its nodes are all equal,
-    and each landing there takes that value exactly (``va + t * 0``).
+    last). Within one cell the interior rule's ``va + t (vb - va)`` is monotone in
+    the landing (each operation rounds monotonically); across the cells of a run
+    it is monotone up to its round-off, :func:`run_slack` of the run's end nodes.
+    Where both runs cover a span its nodes are all equal, and each landing there
+    takes that value exactly (``va + t * 0``).
     """
     end = np.empty((2, values.size), dtype=np.intp)
     for row in range(values.size // n):
@@ -354,14 +354,30 @@ def monotone_runs(values, n):
         for j in range(n - 2, -1, -1):
             i = base + j
             va, vb = values[i], values[i + 1]
-            exact = va == vb or va == 0.0 or vb == 0.0
-            if not exact and (va > 0.0) == (vb > 0.0):
-                a, b = abs(va), abs(vb)
-                exact = 0.5 * b <= a and a <= 2.0 * b
-            exact = exact and np.isfinite(va) and np.isfinite(vb)
-            end[0, i] = end[0, i + 1] if exact and vb >= va else i
-            end[1, i] = end[1, i + 1] if exact and vb <= va else i
+            finite = np.isfinite(va) and np.isfinite(vb)
+            end[0, i] = end[0, i + 1] if finite and vb >= va else i
+            end[1, i] = end[1, i + 1] if finite and vb <= va else i
     return end
+
+
+RUN_SLACK_REL = 2.0**-48
+RUN_SLACK_ABS = 1e-300
+
+
+def run_slack(va, vb):
+    """How far an interior landing value may fall below an earlier one along a run.
+
+    ``va``, ``vb`` the end nodes of a run of :func:`monotone_runs` (the largest
+    magnitude of a monotone run is at an end: ``M = max(|va|, |vb|)``). The
+    interior rule computes ``z = va' + t (vb' - va')`` for the landing's cell
+    ``(va', vb')`` in three rounded operations with ``|t| <= 1 + 1e-9`` (an end
+    cell extrapolates by the landing tolerance), so it lies within ``7.1 u M``
+    (``u = 2**-53``) of the exact value, and in exact arithmetic the values of a
+    run never fall along it. So a later landing's value is at least an earlier
+    one's less ``2 * 7.1 u M``; the slack ``2**-48 M`` is 32 u M, plus ``1e-300``
+    for subnormal round-off. Steps ``vb' - va'`` need not be exact.
+    """
+    return RUN_SLACK_REL * max(abs(va), abs(vb)) + RUN_SLACK_ABS
 
 
 def landing_cell(y, n, origin, inv_step):
