@@ -182,7 +182,7 @@ def test_the_pass_is_the_brute_force_choice_on_maps_that_tie_and_nearly_tie(seed
     engine-on ones; splits whose powers run both ways against candidate order."""
     kernel._compiled()
     rng = np.random.default_rng(30 + seed)
-    n_ratio, n_split = 3, 24
+    n_ratio, n_split = 3, 72  # groups of more members than a block (kernel.BLOCK)
     grid = np.linspace(0.4, 0.8, 201)
     n, origin, inv_step = grid.size, grid[0], 1.0 / (grid[1] - grid[0])
     rows = _rows(rng, n)
@@ -221,6 +221,7 @@ def test_the_pass_is_the_brute_force_choice_on_maps_that_tie_and_nearly_tie(seed
     x = np.sort(np.concatenate([rng.uniform(0.41, 0.8, 36), [0.4, 0.799, 0.8, 0.8]]))
     dt = 0.25 if seed % 2 else 1.0  # a block's landings in one cell, or over several
     groups = slot_members(PreviousRows(power, fuel, engine, feasible, ratio_index))
+    assert np.diff(groups[0], axis=1).max() > kernel.BLOCK  # a walk meets a block's end
     value, policy = _brute_force(BATTERY, x, tables, (event_factor, ratio_factor), dt, line)
     skipped = 0
     # all nodes in one call (each node starts from its neighbour's choice), then each

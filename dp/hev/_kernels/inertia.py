@@ -87,7 +87,7 @@ _REGISTRY = KernelRegistry(
 _kernel = _REGISTRY.kernel
 _compiled = _REGISTRY.compile
 
-BLOCK = 16  # members of a group bounded together (6: 8 % slower, 48: 5 %; on 31 UDDS stages)
+BLOCK = 32  # members of a group bounded together (16: 3-5 % slower on 31 UDDS stages)
 
 __all__ = ["battery_current_ok_scalar", "block_floor", "battery_ocv_scalar_V", "hull_floor_walk",
            "battery_resistance_scalar_ohm", "battery_step_scalar", "member_floors",
