@@ -3,7 +3,7 @@
 
 :func:`hevopt.dp.hev._kernels.inertia.previous_ratio_minimum` skips a group or
 a block of controls where a bound of their least total exceeds both incumbents;
-the survivors (about 30 of 1681 controls per previous ratio and node on UDDS
+the survivors (about 23 of 1681 controls per previous ratio and node on UDDS
 at the reference grid) each cost a battery step and a landing. This module's
 bound is linear in a control's fuel and battery power, so it costs two
 operations per control and is tight per control (a block's bound pairs its
