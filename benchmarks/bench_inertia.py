@@ -10,10 +10,14 @@ previous ratio, ``InertiaRecursion.fast = False``), and prints the median wall
 and CPU times of each and both optima (they must agree bit for bit). With
 ``--counts``, one more compiled solve counts the work of the minimum: (previous
 ratio, node) pairs, landings evaluated and controls the bounds skipped one by
-one per pair (the same on any number of threads).
+one per pair (the same on any number of threads). The problem has no
+drivability weights (``EMSProblem``'s defaults, 0 and 0); with ``--weights`` it
+has the default weights of ``hevopt compare`` and ``benchmarks/bench_jerk.py
+--inertia`` (alpha = 0.5 g, beta = 0.2 g s^2), the problem of issue 28's 375 s.
 
     python benchmarks/bench_inertia.py [--cycle udds] [--head 120] [--coarse]
                                        [--repeat 1] [--fast-only] [--counts]
+                                       [--weights]
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from hevopt import cycles
 from hevopt.dp import hev as dp_hev
 from hevopt.dp.hev import inertia as hev_inertia
 from hevopt.model import default_vehicle
-from hevopt.model.ems import EMSProblem
+from hevopt.model.ems import DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2, EMSProblem
 
 COARSE = dp_hev.HEVGrid(soc_step=0.0025, n_split=21, n_ratio=21)  # hevopt compare's grid
 
@@ -75,6 +79,9 @@ def main(argv=None) -> int:
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--fast-only", action="store_true", help="skip the reference path")
     parser.add_argument("--counts", action="store_true", help="count the minimum's work")
+    parser.add_argument(
+        "--weights", action="store_true", help="the default drivability weights (0.5 g, 0.2 g s^2)"
+    )
     args = parser.parse_args(argv)
     check_arguments(parser, args, cycle_names=[args.cycle])  # one line and exit 2 if bad
     cycle = cycles.load(args.cycle)
@@ -85,11 +92,14 @@ def main(argv=None) -> int:
             parser.error(f"--head {args.head:g}: {error}")
     vehicle = dataclasses.replace(default_vehicle(), inertia="on")
     problem = EMSProblem(cycle, vehicle=vehicle)
+    if args.weights:
+        problem = problem.with_weights(DEFAULT_ALPHA_G, DEFAULT_BETA_G_S2)
     grid = COARSE if args.coarse else dp_hev.HEVGrid()
     # compile (numba cache) outside the timings
     _solve(EMSProblem(cycles.load(args.cycle).head(10.0), vehicle=vehicle), grid, True)
     paths = [("compiled", True)] + ([] if args.fast_only else [("reference", False)])
-    print(f"{cycle.name}, {cycle.n_stages} stages, grid {grid}, inertia on")
+    weights = f"alpha {problem.alpha_g:g} g, beta {problem.beta_g_s2:g} g s^2"
+    print(f"{cycle.name}, {cycle.n_stages} stages, grid {grid}, inertia on, {weights}")
     costs = {}
     for name, fast in paths:
         runs = [_solve(problem, grid, fast) for _ in range(args.repeat)]
