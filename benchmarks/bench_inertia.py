@@ -10,7 +10,9 @@ previous ratio, ``InertiaRecursion.fast = False``), and prints the median wall
 and CPU times of each and both optima (they must agree bit for bit). With
 ``--counts``, one more compiled solve counts the work of the minimum: (previous
 ratio, node) pairs, landings evaluated and controls the bounds skipped one by
-one per pair (the same on any number of threads). The problem has no
+one per pair (the same on any number of threads), and times its phases (the
+compiled minimum summed over its threads, the model's rows, the bounds' tables,
+the slot lines, the candidate groups; the last four are serial or partly so). The problem has no
 drivability weights (``EMSProblem``'s defaults, 0 and 0); with ``--weights`` it
 has the default weights of ``hevopt compare`` and ``benchmarks/bench_jerk.py
 --inertia`` (alpha = 0.5 g, beta = 0.2 g s^2), the problem of issue 28's 375 s.
@@ -49,7 +51,9 @@ def _solve(problem, grid, fast: bool):
 
 
 def _counts(problem, grid) -> str:
+    """One more compiled solve: the minimum's work per pair and the time of each phase."""
     totals = [0, 0, 0]
+    seconds: dict[str, float] = {}
     minimum = hev_inertia.previous_ratio_minimum
 
     def counting(battery, x, rows, *args, **kwargs):
@@ -59,15 +63,43 @@ def _counts(problem, grid) -> str:
         totals[2] += int(out[4])
         return out
 
+    def timed(owner, name, label):
+        function = getattr(owner, name)
+
+        def run(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                seconds[label] = seconds.get(label, 0.0) + time.perf_counter() - start
+
+        return function, run
+
+    # the minimum's parts run on the pool's threads: its figure is their summed time
+    phases = [
+        (hev_inertia, "previous_ratio_minimum", "minimum (threads summed)"),
+        (hev_inertia.InertiaStages, "load_stage", "model rows"),
+        (hev_inertia, "member_floors", "bounds' tables"),
+        (hev_inertia.InertiaRecursion, "_slot_lines", "slot lines"),
+        (hev_inertia.InertiaStages, "member_groups", "candidate groups"),
+    ]
     hev_inertia.previous_ratio_minimum = counting
+    saved = []
+    for owner, name, label in phases:
+        function, run = timed(owner, name, label)
+        saved.append((owner, name, function))
+        setattr(owner, name, run)
     try:
         _solve(problem, grid, True)
     finally:
+        for owner, name, function in saved:
+            setattr(owner, name, function)
         hev_inertia.previous_ratio_minimum = minimum
     pairs, evaluated, skipped = totals
     return (
         f"counts     {pairs} (previous ratio, node) pairs; per pair {evaluated / pairs:.1f} "
-        f"landings evaluated, {skipped / pairs:.1f} controls skipped one by one"
+        f"landings evaluated, {skipped / pairs:.1f} controls skipped one by one\n"
+        "phases     " + ", ".join(f"{label} {t:.2f} s" for label, t in seconds.items())
     )
 
 
@@ -78,7 +110,9 @@ def main(argv=None) -> int:
     parser.add_argument("--coarse", action="store_true", help="hevopt compare's grid")
     parser.add_argument("--repeat", type=int, default=1)
     parser.add_argument("--fast-only", action="store_true", help="skip the reference path")
-    parser.add_argument("--counts", action="store_true", help="count the minimum's work")
+    parser.add_argument(
+        "--counts", action="store_true", help="count the minimum's work and time its phases"
+    )
     parser.add_argument(
         "--weights", action="store_true", help="the default drivability weights (0.5 g, 0.2 g s^2)"
     )

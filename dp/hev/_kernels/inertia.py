@@ -159,7 +159,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
     # per member the least fuel of its block's members from it up (down) in member order:
     # what the rest of a walk could reach at best
     f_up, f_down = np.empty(n_cand + 2), np.empty(n_cand + 2)
-    f_min, p_min = np.empty(n_cand), np.empty(n_cand)  # per block: least fuel and power
+    p_min = np.empty(n_cand)  # per block its least power (its least fuel: f_up[lo])
     block_lo = np.empty(n_cand, dtype=np.intp)
     block_hi = np.empty(n_cand, dtype=np.intp)
     block_best = np.empty(n_cand, dtype=np.intp)
@@ -214,7 +214,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                     f = min(f, fuel[r, c])
                     p_low = min(p_low, power[r, c])
                     p_high = max(p_high, power[r, c])
-                f_min[n_blocks], p_min[n_blocks] = f, p_low
+                p_min[n_blocks] = p_low
                 # the member a flat landing prefers: least fuel, then lowest candidate
                 least = lo
                 for m in range(lo + 1, hi):
@@ -310,7 +310,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                         lo, hi = block_lo[b], block_hi[b]
                         if best[0, 5] >= 0 and best[1, 5] >= 0 and kappa == kappa:
                             # kappa >= 0: the block's least fuel and least power
-                            w = (f_min[b] + kappa * p_min[b] + offset) + w_r
+                            w = (f_up[lo] + kappa * p_min[b] + offset) + w_r
                             if w + event[0, ec] > best[0, 0] and w + event[1, ec] > best[1, 0]:
                                 skipped += 1
                                 continue
@@ -393,7 +393,7 @@ def _previous_ratio_minimum(params, x, rows, tables, factors, numbers, line, rul
                             offer(best, event, (m_fuel[m] + land, w_r, ec, ic_g, c), True)
                             floor = land - slack
                             # the rest of the walk at once: its least fuel on the floor
-                            if i < hi - lo - 1 and best[0, 5] >= 0 and best[1, 5] >= 0:
+                            if i < hi - lo - 1:  # (both incumbents are set by now)
                                 rest = f_down[m - 1] if order == 2 else f_up[m + 1]
                                 key = (rest + floor, w_r, ec, ic_g, -1)
                                 if not offer(best, event, key, False):
