@@ -115,3 +115,76 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
                 checked += 1
     assert bounded > 100 and checked > 20000
     assert min(gaps) < 0.05  # tight somewhere: the test exercises a real bound
+
+
+def _power_landing_at(s, v, res, dt, target):
+    """A power whose step from ``s`` lands within a few ulps of ``target`` (bisection)."""
+    low, high = -80e3, 90e3  # the landing falls as the power rises
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        y = kernel.battery_step_scalar(s, v, res, mid, dt, BATTERY.capacity_Ah)[2]
+        low, high = (mid, high) if y > target else (low, mid)
+    return high
+
+
+def test_member_floor_covers_the_landings_past_the_grid_ends():
+    """Lines at the grid's ends: landings up to the tolerance past an end node are accepted.
+
+    The interior rule extrapolates the end cell there; rows whose end cell is
+    steep towards the outside (the least node at the end, the next one 1e6 g
+    above) make that extrapolation fall below every node. Powers are placed by
+    bisection to land just past each end, from nodes at and near the ends, and
+    the bound must stay under every such landing and exist there (the windows
+    reach past the grid by the tolerance).
+    """
+    rng = np.random.default_rng(11)
+    n = GRID.size
+    low_steep = np.full(n, 50.0)
+    low_steep[0], low_steep[1] = 0.0, 1e6
+    high_steep = np.full(n, 50.0)
+    high_steep[-1], high_steep[-2] = 0.0, 1e6
+    rows = np.stack([low_steep, high_steep, 400.0 - 600.0 * GRID, 10.0 + 50.0 * GRID])
+    flat = np.ascontiguousarray(rows.reshape(-1))
+    origin, inv_step, tol = GRID[0], 1.0 / (GRID[1] - GRID[0]), 1e-12
+    line = (flat, n, origin, inv_step, GRID[0], GRID[-1], tol, 0, n - 1)
+    dt = 1.0
+    numbers = np.array([dt, BATTERY.capacity_Ah, BATTERY.current_max_A, BATTERY.current_min_A])
+    params = BATTERY.scalar_parameters()
+    power = rng.uniform(-30e3, 30e3, (3, 50))
+    power[0, :2] = (-80e3, 90e3)  # past the current limits at every SOC
+    engine = np.zeros(power.shape, np.intp)
+    engine[:, ::6] = 1
+    tables = (power, np.zeros_like(power), engine, np.ones(power.shape, bool), np.arange(50) % 3)
+    x = np.concatenate([GRID[:3], GRID[-3:], GRID[0] + rng.uniform(0.0, 0.01, 8)])
+    x = np.concatenate([x, GRID[-1] - rng.uniform(0.0, 0.01, 8)])
+    setup = tables_kernel._floor_setup(tables, line)
+    kappa, offset = tables_kernel._floors_at(
+        params, x, setup, numbers, line, tables_kernel.range_minima(flat)
+    )
+    past, bounded_at_ends = 0, 0
+    for node, s in enumerate(x):
+        v = kernel.battery_ocv_scalar_V(params, s)
+        res = kernel.battery_resistance_scalar_ohm(params, s)
+        targets = [origin - f * tol for f in (0.05, 0.5, 0.95)]
+        targets += [GRID[-1] + f * tol for f in (0.05, 0.5, 0.95)] + [origin, GRID[-1]]
+        trial = [_power_landing_at(s, v, res, dt, t) for t in targets]
+        trial += list(rng.uniform(-30e3, 30e3, 40))
+        for row in range(rows.shape[0]):
+            if not np.isfinite(kappa[node, row]):
+                continue
+            bounded_at_ends += s in (GRID[0], GRID[-1])
+            for p in trial:
+                d, current, y = kernel.battery_step_scalar(s, v, res, p, dt, BATTERY.capacity_Ah)
+                if not kernel.battery_current_ok_scalar(d, v, current, *numbers[2:]):
+                    continue
+                if not (GRID[0] - tol <= y <= GRID[-1] + tol):
+                    continue
+                land, interior = kernel._line_interior(
+                    y, row * n, flat, n, origin, inv_step, 0, n - 1
+                )
+                assert interior
+                past += not (GRID[0] <= y <= GRID[-1])
+                bound = kappa[node, row] * p + offset[node, row]
+                assert bound <= land, (row, s, p, y, bound, land)
+    assert bounded_at_ends >= 8  # the end nodes have bounds (they reach past the grid)
+    assert past > 50  # and landings past both ends were checked against them

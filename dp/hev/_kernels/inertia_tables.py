@@ -84,8 +84,12 @@ def _floors_at(params, x, setup, numbers, line, minima):
     tangent at the middle of the stage's feasible powers under the line of
     :func:`map_line` (the hull's slope at that power's landing, under the nodes
     of the landing window).
-    NaN (no bound) where a landing of the stage's power range from that node may
-    leave the interior cells or the grid (the bound covers interior landings only).
+    NaN (no bound) where an accepted landing of the stage's power range from
+    that node may leave the interior cells (the bound covers interior landings
+    only). A landing beyond a line by more than its tolerance is refused, so the
+    window stops there: with the lines at the grid's ends, it reaches the
+    tolerance past the end nodes, where the interior rule extrapolates the end
+    cell, and the bound is lowered by twice what that can lose.
     """
     used, p_low, p_high, hull = setup
     dt, capacity, limits = numbers[0], numbers[1], (numbers[2], numbers[3])
@@ -105,7 +109,9 @@ def _floors_at(params, x, setup, numbers, line, minima):
         v = battery_ocv_scalar_V(params, s)
         res = battery_resistance_scalar_ohm(params, s)
         y_lo, y_hi = landing_window((s, v, res, cap, limits), p_low, p_high)
-        if not (y_lo <= y_hi and y_lo >= origin and y_hi <= grid_high):
+        # a landing beyond a line's tolerance is refused: no bound needs to cover it
+        y_lo, y_hi = max(y_lo, lower - tol), min(y_hi, upper + tol)
+        if not (y_lo <= y_hi and y_lo >= origin - tol and y_hi <= grid_high + tol):
             continue
         j_low, j_high = (
             landing_cell(y_lo, n, origin, inv_step),
@@ -121,6 +127,15 @@ def _floors_at(params, x, setup, numbers, line, minima):
             kappa[node, row], offset[node, row] = tangent_floor(
                 line_at, position, battery, reference
             )
+            # within the tolerance past an end node the interior rule extrapolates
+            # its cell, by at most tol / step of the cell's difference, and the line
+            # rises by as much of its slope: twice both off the bound
+            past = 0.0
+            if y_lo < origin:
+                past += abs(values[row * n + 1] - values[row * n]) + abs(line_at[0])
+            if y_hi > grid_high:
+                past += abs(values[row * n + n - 1] - values[row * n + n - 2]) + abs(line_at[0])
+            offset[node, row] -= 2.0 * tol * inv_step * past
     return kappa, offset
 
 
