@@ -452,7 +452,7 @@ def test_block_floor_never_exceeds_a_member_total():
     dt, cap_Ah = 1.0, battery.capacity_Ah
     first_in, last_in = 2, grid.size - 3
     cells = (grid.size, grid[0], 1.0 / (grid[1] - grid[0]), first_in, last_in)
-    minima = tables_kernel.range_minima(row)
+    minima = tables_kernel.range_minima(row, grid.size, 1e-12 / (grid[1] - grid[0]))
     limits = (battery.current_max_A, battery.current_min_A)
     cap = dt / (3600.0 * cap_Ah)
     scale = battery.current_max_A * 250.0

@@ -17,7 +17,7 @@ import numpy as np
 
 from hevopt.dp.hev._kernels import inertia as kernel
 from hevopt.dp.hev._kernels import inertia_tables as tables_kernel
-from hevopt.dp.hev._kernels.inertia_floor import lower_hulls
+from hevopt.dp.hev._kernels.inertia_floor import lower_hulls, window_floor
 from hevopt.model import default_vehicle
 
 BATTERY = default_vehicle().battery
@@ -82,7 +82,7 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
     x = np.concatenate([GRID, rng.uniform(0.4, 0.8, 40)])
     setup = tables_kernel._floor_setup(tables, line)
     kappa, offset = tables_kernel._floors_at(
-        params, x, setup, numbers, line, tables_kernel.range_minima(flat)
+        params, x, setup, numbers, line, tables_kernel.range_minima(flat, n, tol * inv_step)
     )
     assert np.all(kappa[np.isfinite(kappa)] >= 0)
     p_low, p_high = power[feasible].min(), power[feasible].max()
@@ -159,7 +159,7 @@ def test_member_floor_covers_the_landings_past_the_grid_ends():
     x = np.concatenate([x, GRID[-1] - rng.uniform(0.0, 0.01, 8)])
     setup = tables_kernel._floor_setup(tables, line)
     kappa, offset = tables_kernel._floors_at(
-        params, x, setup, numbers, line, tables_kernel.range_minima(flat)
+        params, x, setup, numbers, line, tables_kernel.range_minima(flat, n, tol * inv_step)
     )
     past, bounded_at_ends = 0, 0
     for node, s in enumerate(x):
@@ -188,3 +188,39 @@ def test_member_floor_covers_the_landings_past_the_grid_ends():
                 assert bound <= land, (row, s, p, y, bound, land)
     assert bounded_at_ends >= 8  # the end nodes have bounds (they reach past the grid)
     assert past > 50  # and landings past both ends were checked against them
+    # the minimum's own tables: its window bound reads end nodes lowered for the tolerance
+    minima = tables_kernel.member_floors(BATTERY, x, tables, dt, line)[0]
+    assert np.array_equal(minima, tables_kernel.range_minima(flat, n, tol * inv_step))
+    assert minima[0, 0] < tables_kernel.range_minima(flat, n, 0.0)[0, 0]
+
+
+def test_window_floor_covers_the_landings_past_the_grid_ends():
+    """The window bound (``block_floor``'s) under every landing its window holds, past the ends too.
+
+    The same steep end cells: a landing up to the tolerance past an end node is
+    accepted and extrapolated below every node; windows that start or stop at
+    that landing (the tightest that hold it) and wider ones. The range minima
+    built without the tolerance (reach 0) fail it.
+    """
+    n = GRID.size
+    low_steep = np.full(n, 50.0)
+    low_steep[0], low_steep[1] = 0.0, 1e6
+    high_steep = np.full(n, 50.0)
+    high_steep[-1], high_steep[-2] = 0.0, 1e6
+    flat = np.ascontiguousarray(np.concatenate([low_steep, high_steep]))
+    origin, inv_step, tol = GRID[0], 1.0 / (GRID[1] - GRID[0]), 1e-12
+    minima = tables_kernel.range_minima(flat, n, tol * inv_step)
+    cells = (n, origin, inv_step, 0, n - 1)
+    checked = 0
+    for row in range(2):
+        for f in (0.01, 0.5, 0.99):
+            for y in (origin - f * tol, GRID[-1] + f * tol, GRID[1], GRID[-2]):
+                land, interior = kernel._line_interior(
+                    y, row * n, flat, n, origin, inv_step, 0, n - 1
+                )
+                assert interior
+                for below, above in ((0.0, 0.0), (0.0, 0.02), (0.02, 0.0), (tol, tol)):
+                    bound = window_floor(minima, row * n, cells, y - below, y + above)
+                    assert bound <= land, (row, y, below, above, bound, land)
+                    checked += 1
+    assert checked == 96

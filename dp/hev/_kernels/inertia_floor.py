@@ -160,12 +160,16 @@ def tangent_floor(line, position, battery, reference_W):
     return kappa, offset - margin
 
 
-def range_minima(values):
+def range_minima(values, n, reach):
     """``table[l, i] = min(values[i : i + 2**l])`` (a sparse table), non-finite values as ``-inf``.
 
     The window bound reads the least node of a run of cells in two look-ups
     instead of a loop over them; a non-finite node anywhere in the run makes
     the minimum ``-inf`` (the bound gives up there, as the interior rule does).
+    ``values`` holds rows of ``n`` nodes. Up to ``reach`` cells past a row's end
+    node (the landing tolerance over the step) the interior rule extrapolates
+    the end cell, by at most ``reach`` times its difference: each end node
+    enters lowered by twice that.
     """
     size = values.size
     levels = 1
@@ -175,6 +179,10 @@ def range_minima(values):
     for i in range(size):
         v = values[i]
         table[0, i] = v if np.isfinite(v) else -np.inf
+    for end in range(0, size, n):
+        for j, k in ((end, end + 1), (end + n - 1, end + n - 2)):
+            if n > 1 and np.isfinite(values[j]) and np.isfinite(values[k]):
+                table[0, j] = values[j] - 2.0 * reach * abs(values[k] - values[j])
     for lev in range(1, levels):
         half = 1 << (lev - 1)
         for i in range(size):
@@ -233,8 +241,9 @@ def window_floor(minima, base, cells, y_low, y_high):
 
     The interior rule interpolates between the two finite nodes of a cell strictly
     between the lines, so its value is at least the least node of the cells the
-    window meets, less round-off (the relative 1e-8 covers the interpolation and
-    a landing up to the landing tolerance past the last node). ``-inf`` where the
+    window meets, less round-off (the relative 1e-8 covers the interpolation; an
+    end node enters ``minima`` lowered by what the rule's extrapolation up to the
+    landing tolerance past it can lose). ``-inf`` where the
     window meets a cell the interior rule does not take (a line, an infinite
     node): those landings go to the general rule, which this bound does not cover.
     """

@@ -169,7 +169,7 @@ def member_floors(battery, x, tables, dt_s, line, pool=None):
     """
     _compiled()
     params, x, plain, numbers = plain_arguments(battery, x, tables, dt_s)
-    minima = range_minima(line[0])
+    minima = range_minima(line[0], line[1], line[6] * line[3])  # tolerance in cells
     monotone = monotone_runs(line[0], line[1])
     setup = _floor_setup(plain, line)
     if pool is None or pool[1] < 2 or x.size < 2 * pool[1]:
