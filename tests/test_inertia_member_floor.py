@@ -117,6 +117,16 @@ def test_member_floor_never_exceeds_an_accepted_interior_landing():
     assert min(gaps) < 0.05  # tight somewhere: the test exercises a real bound
 
 
+def _steep_end_rows():
+    """Two rows whose end cell is steep towards the outside: the least node at the
+    low (high) end, the next one 1e6 g above, so that the interior rule's
+    extrapolation past that end falls below every node."""
+    rows = np.full((2, GRID.size), 50.0)
+    rows[0, 0], rows[0, 1] = 0.0, 1e6
+    rows[1, -1], rows[1, -2] = 0.0, 1e6
+    return rows
+
+
 def _power_landing_at(s, v, res, dt, target):
     """A power whose step from ``s`` lands within a few ulps of ``target`` (bisection)."""
     low, high = -80e3, 90e3  # the landing falls as the power rises
@@ -139,11 +149,7 @@ def test_member_floor_covers_the_landings_past_the_grid_ends():
     """
     rng = np.random.default_rng(11)
     n = GRID.size
-    low_steep = np.full(n, 50.0)
-    low_steep[0], low_steep[1] = 0.0, 1e6
-    high_steep = np.full(n, 50.0)
-    high_steep[-1], high_steep[-2] = 0.0, 1e6
-    rows = np.stack([low_steep, high_steep, 400.0 - 600.0 * GRID, 10.0 + 50.0 * GRID])
+    rows = np.concatenate([_steep_end_rows(), [400.0 - 600.0 * GRID, 10.0 + 50.0 * GRID]])
     flat = np.ascontiguousarray(rows.reshape(-1))
     origin, inv_step, tol = GRID[0], 1.0 / (GRID[1] - GRID[0]), 1e-12
     line = (flat, n, origin, inv_step, GRID[0], GRID[-1], tol, 0, n - 1)
@@ -203,11 +209,7 @@ def test_window_floor_covers_the_landings_past_the_grid_ends():
     built without the tolerance (reach 0) fail it.
     """
     n = GRID.size
-    low_steep = np.full(n, 50.0)
-    low_steep[0], low_steep[1] = 0.0, 1e6
-    high_steep = np.full(n, 50.0)
-    high_steep[-1], high_steep[-2] = 0.0, 1e6
-    flat = np.ascontiguousarray(np.concatenate([low_steep, high_steep]))
+    flat = np.ascontiguousarray(_steep_end_rows().reshape(-1))
     origin, inv_step, tol = GRID[0], 1.0 / (GRID[1] - GRID[0]), 1e-12
     minima = tables_kernel.range_minima(flat, n, tol * inv_step)
     cells = (n, origin, inv_step, 0, n - 1)

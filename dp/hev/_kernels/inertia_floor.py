@@ -179,9 +179,9 @@ def range_minima(values, n, reach):
     for i in range(size):
         v = values[i]
         table[0, i] = v if np.isfinite(v) else -np.inf
-    for end in range(0, size, n):
+    for end in range(0, size if n > 1 else 0, n):
         for j, k in ((end, end + 1), (end + n - 1, end + n - 2)):
-            if n > 1 and np.isfinite(values[j]) and np.isfinite(values[k]):
+            if np.isfinite(values[j]) and np.isfinite(values[k]):
                 table[0, j] = values[j] - 2.0 * reach * abs(values[k] - values[j])
     for lev in range(1, levels):
         half = 1 << (lev - 1)
