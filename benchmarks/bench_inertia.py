@@ -12,10 +12,11 @@ and CPU times of each and both optima (they must agree bit for bit). With
 ratio, node) pairs, landings evaluated and controls the bounds skipped one by
 one per pair (the same on any number of threads), and times its phases (the
 compiled minimum summed over its threads, the model's rows, the bounds' tables,
-the slot lines, the candidate groups; the last four are serial or partly so). The problem has no
-drivability weights (``EMSProblem``'s defaults, 0 and 0); with ``--weights`` it
-has the default weights of ``hevopt compare`` and ``benchmarks/bench_jerk.py
---inertia`` (alpha = 0.5 g, beta = 0.2 g s^2), the problem of issue 28's 375 s.
+the slot lines, the candidate groups; the last four are serial or partly so).
+The problem has no drivability weights (``EMSProblem``'s defaults, 0 and 0);
+with ``--weights`` it has the default weights of ``hevopt compare`` and
+``benchmarks/bench_jerk.py --inertia`` (alpha = 0.5 g, beta = 0.2 g s^2), the
+problem of issue 28's 375 s.
 
     python benchmarks/bench_inertia.py [--cycle udds] [--head 120] [--coarse]
                                        [--repeat 1] [--fast-only] [--counts]
